@@ -1,0 +1,86 @@
+"""ArmController: task-space impedance plus contact-force feed-forward (paper VI-E, eq. 22-24)."""
+
+
+import dataclasses
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from wallbounce.robot import END_EFFECTOR_BODIES, NOMINAL_ARM_POSITIONS, RobotIndices
+from wallbounce.safety import NonFiniteGuard
+
+
+@dataclasses.dataclass
+class ArmControllerParams:
+    """Impedance gains (body frame, the same for both arms)."""
+
+    stiffness: list[float] = dataclasses.field(default_factory=lambda: [400.0, 400.0, 400.0])  # N/m
+    damping: list[float] = dataclasses.field(default_factory=lambda: [25.0, 25.0, 25.0])  # N s/m
+    # The paper's law has no gravity term; with 1.15 kg arms and these gains the hands would sag by
+    # about 3 cm, so the arms' own weight is compensated (from the plant) on top of eq. 24.
+    compensate_gravity: bool = True
+
+
+class ArmController(LeafSystem):
+    """Joint torques tau_i = J_i^T (f_imp,i - f_c,i) (+ the arm's gravity torques), for both arms.
+
+    f_imp = K_p (B p~ - B p) + K_d (0 - B pdot) is eq. 23 in the body frame B, with the reference hand
+    position B p~ = FK(q~_j) from the desired joint angles (eq. 22). `f_c` is the force the wall is to
+    exert on the hand (the MPC's convention, eq. 17): to receive it the hand pushes with -f_c, hence
+    the minus sign where the paper's eq. 24, which writes the force the arm applies, has a plus.
+
+    Input ports:
+      plant_state (nq + nv): the plant's positions and velocities.
+      desired_arm_positions (6): q~_j, rad, ARM_JOINTS order. Unconnected: NOMINAL_ARM_POSITIONS.
+      contact_force (6): desired wall force on the left then right hand, world frame, N.
+        Unconnected: zero.
+    Output port:
+      arm_torque (6): joint torques, N m, ARM_JOINTS order.
+    Non-finite inputs give zero torque (logged and counted in `guard.count`).
+    """
+
+    def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex,
+                 params: ArmControllerParams | None = None):
+        super().__init__()
+        self.params = params or ArmControllerParams()
+        self._plant = plant
+        self._context = plant.CreateDefaultContext()
+        self._reference_context = plant.CreateDefaultContext()
+        self._indices = RobotIndices.from_plant(plant, instance)
+        self._body_frame = plant.GetBodyByName("body", instance).body_frame()
+        self._hand_frames = [plant.GetBodyByName(n, instance).body_frame() for n in END_EFFECTOR_BODIES]
+        self.guard = NonFiniteGuard("ArmController")
+        self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+        self._desired = self.DeclareVectorInputPort("desired_arm_positions", 6)
+        self._force = self.DeclareVectorInputPort("contact_force", 6)
+        self.DeclareVectorOutputPort("arm_torque", 6, self._calc_torque)
+
+    def _calc_torque(self, context, output: BasicVector):
+        state = self._state.Eval(context)
+        desired = self._desired.Eval(context) if self._desired.HasValue(context) else NOMINAL_ARM_POSITIONS
+        force_W = self._force.Eval(context) if self._force.HasValue(context) else np.zeros(6)
+        if not self.guard.check(plant_state=state, desired_arm_positions=desired, contact_force=force_W):
+            output.SetFromVector(np.zeros(6))
+            return
+        plant, idx = self._plant, self._indices
+        plant.SetPositionsAndVelocities(self._context, state)
+        reference_q = state[: idx.nq].copy()
+        reference_q[idx.arm_q] = desired
+        plant.SetPositions(self._reference_context, reference_q)
+        R_WB = self._body_frame.CalcPoseInWorld(self._context).rotation().matrix()
+        K, D = np.diag(self.params.stiffness), np.diag(self.params.damping)
+        v = state[idx.nq:]
+        torque = np.zeros(idx.nv)
+        for arm, hand in enumerate(self._hand_frames):
+            p_BH = hand.CalcPose(self._context, self._body_frame).translation()
+            p_BH_ref = hand.CalcPose(self._reference_context, self._body_frame).translation()
+            J_BH = plant.CalcJacobianTranslationalVelocity(
+                self._context, JacobianWrtVariable.kV, hand, np.zeros(3), self._body_frame, self._body_frame)
+            f_imp = K @ (p_BH_ref - p_BH) - D @ (J_BH @ v)
+            f_c = R_WB.T @ force_W[3 * arm: 3 * arm + 3]
+            torque += J_BH.T @ (f_imp - f_c)
+        if self.params.compensate_gravity:
+            torque -= plant.CalcGravityGeneralizedForces(self._context)
+        output.SetFromVector(torque[idx.arm_v])

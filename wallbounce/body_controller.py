@@ -1,0 +1,162 @@
+"""BodyController: balance (PID on the ball's motion cascaded with PD on the lean) and yaw (PID).
+
+Paper VI-D. The outer PID turns the ball's position and velocity error into a lean command, the inner
+PD turns the lean and lean-rate error into the drive torque on the ball; a PID on yaw gives the yaw
+torque. Everything is computed in the heading frame H (world rotated by the body's yaw), where pitch
+leans the body forward (+x_H) and roll leans it right (-y_H).
+
+"Lean" is the lean of the robot's centre of mass about the ball centre, not of the body's axis: when
+an arm reaches out the CoM moves, and balancing the CoM keeps the ball under it without a position
+offset for the integrator to work off. Lean rates are the body's pitch and roll rates.
+"""
+
+
+import dataclasses
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from wallbounce.cache import declare_object_cache
+from wallbounce.robot import RobotIndices
+from wallbounce.safety import NonFiniteGuard
+
+# Layout of the `desired_state` input port.
+DESIRED_SIZE = 10
+D_POSITION, D_VELOCITY, D_LEAN, D_LEAN_RATE, D_YAW, D_YAW_RATE = (
+    slice(0, 2), slice(2, 4), slice(4, 6), slice(6, 8), 8, 9)
+
+
+def standing_still(position_xy=(0.0, 0.0), yaw: float = 0.0) -> np.ndarray:
+    """The `desired_state` of a robot holding `position_xy` (m) upright at `yaw` (rad)."""
+    desired = np.zeros(DESIRED_SIZE)
+    desired[D_POSITION] = position_xy
+    desired[D_YAW] = yaw
+    return desired
+
+
+@dataclasses.dataclass
+class BodyControllerParams:
+    """Gains and limits. Defaults: LQR on the linearised plant, recast as the cascade
+    (scripts/design_balance_gains.py prints them), with a small position integral added."""
+
+    # Outer loop: lean command (rad) per metre of position error, per m/s of velocity error, per m s.
+    position_gain: float = 0.3129
+    velocity_gain: float = 0.2642
+    position_integral_gain: float = 0.05
+    # Inner loop: drive torque (N m) per rad of lean error and per rad/s of lean-rate error.
+    lean_gain: float = 127.85
+    lean_rate_gain: float = 30.20
+    # Yaw PID: N m per rad, per rad s, per rad/s.
+    yaw_gain: float = 4.0
+    yaw_integral_gain: float = 0.3
+    yaw_rate_gain: float = 1.6
+    max_lean_command: float = 0.2  # rad
+    max_ball_torque: float = 8.0  # N m, per axis
+    max_yaw_torque: float = 6.0  # N m
+    max_integral: float = 0.5  # bound on each integrated error (m s or rad s): anti-windup
+    update_period: float = 0.001  # s, the integrators' update period
+
+
+class BodyController(LeafSystem):
+    """Balance and yaw control of the shmoobot.
+
+    Input ports:
+      plant_state (nq + nv): the plant's positions and velocities.
+      desired_state (10): [p_xy (m, world), v_xy (m/s, world), CoM lean forward (pitch sense) and
+        right (roll sense) in the heading frame (rad), their rates (rad/s), yaw (rad), yaw rate (rad/s)]. Unconnected: stand still at the origin,
+        upright, yaw 0 (use `standing_still` for another spot).
+    Output ports:
+      ball_torque (2): drive torque on the ball about world x, y, N m (feeds MouseBallDrive).
+      yaw_torque (1): torque of the yaw actuator, N m.
+    Discrete state (3): integrals of the forward and lateral position error (heading frame, m s) and
+    of the yaw error (rad s), updated every `update_period`.
+    Non-finite inputs give zero torque (logged and counted in `guard.count`).
+    """
+
+    def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex,
+                 params: BodyControllerParams | None = None):
+        super().__init__()
+        self.params = params or BodyControllerParams()
+        self._plant = plant
+        self._instance = instance
+        self._context = plant.CreateDefaultContext()
+        self._indices = RobotIndices.from_plant(plant, instance)
+        self.guard = NonFiniteGuard("BodyController")
+        self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+        self._desired = self.DeclareVectorInputPort("desired_state", DESIRED_SIZE)
+        self._integral = self.DeclareDiscreteState(3)
+        self.DeclarePeriodicDiscreteUpdateEvent(self.params.update_period, 0.0, self._integrate)
+        self._command = declare_object_cache(
+            self, "command", _Command, self._calc_command,
+            {self.all_input_ports_ticket(), self.xd_ticket()})
+        self.DeclareVectorOutputPort("ball_torque", 2, self._output("ball_torque"))
+        self.DeclareVectorOutputPort("yaw_torque", 1, self._output("yaw_torque"))
+
+    def _desired_value(self, context):
+        if self._desired.HasValue(context):
+            return self._desired.Eval(context)
+        return standing_still()
+
+    def _errors(self, context):
+        """Heading-frame errors: (position (2), velocity (2), lean (2), lean rate (2), yaw, yaw rate)."""
+        idx = self._indices
+        state = self._state.Eval(context)
+        q, v = state[: idx.nq][idx.base_q], state[idx.nq:][idx.base_v]
+        desired = self._desired_value(context)
+        yaw = q[2]
+        c, s = np.cos(yaw), np.sin(yaw)
+        R_WH = np.array([[c, -s], [s, c]])
+        position_error = R_WH.T @ (desired[D_POSITION] - q[:2])
+        velocity_error = R_WH.T @ (desired[D_VELOCITY] - v[:2])
+        self._plant.SetPositions(self._context, state[: idx.nq])
+        com_W = self._plant.CalcCenterOfMassPositionInWorld(self._context, [self._instance])
+        com_H = np.array([*(R_WH.T @ (com_W[:2] - q[:2])), com_W[2] - idx.ball_radius])
+        lean = np.array([np.arctan2(com_H[0], com_H[2]), -np.arctan2(com_H[1], com_H[2])])
+        lean_rate = v[3:5]
+        yaw_error = np.arctan2(np.sin(desired[D_YAW] - yaw), np.cos(desired[D_YAW] - yaw))
+        return (position_error, velocity_error, lean - desired[D_LEAN], lean_rate - desired[D_LEAN_RATE],
+                yaw_error, desired[D_YAW_RATE] - v[2], R_WH, lean, desired)
+
+    def _integrate(self, context, discrete_state):
+        if not self.guard.check(plant_state=self._state.Eval(context), desired=self._desired_value(context)):
+            return
+        position_error, _, _, _, yaw_error, *_ = self._errors(context)
+        p = self.params
+        integral = context.get_discrete_state(self._integral).get_value().copy()
+        integral[:2] += p.update_period * position_error
+        integral[2] += p.update_period * yaw_error
+        discrete_state.set_value(self._integral, np.clip(integral, -p.max_integral, p.max_integral))
+
+    def _calc_command(self, context, command):
+        command.ball_torque = np.zeros(2)
+        command.yaw_torque = np.zeros(1)
+        if not self.guard.check(plant_state=self._state.Eval(context), desired=self._desired_value(context)):
+            return
+        p = self.params
+        (position_error, velocity_error, _, lean_rate_error, yaw_error, yaw_rate_error,
+         R_WH, lean, desired) = self._errors(context)
+        integral = context.get_discrete_state(self._integral).get_value()
+        # Outer PID: forward lean (pitch) drives the ball forward; leaning left (-roll) drives it left.
+        correction = (p.position_gain * position_error + p.velocity_gain * velocity_error
+                      + p.position_integral_gain * integral[:2])
+        lean_command = desired[D_LEAN] + np.clip(
+            np.array([correction[0], -correction[1]]), -p.max_lean_command, p.max_lean_command)
+        # Inner PD: torque about +y_H rolls the ball forward, about +x_H rolls it to the right.
+        tau_H = p.lean_gain * (lean - lean_command) + p.lean_rate_gain * lean_rate_error
+        tau_H = np.array([tau_H[1], tau_H[0]])  # (about x_H from roll, about y_H from pitch)
+        command.ball_torque = np.clip(R_WH @ tau_H, -p.max_ball_torque, p.max_ball_torque)
+        yaw = p.yaw_gain * yaw_error + p.yaw_integral_gain * integral[2] + p.yaw_rate_gain * yaw_rate_error
+        command.yaw_torque = np.clip([yaw], -p.max_yaw_torque, p.max_yaw_torque)
+
+    def _output(self, name):
+        def calc(context, output: BasicVector):
+            output.SetFromVector(getattr(self._command.Eval(context), name))
+        return calc
+
+
+class _Command:
+    def __init__(self):
+        self.ball_torque = np.zeros(2)
+        self.yaw_torque = np.zeros(1)

@@ -1,0 +1,178 @@
+"""Scenario to Diagram: the simulated robot in its world, and the balance-only controller around it."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+from pydrake.geometry import (CollisionFilterDeclaration, GeometrySet, Meshcat, MeshcatVisualizer,
+                              MeshcatVisualizerParams, Role, SceneGraph)
+from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
+from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.systems.framework import Context, Diagram, DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource, Multiplexer
+
+from wallbounce.arm_controller import ArmController
+from wallbounce.body_controller import BodyController, standing_still
+from wallbounce.disturbance import PushDisturbance
+from wallbounce.drive import MouseBallDrive
+from wallbounce.environment import (OBSTACLE_COLOR, WALL_COLOR, Environment, register_box,
+                                    register_floor)
+from wallbounce.estimator import SrbStateEstimator
+from wallbounce.robot import NOMINAL_ARM_POSITIONS, RobotIndices, add_shmoobot
+
+# Rubber hand and ball on painted walls.
+ENVIRONMENT_FRICTION = CoulombFriction(static_friction=0.8, dynamic_friction=0.7)
+
+
+@dataclasses.dataclass
+class World:
+    """The plant with the robot, walls and obstacles, as added to a builder by `add_world`.
+
+    `environment` is the controllers' SDF of the same walls; `obstacle_geometries` maps each obstacle's
+    name to its (collision, visual) GeometryIds, for switching it on at its appear time.
+    """
+
+    plant: MultibodyPlant
+    scene_graph: SceneGraph
+    instance: ModelInstanceIndex
+    environment: Environment
+    obstacle_geometries: dict[str, tuple]
+    environment_names: dict  # collision GeometryId -> wall or obstacle name
+
+
+def add_world(builder: DiagramBuilder, scenario) -> World:
+    """Adds the plant (scenario.plant config), the shmoobot, walls, obstacles and a visual floor; finalizes."""
+    plant, scene_graph = AddMultibodyPlant(scenario.plant, builder)
+    instance = add_shmoobot(plant)
+    names = {}
+    for wall in scenario.walls:
+        collision, _ = register_box(plant, wall.name, wall.footprint(), WALL_COLOR, ENVIRONMENT_FRICTION)
+        names[collision] = wall.name
+    obstacle_geometries = {}
+    for obstacle in scenario.obstacles:
+        ids = register_box(plant, obstacle.name, obstacle.footprint(), OBSTACLE_COLOR, ENVIRONMENT_FRICTION)
+        obstacle_geometries[obstacle.name] = ids
+        names[ids[0]] = obstacle.name
+    register_floor(plant)
+    plant.Finalize()
+    environment = Environment([w.footprint() for w in scenario.walls])
+    return World(plant, scene_graph, instance, environment, obstacle_geometries, names)
+
+
+def build_robot_plant(scenario):
+    """A diagram of just the world (for geometric checks): (plant, scene_graph, diagram, instance, names)."""
+    builder = DiagramBuilder()
+    world = add_world(builder, scenario)
+    return world.plant, world.scene_graph, builder.Build(), world.instance, world.environment_names
+
+
+def set_initial_state(plant: MultibodyPlant, plant_context: Context, instance: ModelInstanceIndex,
+                      scenario) -> None:
+    """Writes the scenario's initial pose and velocity, arms at their nominal pose, into the plant context."""
+    idx = RobotIndices.from_plant(plant, instance)
+    initial = scenario.initial
+    q = plant.GetPositions(plant_context).copy()
+    v = np.zeros(plant.num_velocities())
+    q[idx.base_q] = [*initial.position, math.radians(initial.yaw_deg),
+                     *np.radians(initial.lean_deg)]
+    q[idx.arm_q] = NOMINAL_ARM_POSITIONS
+    v[idx.base_v[:3]] = [*initial.velocity, math.radians(initial.yaw_rate_deg)]
+    plant.SetPositions(plant_context, q)
+    plant.SetVelocities(plant_context, v)
+
+
+@dataclasses.dataclass
+class BalanceDiagram:
+    """The built diagram and the named subsystems a caller (or a test) needs to reach."""
+
+    diagram: Diagram
+    world: World
+    estimator: SrbStateEstimator
+    body_controller: BodyController
+    arm_controller: ArmController
+    drive: MouseBallDrive
+    push: PushDisturbance
+    desired_state: ConstantVectorSource
+    visualizer: MeshcatVisualizer | None
+
+
+def build_balance_diagram(scenario, meshcat: Meshcat | None = None) -> BalanceDiagram:
+    """Plant + estimator + BodyController + ArmController + drive + pushes (+ Meshcat when given).
+
+    The balance-only diagram: the body holds the goal position (or its start) at the goal yaw, the arms
+    hold their nominal pose. Exported input: none. Exported outputs: `plant_state`, `x` (MPC state).
+    """
+    builder = DiagramBuilder()
+    world = add_world(builder, scenario)
+    plant, instance = world.plant, world.instance
+    idx = RobotIndices.from_plant(plant, instance)
+    estimator = builder.AddNamedSystem("estimator", SrbStateEstimator(plant, instance))
+    body = builder.AddNamedSystem("body_controller",
+                                  BodyController(plant, instance, scenario.body_controller))
+    arms = builder.AddNamedSystem("arm_controller", ArmController(plant, instance, scenario.arm_controller))
+    drive = builder.AddNamedSystem("mouse_ball_drive", MouseBallDrive(plant, instance))
+    push = builder.AddNamedSystem("push_disturbance", PushDisturbance(plant, instance, scenario.pushes))
+    desired = builder.AddNamedSystem("desired_body_state", ConstantVectorSource(
+        standing_still(scenario.goal_position(), math.radians(scenario.goal.yaw_deg))))
+
+    # The plant's actuation input is ordered [ball_x, ball_y, yaw, arm joints]; the mux relies on it.
+    expected = [*idx.ball_actuators, idx.yaw_actuator, *idx.arm_actuators]
+    if expected != list(range(plant.num_actuators())):
+        raise RuntimeError(f"unexpected actuator order {expected} in the shmoobot model")
+    actuation = builder.AddNamedSystem("actuation_mux", Multiplexer([2, 1, 6]))
+
+    state = plant.get_state_output_port()
+    for system in (estimator, body, arms, drive):
+        builder.Connect(state, system.GetInputPort("plant_state"))
+    builder.Connect(desired.get_output_port(), body.GetInputPort("desired_state"))
+    builder.Connect(body.GetOutputPort("ball_torque"), drive.GetInputPort("ball_torque"))
+    builder.Connect(drive.GetOutputPort("ball_actuation"), actuation.get_input_port(0))
+    builder.Connect(body.GetOutputPort("yaw_torque"), actuation.get_input_port(1))
+    builder.Connect(arms.GetOutputPort("arm_torque"), actuation.get_input_port(2))
+    builder.Connect(actuation.get_output_port(), plant.get_actuation_input_port())
+    builder.Connect(drive.GetOutputPort("body_reaction"), plant.get_applied_generalized_force_input_port())
+    builder.Connect(push.get_output_port(), plant.get_applied_spatial_force_input_port())
+    builder.ExportOutput(state, "plant_state")
+    builder.ExportOutput(estimator.GetOutputPort("x"), "x")
+
+    visualizer = None
+    if meshcat is not None:
+        period = 1.0 / scenario.visualization.publish_rate
+        visualizer = MeshcatVisualizer.AddToBuilder(
+            builder, world.scene_graph, meshcat,
+            MeshcatVisualizerParams(publish_period=period, role=Role.kIllustration))
+        ContactVisualizer.AddToBuilder(
+            builder, plant, meshcat,
+            ContactVisualizerParams(publish_period=period, newtons_per_meter=100.0))
+    diagram = builder.Build()
+    diagram.set_name(f"wallbounce_{scenario.name}")
+    return BalanceDiagram(diagram, world, estimator, body, arms, drive, push, desired, visualizer)
+
+
+def hide_obstacles_until_they_appear(world: World, root_context: Context, scenario) -> dict[str, object]:
+    """Filters every not-yet-present obstacle out of contact in this context; returns the filter ids.
+
+    The caller removes an obstacle's filter (`reveal_obstacle`) when the simulation reaches its
+    appear time.
+    """
+    scene_graph = world.scene_graph
+    sg_context = scene_graph.GetMyMutableContextFromRoot(root_context)
+    manager = scene_graph.collision_filter_manager(sg_context)
+    robot = GeometrySet([g for b in world.plant.GetBodyIndices(world.instance)
+                         for g in world.plant.GetCollisionGeometriesForBody(world.plant.get_body(b))])
+    filters = {}
+    for obstacle in scenario.obstacles:
+        if obstacle.appear_time > 0:
+            collision, _ = world.obstacle_geometries[obstacle.name]
+            filters[name] = manager.ApplyTransient(
+                CollisionFilterDeclaration().ExcludeBetween(GeometrySet(collision), robot))
+    return filters
+
+
+def reveal_obstacle(world: World, root_context: Context, filter_id) -> None:
+    """Lets an obstacle hidden by `hide_obstacles_until_they_appear` take part in contact from now on."""
+    sg_context = world.scene_graph.GetMyMutableContextFromRoot(root_context)
+    world.scene_graph.collision_filter_manager(sg_context).RemoveDeclaration(filter_id)

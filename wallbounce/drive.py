@@ -1,0 +1,54 @@
+"""The inverse mouse-ball drive (IMBD): drive torques on the ball, and their reaction on the body."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from wallbounce.robot import RobotIndices
+
+
+class MouseBallDrive(LeafSystem):
+    """Maps the IMBD's torque on the ball to the plant's ball actuators and the body's reaction.
+
+    The drive's rollers, fixed to the body, turn the ball with a torque `tau_b` and feel `-tau_b`
+    themselves. The ball rolls without slip (omega_ball = (-vy, vx) / r), so by virtual work `tau_b`
+    is a force (tau_y / r, -tau_x / r) on the ball_x / ball_y joints, which the model's ball actuators
+    carry; the reaction `-tau_b` on the body maps through the body's angular-velocity Jacobian to
+    generalized forces, applied through the plant's applied-generalized-force input.
+
+    Input ports:
+      ball_torque (2): drive torque on the ball about world x and y, N m.
+      plant_state (nq + nv): the plant's state.
+    Output ports:
+      ball_actuation (2): forces on the ball_x, ball_y actuators, N (= tau / r).
+      body_reaction (nv): generalized forces of -tau_b on the body.
+    """
+
+    def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex):
+        super().__init__()
+        self._plant = plant
+        self._context = plant.CreateDefaultContext()
+        self._body_frame = plant.GetBodyByName("body", instance).body_frame()
+        self._indices = RobotIndices.from_plant(plant, instance)
+        nx = plant.num_multibody_states()
+        self._ball_torque = self.DeclareVectorInputPort("ball_torque", 2)
+        self._state = self.DeclareVectorInputPort("plant_state", nx)
+        self.DeclareVectorOutputPort("ball_actuation", 2, self._calc_ball_actuation)
+        self.DeclareVectorOutputPort("body_reaction", plant.num_velocities(), self._calc_body_reaction)
+
+    def _calc_ball_actuation(self, context, output: BasicVector):
+        tau = self._ball_torque.Eval(context)
+        r = self._indices.ball_radius
+        output.SetFromVector(np.array([tau[1] / r, -tau[0] / r]))
+
+    def _calc_body_reaction(self, context, output: BasicVector):
+        tau = np.zeros(3)
+        tau[:2] = self._ball_torque.Eval(context)
+        self._plant.SetPositionsAndVelocities(self._context, self._state.Eval(context))
+        world = self._plant.world_frame()
+        J_w = self._plant.CalcJacobianAngularVelocity(
+            self._context, JacobianWrtVariable.kV, self._body_frame, world, world)
+        output.SetFromVector(-J_w.T @ tau)

@@ -1,0 +1,162 @@
+"""The world the robot pushes against: vertical walls and box obstacles.
+
+One description feeds both consumers, so they cannot disagree:
+ - the MultibodyPlant gets each wall as a welded box with collision and visual geometry
+   (`register_environment`), and
+ - the controllers get the exact signed distance `D(p)` to the same boxes, its gradient (the outward
+   surface normal, paper eq. 8) and the contact frame of eq. 9 (`Environment`).
+
+Every wall is a box standing on the floor: its centre line runs from `start` to `end` in the plane
+(any orientation), it has a `thickness` across that line and a `height` above the floor. All units are
+metres, all coordinates world frame (z up, floor at z = 0).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+from pydrake.geometry import Box, Rgba
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
+
+E_Z = np.array([0.0, 0.0, 1.0])
+
+
+@dataclasses.dataclass(frozen=True)
+class BoxFootprint:
+    """A box standing on the floor: centre (x, y), yaw (rad), half extents (hx, hy, hz) with hz = height/2."""
+
+    center_xy: tuple[float, float]
+    yaw: float
+    half_extents: tuple[float, float, float]
+
+    @staticmethod
+    def from_segment(start, end, thickness: float, height: float) -> "BoxFootprint":
+        start, end = np.asarray(start, float), np.asarray(end, float)
+        delta = end - start
+        length = float(np.hypot(*delta))
+        if not length > 0.0:  # also rejects NaN
+            raise ValueError("a wall needs start != end")
+        # Drake's Box aborts the whole process (not a Python exception) on a zero, negative or
+        # non-finite size, so reject such walls here, where it is catchable.
+        if not (np.isfinite(length) and np.isfinite(thickness) and np.isfinite(height)
+                and thickness > 0.0 and height > 0.0):
+            raise ValueError("a wall needs finite start/end and positive thickness and height")
+        center = 0.5 * (start + end)
+        return BoxFootprint(
+            center_xy=(float(center[0]), float(center[1])),
+            yaw=float(np.arctan2(delta[1], delta[0])),
+            half_extents=(0.5 * length, 0.5 * thickness, 0.5 * height),
+        )
+
+    def pose(self) -> RigidTransform:
+        """X_WB: box frame at the box centre, x along the wall."""
+        return RigidTransform(
+            RotationMatrix.MakeZRotation(self.yaw),
+            [self.center_xy[0], self.center_xy[1], self.half_extents[2]],
+        )
+
+
+def box_signed_distance(footprint: BoxFootprint, points_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Exact signed distance from points (n, 3) to a box, and its gradient (n, 3), both in world.
+
+    Negative inside. The gradient is the unit outward normal of the nearest face outside and inside
+    the box (on an edge or corner region outside, the direction from the nearest surface point).
+    """
+    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
+    R_WB = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    p_WBo = np.array([footprint.center_xy[0], footprint.center_xy[1], footprint.half_extents[2]])
+    half = np.asarray(footprint.half_extents)
+    p_B = (np.atleast_2d(points_W) - p_WBo) @ R_WB  # rows: R_BW p
+    q = np.abs(p_B) - half
+    sign = np.where(p_B >= 0.0, 1.0, -1.0)
+    outside = np.maximum(q, 0.0)
+    outside_norm = np.linalg.norm(outside, axis=1)
+    inside_max = np.max(q, axis=1)
+    distance = outside_norm + np.minimum(inside_max, 0.0)
+
+    grad_B = np.zeros_like(p_B)
+    is_out = outside_norm > 0.0
+    grad_B[is_out] = outside[is_out] / outside_norm[is_out, None]
+    inside_rows = np.nonzero(~is_out)[0]
+    grad_B[inside_rows, np.argmax(q[inside_rows], axis=1)] = 1.0
+    grad_B *= sign
+    return distance, grad_B @ R_WB.T
+
+
+class Environment:
+    """Signed distance `D(p)`, normal `∇D(p)` and contact frame (paper eq. 8-9) of a set of walls.
+
+    `D` is the minimum over walls of the exact box distance; its gradient is that of the nearest wall.
+    With no walls, `D` is +inf and the normal is undefined (NaN), which every caller must treat as
+    "no contact possible". All functions accept one point (3,) or many (n, 3) and return matching
+    shapes.
+    """
+
+    def __init__(self, walls: list[BoxFootprint]):
+        self.walls = list(walls)
+
+    def _nearest(self, points_W):
+        points = np.atleast_2d(np.asarray(points_W, dtype=float))
+        distance = np.full(len(points), np.inf)
+        normal = np.full((len(points), 3), np.nan)
+        for wall in self.walls:
+            d, g = box_signed_distance(wall, points)
+            closer = d < distance
+            distance[closer] = d[closer]
+            normal[closer] = g[closer]
+        return distance, normal
+
+    def signed_distance(self, points_W) -> np.ndarray | float:
+        """D(p) in metres; shape () for one point, (n,) for many."""
+        distance, _ = self._nearest(points_W)
+        return distance[0] if np.ndim(points_W) == 1 else distance
+
+    def normal(self, points_W) -> np.ndarray:
+        """∇D(p) (eq. 8), the unit outward normal of the nearest wall; (3,) or (n, 3)."""
+        _, normal = self._nearest(points_W)
+        return normal[0] if np.ndim(points_W) == 1 else normal
+
+    def contact_frame(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(D, e_normal, e_tangent) with e_tangent = e_normal × e_z (eq. 9).
+
+        Walls are vertical, so the frame uses the horizontal part of ∇D (re-normalised); that is ∇D
+        itself everywhere beside a wall face, and keeps e_z a tangent above an edge too. Where ∇D has
+        no horizontal part (straight above a wall's top face, or no walls at all) the frame is NaN:
+        no vertical wall face is near, so no contact frame exists.
+        """
+        distance, normal = self._nearest(points_W)
+        horizontal = normal.copy()
+        horizontal[:, 2] = 0.0
+        norm = np.linalg.norm(horizontal, axis=1, keepdims=True)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            e_normal = np.where(norm > 1e-12, horizontal / norm, np.nan)
+        e_tangent = np.cross(e_normal, E_Z)
+        if np.ndim(points_W) == 1:
+            return distance[0], e_normal[0], e_tangent[0]
+        return distance, e_normal, e_tangent
+
+
+WALL_COLOR = Rgba(0.75, 0.72, 0.68, 1.0)
+OBSTACLE_COLOR = Rgba(0.85, 0.25, 0.2, 1.0)
+
+
+def register_box(plant: MultibodyPlant, name: str, footprint: BoxFootprint, color: Rgba,
+                 friction: CoulombFriction) -> tuple:
+    """Welds a box to the world with collision and illustration geometry; returns their GeometryIds."""
+    shape = Box(*(2.0 * np.asarray(footprint.half_extents)))
+    X_WB = footprint.pose()
+    world = plant.world_body()
+    collision = plant.RegisterCollisionGeometry(world, X_WB, shape, name, friction)
+    visual = plant.RegisterVisualGeometry(world, X_WB, shape, name + "_visual", color.rgba)
+    return collision, visual
+
+
+def register_floor(plant: MultibodyPlant) -> None:
+    """A thin visual floor only: the ball's height is a joint constraint, not a contact (see robot.py)."""
+    plant.RegisterVisualGeometry(
+        plant.world_body(), RigidTransform([0.0, 0.0, -0.005]), Box(20.0, 20.0, 0.01), "floor_visual",
+        np.array([0.55, 0.6, 0.55, 1.0]))
+
+

@@ -1,0 +1,85 @@
+"""SrbStateEstimator: the plant's state as the MPC state `x` of paper eq. 16, plus the hands."""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from wallbounce import layout
+from wallbounce.cache import declare_object_cache
+from wallbounce.robot import END_EFFECTOR_BODIES, RobotIndices
+
+
+class SrbStateEstimator(LeafSystem):
+    """Computes the 16-vector `x` (layout in wallbounce.layout) from the plant's state.
+
+    `m v` is the robot's total mass (from the plant) times the ball-centre velocity; `l` is the robot's
+    angular momentum about the ball centre, world frame (the plant's spatial momentum about that point).
+
+    Input port:
+      plant_state (nq + nv): the plant's positions and velocities.
+    Output ports:
+      x (16): MPC state, see wallbounce.layout.
+      end_effector_positions (6): left then right hand-sphere centre in world, m.
+      end_effector_velocities (6): their translational velocities in world, m/s.
+    A non-finite plant state raises RuntimeError naming the entries: an estimate is never made of it.
+    """
+
+    def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex):
+        super().__init__()
+        self._plant = plant
+        self._instance = instance
+        self._context = plant.CreateDefaultContext()
+        self._indices = RobotIndices.from_plant(plant, instance)
+        self._mass = plant.CalcTotalMass(self._context, [instance])
+        self._hands = [plant.GetBodyByName(name, instance) for name in END_EFFECTOR_BODIES]
+        self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
+        # One cache entry, so the three outputs share a single kinematics update per state.
+        self._estimate = declare_object_cache(
+            self, "estimate", _Estimate, self._calc_estimate,
+            {self.input_port_ticket(self._state.get_index())})
+        self.DeclareVectorOutputPort("x", layout.STATE_SIZE, self._copy("x"))
+        self.DeclareVectorOutputPort("end_effector_positions", 6, self._copy("p_hands"))
+        self.DeclareVectorOutputPort("end_effector_velocities", 6, self._copy("v_hands"))
+
+    @property
+    def mass(self) -> float:
+        """Total robot mass used for `m v`, kg."""
+        return self._mass
+
+    def _calc_estimate(self, context, estimate):
+        state = self._state.Eval(context)
+        bad = np.flatnonzero(~np.isfinite(state))
+        if bad.size:
+            raise RuntimeError(f"SrbStateEstimator: non-finite plant state at indices {bad.tolist()}")
+        plant, idx = self._plant, self._indices
+        plant.SetPositionsAndVelocities(self._context, state)
+        q, v = state[: idx.nq], state[idx.nq:]
+        p_ball = np.array([q[idx.base_q[0]], q[idx.base_q[1]], idx.ball_radius])
+        momentum = plant.CalcSpatialMomentumInWorldAboutPoint(self._context, [self._instance], p_ball)
+        x = np.empty(layout.STATE_SIZE)
+        x[layout.MOMENTUM] = self._mass * v[idx.base_v[:2]]
+        x[layout.ANGULAR_MOMENTUM] = momentum.rotational()
+        x[layout.BASE_POSE] = q[idx.base_q]  # ball_x, ball_y, yaw, pitch, roll
+        x[layout.ARM_POSITIONS] = q[idx.arm_q]
+        estimate.x = x
+        estimate.p_hands = np.concatenate(
+            [plant.EvalBodyPoseInWorld(self._context, b).translation() for b in self._hands])
+        estimate.v_hands = np.concatenate(
+            [plant.EvalBodySpatialVelocityInWorld(self._context, b).translational() for b in self._hands])
+
+    def _copy(self, name):
+        def calc(context, output: BasicVector):
+            output.SetFromVector(getattr(self._estimate.Eval(context), name))
+        return calc
+
+
+class _Estimate:
+    """Cached outputs of one SrbStateEstimator evaluation."""
+
+    def __init__(self):
+        self.x = np.zeros(layout.STATE_SIZE)
+        self.p_hands = np.zeros(6)
+        self.v_hands = np.zeros(6)

@@ -1,0 +1,314 @@
+"""Scenarios: one YAML file (diagrams/*.yaml) describes one simulated experiment and builds one Diagram.
+
+The file is loaded into the typed dataclasses below with `pydrake.common.yaml`. Before that, the raw
+YAML is checked against the schema so that an unknown key or a wrong type is reported with the file
+and the full key path (`walls[1].thickness`), and after it every value is checked for sense (positive
+durations, walls of positive size, a robot that does not start inside a wall). Every failure is a
+`ScenarioError` whose message reads `FILE: KEY: REASON`.
+"""
+
+
+import dataclasses
+import math
+import typing
+from pathlib import Path
+
+import numpy as np
+import yaml
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.multibody.plant import MultibodyPlantConfig
+
+from wallbounce.arm_controller import ArmControllerParams
+from wallbounce.body_controller import BodyControllerParams
+from wallbounce.environment import BoxFootprint
+
+DIAGRAMS_DIR = Path(__file__).resolve().parent.parent / "diagrams"
+DEFAULT_SCENARIO = DIAGRAMS_DIR / "default.yaml"
+
+
+class ScenarioError(ValueError):
+    """A scenario file that cannot be used; the message names the file, the key and the reason."""
+
+    def __init__(self, source: str, key: str, reason: str):
+        super().__init__(f"{source}: {key or '<top level>'}: {reason}")
+        self.source, self.key, self.reason = source, key, reason
+
+
+@dataclasses.dataclass
+class Wall:
+    """A vertical wall standing on the floor; its centre line runs from `start` to `end` (world x, y, m)."""
+
+    name: str = ""
+    start: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])
+    end: list[float] = dataclasses.field(default_factory=lambda: [1.0, 0.0])
+    thickness: float = 0.1  # m
+    height: float = 2.0  # m
+
+    def footprint(self) -> BoxFootprint:
+        return BoxFootprint.from_segment(self.start, self.end, self.thickness, self.height)
+
+
+@dataclasses.dataclass
+class Obstacle:
+    """A box on the floor: centre (x, y), size (length along its yaw, width, height), all m.
+
+    It takes part in contact and is drawn from `appear_time` (s) on; before that it does not exist
+    for the robot (a box pushed into the robot's path, paper VII-D).
+    """
+
+    name: str = ""
+    center: list[float] = dataclasses.field(default_factory=lambda: [1.0, 0.0])
+    size: list[float] = dataclasses.field(default_factory=lambda: [0.4, 0.4, 0.6])
+    yaw_deg: float = 0.0
+    appear_time: float = 0.0
+
+    def footprint(self) -> BoxFootprint:
+        return BoxFootprint(center_xy=(self.center[0], self.center[1]), yaw=math.radians(self.yaw_deg),
+                            half_extents=tuple(0.5 * s for s in self.size))
+
+
+@dataclasses.dataclass
+class InitialState:
+    """The robot at t = 0: ball centre position (m), yaw, lean as body pitch/roll (deg), velocities."""
+
+    position: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])
+    yaw_deg: float = 0.0
+    lean_deg: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])  # pitch, roll
+    velocity: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0])  # m/s, world
+    yaw_rate_deg: float = 0.0  # deg/s
+
+
+@dataclasses.dataclass
+class Push:
+    """A shove: horizontal force `magnitude` (N) towards `direction_deg` (world, 0 = +x) on the body's
+    axis `height` m above the ball centre, from `start` for `duration` seconds."""
+
+    start: float = 1.0
+    duration: float = 0.2
+    magnitude: float = 40.0
+    direction_deg: float = 0.0
+    height: float = 0.7
+
+
+@dataclasses.dataclass
+class Goal:
+    """Where the robot is to go: ball-centre position (m), yaw (deg) and cruise speed (m/s).
+    An empty `position` means "stay where you start"."""
+
+    position: list[float] = dataclasses.field(default_factory=list)
+    yaw_deg: float = 0.0
+    speed: float = 0.5
+
+
+@dataclasses.dataclass
+class Visualization:
+    """Meshcat on/off, HTML recording of the run, drawing rate (Hz) and pacing (0 = as fast as possible)."""
+
+    meshcat: bool = True
+    record_html: bool = True
+    publish_rate: float = 30.0
+    target_realtime_rate: float = 0.0
+
+
+def _default_plant_config() -> MultibodyPlantConfig:
+    # Point contact: a hand on a wall is a sphere-box point pair. SAP's "lagged" approximation, since
+    # TAMSI is deprecated in this Drake and pure "sap" adds rolling resistance to round contacts.
+    return MultibodyPlantConfig(time_step=0.001, contact_model="point",
+                                discrete_contact_approximation="lagged")
+
+
+@dataclasses.dataclass
+class Scenario:
+    """One experiment. Lengths in metres, times in seconds, angles in degrees where the key says so."""
+
+    name: str = "scenario"
+    description: str = ""
+    duration: float = 5.0
+    plant: MultibodyPlantConfig = dataclasses.field(default_factory=_default_plant_config)
+    walls: list[Wall] = dataclasses.field(default_factory=list)
+    obstacles: list[Obstacle] = dataclasses.field(default_factory=list)
+    initial: InitialState = dataclasses.field(default_factory=InitialState)
+    pushes: list[Push] = dataclasses.field(default_factory=list)
+    goal: Goal = dataclasses.field(default_factory=Goal)
+    body_controller: BodyControllerParams = dataclasses.field(default_factory=BodyControllerParams)
+    arm_controller: ArmControllerParams = dataclasses.field(default_factory=ArmControllerParams)
+    visualization: Visualization = dataclasses.field(default_factory=Visualization)
+
+    def goal_position(self) -> np.ndarray:
+        return np.array(self.goal.position if self.goal.position else self.initial.position, float)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Reads, type-checks and validates a scenario file. Raises ScenarioError."""
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except OSError as error:
+        raise ScenarioError(str(path), "", f"cannot be read ({error.strerror})") from None
+    return parse_scenario(text, source=str(path))
+
+
+def parse_scenario(text: str, source: str = "<string>") -> Scenario:
+    """As load_scenario, for YAML text; `source` names it in errors."""
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as error:
+        raise ScenarioError(source, "", f"is not valid YAML: {error}") from None
+    raw = {} if raw is None else raw
+    _check_schema(raw, Scenario, "", source)
+    try:
+        scenario = yaml_load_typed(schema=Scenario, data=text)
+    except Exception as error:  # the pre-check should have caught it; never let it pass unnamed
+        raise ScenarioError(source, "", str(error)) from None
+    for i, wall in enumerate(scenario.walls):
+        wall.name = wall.name or f"wall_{i}"
+    for i, obstacle in enumerate(scenario.obstacles):
+        obstacle.name = obstacle.name or f"obstacle_{i}"
+    _check_values(scenario, source)
+    return scenario
+
+
+def _fields(schema) -> dict[str, typing.Any]:
+    if dataclasses.is_dataclass(schema):
+        return typing.get_type_hints(schema)
+    # Drake's bound structs (MultibodyPlantConfig) list their fields in __fields__.
+    return {field.name: field.type for field in schema.__fields__}
+
+
+def _check_schema(value, schema, key: str, source: str) -> None:
+    """Recursively checks raw YAML `value` against type `schema`, naming `key` on failure."""
+    origin = typing.get_origin(schema)
+    if origin is typing.Union or origin is getattr(__import__("types"), "UnionType", None):
+        options = [arg for arg in typing.get_args(schema) if arg is not type(None)]
+        if value is None:
+            return
+        return _check_schema(value, options[0], key, source)
+    if origin is list:
+        if not isinstance(value, list):
+            raise ScenarioError(source, key, f"expected a list, got {type(value).__name__} {value!r}")
+        (item,) = typing.get_args(schema)
+        for i, element in enumerate(value):
+            _check_schema(element, item, f"{key}[{i}]", source)
+        return
+    if dataclasses.is_dataclass(schema) or hasattr(schema, "__fields__"):
+        if not isinstance(value, dict):
+            raise ScenarioError(source, key, f"expected a mapping of {schema.__name__} fields, got {value!r}")
+        fields = _fields(schema)
+        for name, element in value.items():
+            child = f"{key}.{name}" if key else str(name)
+            if name not in fields:
+                raise ScenarioError(source, child, f"unknown key (known: {', '.join(sorted(fields))})")
+            _check_schema(element, fields[name], child, source)
+        return
+    if schema is float:
+        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+    elif schema is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif schema is bool:
+        ok = isinstance(value, bool)
+    elif schema is str:
+        ok = isinstance(value, str)
+    else:
+        ok = True
+    if not ok:
+        raise ScenarioError(source, key, f"expected {schema.__name__}, got {type(value).__name__} {value!r}")
+
+
+def _check_values(s: Scenario, source: str) -> None:
+    def fail(key, reason):
+        raise ScenarioError(source, key, reason)
+
+    def finite(key, value):
+        if not np.all(np.isfinite(value)):
+            fail(key, f"must be finite, got {value}")
+
+    def positive(key, value):
+        finite(key, value)
+        if not value > 0:
+            fail(key, f"must be positive, got {value}")
+
+    def length(key, values, n):
+        if len(values) != n:
+            fail(key, f"needs {n} numbers, got {len(values)}")
+        finite(key, values)
+
+    positive("duration", s.duration)
+    positive("plant.time_step", s.plant.time_step)
+    for i, wall in enumerate(s.walls):
+        k = f"walls[{i}]"
+        length(f"{k}.start", wall.start, 2)
+        length(f"{k}.end", wall.end, 2)
+        positive(f"{k}.thickness", wall.thickness)
+        positive(f"{k}.height", wall.height)
+        if np.allclose(wall.start, wall.end):
+            fail(f"{k}.end", "a wall needs start != end")
+    for i, obstacle in enumerate(s.obstacles):
+        k = f"obstacles[{i}]"
+        length(f"{k}.center", obstacle.center, 2)
+        length(f"{k}.size", obstacle.size, 3)
+        if min(obstacle.size) <= 0:
+            fail(f"{k}.size", f"must be positive, got {obstacle.size}")
+        finite(f"{k}.appear_time", obstacle.appear_time)
+        if obstacle.appear_time < 0:
+            fail(f"{k}.appear_time", f"must not be negative, got {obstacle.appear_time}")
+    names = [w.name for w in s.walls] + [o.name for o in s.obstacles]
+    if len(names) != len(set(names)):
+        fail("walls/obstacles", f"names must be unique, got {names}")
+    initial = s.initial
+    length("initial.position", initial.position, 2)
+    length("initial.velocity", initial.velocity, 2)
+    length("initial.lean_deg", initial.lean_deg, 2)
+    if max(abs(a) for a in initial.lean_deg) >= 20.0:
+        fail("initial.lean_deg", f"a lean of 20 degrees or more has already fallen, got {initial.lean_deg}")
+    finite("initial.yaw_deg", initial.yaw_deg)
+    for i, push in enumerate(s.pushes):
+        k = f"pushes[{i}]"
+        finite(f"{k}.start", push.start)
+        if push.start < 0:
+            fail(f"{k}.start", f"must not be negative, got {push.start}")
+        positive(f"{k}.duration", push.duration)
+        finite(f"{k}.magnitude", push.magnitude)
+        if push.magnitude < 0:
+            fail(f"{k}.magnitude", f"must not be negative (use direction_deg), got {push.magnitude}")
+        finite(f"{k}.direction_deg", push.direction_deg)
+        finite(f"{k}.height", push.height)
+    if s.goal.position:
+        length("goal.position", s.goal.position, 2)
+    positive("goal.speed", s.goal.speed)
+    positive("visualization.publish_rate", s.visualization.publish_rate)
+    if s.visualization.target_realtime_rate < 0:
+        fail("visualization.target_realtime_rate", "must not be negative")
+    for key in ("stiffness", "damping"):
+        gains = getattr(s.arm_controller, key)
+        length(f"arm_controller.{key}", gains, 3)
+        if min(gains) < 0:
+            fail(f"arm_controller.{key}", f"must not be negative, got {gains}")
+    positive("body_controller.update_period", s.body_controller.update_period)
+    _check_initial_clearance(s, source)
+
+
+def _check_initial_clearance(s: Scenario, source: str) -> None:
+    """Rejects a robot that starts touching or inside a wall or a present obstacle.
+
+    Asks the plant's own collision geometry (built as the simulation builds it), so the check and the
+    simulation cannot disagree about the robot's shape.
+    """
+    from wallbounce.builder import build_robot_plant, set_initial_state  # import cycle: builder needs us
+
+    if not s.walls and not s.obstacles:
+        return
+    plant, scene_graph, diagram, instance, geometry_names = build_robot_plant(s)
+    context = diagram.CreateDefaultContext()
+    set_initial_state(plant, plant.GetMyMutableContextFromRoot(context), instance, s)
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+    inspector = query.inspector()
+    for pair in query.ComputeSignedDistancePairwiseClosestPoints(0.0):
+        names = {inspector.GetName(pair.id_A), inspector.GetName(pair.id_B)}
+        obstacle = next((geometry_names[g] for g in (pair.id_A, pair.id_B) if g in geometry_names), None)
+        if obstacle is not None and not _appears_later(s, obstacle):
+            raise ScenarioError(source, "initial.position",
+                                f"the robot starts inside or touching '{obstacle}' ({sorted(names)})")
+
+
+def _appears_later(s: Scenario, name: str) -> bool:
+    return any(o.name == name and o.appear_time > 0 for o in s.obstacles)
