@@ -16,9 +16,9 @@ import dataclasses
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
-from wallbounce.cache import declare_object_cache
+from wallbounce.cache import declare_cached_vector_output, declare_object_cache
 from wallbounce.robot import RobotIndices
 from wallbounce.safety import NonFiniteGuard
 
@@ -91,8 +91,8 @@ class BodyController(LeafSystem):
         self._command = declare_object_cache(
             self, "command", _Command, self._calc_command,
             {self.all_input_ports_ticket(), self.xd_ticket()})
-        self.DeclareVectorOutputPort("ball_torque", 2, self._output("ball_torque"))
-        self.DeclareVectorOutputPort("yaw_torque", 1, self._output("yaw_torque"))
+        declare_cached_vector_output(self, "ball_torque", 2, self._command, "ball_torque")
+        declare_cached_vector_output(self, "yaw_torque", 1, self._command, "yaw_torque")
 
     def _desired_value(self, context):
         if self._desired.HasValue(context):
@@ -149,11 +149,6 @@ class BodyController(LeafSystem):
         command.ball_torque = np.clip(R_WH @ tau_H, -p.max_ball_torque, p.max_ball_torque)
         yaw = p.yaw_gain * yaw_error + p.yaw_integral_gain * integral[2] + p.yaw_rate_gain * yaw_rate_error
         command.yaw_torque = np.clip([yaw], -p.max_yaw_torque, p.max_yaw_torque)
-
-    def _output(self, name):
-        def calc(context, output: BasicVector):
-            output.SetFromVector(getattr(self._command.Eval(context), name))
-        return calc
 
 
 class _Command:

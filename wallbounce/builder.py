@@ -6,8 +6,15 @@ import dataclasses
 import math
 
 import numpy as np
-from pydrake.geometry import (CollisionFilterDeclaration, GeometrySet, Meshcat, MeshcatVisualizer,
-                              MeshcatVisualizerParams, Role, SceneGraph)
+from pydrake.geometry import (
+    CollisionFilterDeclaration,
+    GeometrySet,
+    Meshcat,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
+    Role,
+    SceneGraph,
+)
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
@@ -18,8 +25,13 @@ from wallbounce.arm_controller import ArmController
 from wallbounce.body_controller import BodyController, standing_still
 from wallbounce.disturbance import PushDisturbance
 from wallbounce.drive import MouseBallDrive
-from wallbounce.environment import (OBSTACLE_COLOR, WALL_COLOR, Environment, register_box,
-                                    register_floor)
+from wallbounce.environment import (
+    OBSTACLE_COLOR,
+    WALL_COLOR,
+    Environment,
+    register_box,
+    register_floor,
+)
 from wallbounce.estimator import SrbStateEstimator
 from wallbounce.robot import NOMINAL_ARM_POSITIONS, RobotIndices, add_shmoobot
 
@@ -167,7 +179,7 @@ def hide_obstacles_until_they_appear(world: World, root_context: Context, scenar
     for obstacle in scenario.obstacles:
         if obstacle.appear_time > 0:
             collision, _ = world.obstacle_geometries[obstacle.name]
-            filters[name] = manager.ApplyTransient(
+            filters[obstacle.name] = manager.ApplyTransient(
                 CollisionFilterDeclaration().ExcludeBetween(GeometrySet(collision), robot))
     return filters
 

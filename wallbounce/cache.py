@@ -19,3 +19,11 @@ def declare_object_cache(system: LeafSystem, description: str, make, calc, prere
         description=description,
         value_producer=ValueProducer(allocate=AbstractValue.Make(make()).Clone, calc=fill),
         prerequisites_of_calc=prerequisites)
+
+
+def declare_cached_vector_output(system: LeafSystem, name: str, size: int, entry: CacheEntry, attribute: str):
+    """Declares vector output `name` that copies `attribute` of the object cached in `entry`."""
+    def calc(context, output):
+        output.SetFromVector(getattr(entry.Eval(context), attribute))
+
+    return system.DeclareVectorOutputPort(name, size, calc)

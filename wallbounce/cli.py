@@ -10,7 +10,9 @@ from wallbounce.scenario import DEFAULT_SCENARIO, ScenarioError, load_scenario
 
 
 def _run(args) -> int:
-    from wallbounce.simulation import run_scenario  # imports pydrake's simulator only when needed
+    from wallbounce.simulation import (
+        run_scenario,  # imports pydrake's simulator only when needed
+    )
 
     try:
         scenario = load_scenario(args.scenario)

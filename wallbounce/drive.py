@@ -8,6 +8,7 @@ from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from wallbounce.robot import RobotIndices
+from wallbounce.safety import NonFiniteGuard
 
 
 class MouseBallDrive(LeafSystem):
@@ -25,6 +26,7 @@ class MouseBallDrive(LeafSystem):
     Output ports:
       ball_actuation (2): forces on the ball_x, ball_y actuators, N (= tau / r).
       body_reaction (nv): generalized forces of -tau_b on the body.
+    A non-finite torque or state gives zero on both outputs (logged and counted in `guard.count`).
     """
 
     def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex):
@@ -33,6 +35,7 @@ class MouseBallDrive(LeafSystem):
         self._context = plant.CreateDefaultContext()
         self._body_frame = plant.GetBodyByName("body", instance).body_frame()
         self._indices = RobotIndices.from_plant(plant, instance)
+        self.guard = NonFiniteGuard("MouseBallDrive")
         nx = plant.num_multibody_states()
         self._ball_torque = self.DeclareVectorInputPort("ball_torque", 2)
         self._state = self.DeclareVectorInputPort("plant_state", nx)
@@ -41,13 +44,20 @@ class MouseBallDrive(LeafSystem):
 
     def _calc_ball_actuation(self, context, output: BasicVector):
         tau = self._ball_torque.Eval(context)
+        if not self.guard.check(ball_torque=tau):
+            output.SetFromVector(np.zeros(2))
+            return
         r = self._indices.ball_radius
         output.SetFromVector(np.array([tau[1] / r, -tau[0] / r]))
 
     def _calc_body_reaction(self, context, output: BasicVector):
         tau = np.zeros(3)
         tau[:2] = self._ball_torque.Eval(context)
-        self._plant.SetPositionsAndVelocities(self._context, self._state.Eval(context))
+        state = self._state.Eval(context)
+        if not self.guard.check(ball_torque=tau, plant_state=state):
+            output.SetFromVector(np.zeros(self._plant.num_velocities()))
+            return
+        self._plant.SetPositionsAndVelocities(self._context, state)
         world = self._plant.world_frame()
         J_w = self._plant.CalcJacobianAngularVelocity(
             self._context, JacobianWrtVariable.kV, self._body_frame, world, world)

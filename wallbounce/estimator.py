@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from wallbounce import layout
-from wallbounce.cache import declare_object_cache
+from wallbounce.cache import declare_cached_vector_output, declare_object_cache
 from wallbounce.robot import END_EFFECTOR_BODIES, RobotIndices
 
 
@@ -40,9 +40,9 @@ class SrbStateEstimator(LeafSystem):
         self._estimate = declare_object_cache(
             self, "estimate", _Estimate, self._calc_estimate,
             {self.input_port_ticket(self._state.get_index())})
-        self.DeclareVectorOutputPort("x", layout.STATE_SIZE, self._copy("x"))
-        self.DeclareVectorOutputPort("end_effector_positions", 6, self._copy("p_hands"))
-        self.DeclareVectorOutputPort("end_effector_velocities", 6, self._copy("v_hands"))
+        declare_cached_vector_output(self, "x", layout.STATE_SIZE, self._estimate, "x")
+        declare_cached_vector_output(self, "end_effector_positions", 6, self._estimate, "p_hands")
+        declare_cached_vector_output(self, "end_effector_velocities", 6, self._estimate, "v_hands")
 
     @property
     def mass(self) -> float:
@@ -69,11 +69,6 @@ class SrbStateEstimator(LeafSystem):
             [plant.EvalBodyPoseInWorld(self._context, b).translation() for b in self._hands])
         estimate.v_hands = np.concatenate(
             [plant.EvalBodySpatialVelocityInWorld(self._context, b).translational() for b in self._hands])
-
-    def _copy(self, name):
-        def calc(context, output: BasicVector):
-            output.SetFromVector(getattr(self._estimate.Eval(context), name))
-        return calc
 
 
 class _Estimate:

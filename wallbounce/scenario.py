@@ -154,7 +154,8 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         raw = yaml.safe_load(text)
     except yaml.YAMLError as error:
         raise ScenarioError(source, "", f"is not valid YAML: {error}") from None
-    raw = {} if raw is None else raw
+    if raw is None:  # an empty (or comments-only) file: all defaults; Drake's loader rejects it
+        raw, text = {}, "{}"
     _check_schema(raw, Scenario, "", source)
     try:
         scenario = yaml_load_typed(schema=Scenario, data=text)
@@ -196,12 +197,15 @@ def _check_schema(value, schema, key: str, source: str) -> None:
         fields = _fields(schema)
         for name, element in value.items():
             child = f"{key}.{name}" if key else str(name)
+            if not key and str(name).startswith("_"):
+                continue  # Drake's loader ignores top-level `_` keys: they hold YAML anchors
             if name not in fields:
                 raise ScenarioError(source, child, f"unknown key (known: {', '.join(sorted(fields))})")
             _check_schema(element, fields[name], child, source)
         return
     if schema is float:
-        ok = isinstance(value, (int, float)) and not isinstance(value, bool)
+        # PyYAML reads `1e-3` (no dot) as a string; Drake's loader parses such strings with float().
+        ok = (isinstance(value, (int, float)) and not isinstance(value, bool)) or _parses_as_float(value)
     elif schema is int:
         ok = isinstance(value, int) and not isinstance(value, bool)
     elif schema is bool:
@@ -212,6 +216,47 @@ def _check_schema(value, schema, key: str, source: str) -> None:
         ok = True
     if not ok:
         raise ScenarioError(source, key, f"expected {schema.__name__}, got {type(value).__name__} {value!r}")
+
+
+def _parses_as_float(value) -> bool:
+    if not isinstance(value, str):
+        return False
+    try:
+        float(value)
+    except ValueError:
+        return False
+    return True
+
+
+def _check_plant_config(config: MultibodyPlantConfig, source: str) -> None:
+    """Checks the plant config as Drake will use it. Drake aborts the process (not an exception) on a
+    non-positive stiction tolerance or a negative SAP threshold, and rejects an unknown contact-model
+    string only when the plant is built, so check the numbers here and build an empty plant."""
+    from pydrake.multibody.plant import AddMultibodyPlant
+    from pydrake.systems.framework import DiagramBuilder
+
+    for name in ("penetration_allowance", "stiction_tolerance"):
+        value = getattr(config, name)
+        if not (math.isfinite(value) and value > 0):
+            raise ScenarioError(source, f"plant.{name}", f"must be positive and finite, got {value}")
+    if not (math.isfinite(config.sap_near_rigid_threshold) and config.sap_near_rigid_threshold >= 0):
+        raise ScenarioError(source, "plant.sap_near_rigid_threshold",
+                            f"must not be negative, got {config.sap_near_rigid_threshold}")
+
+    def build_error(candidate: MultibodyPlantConfig) -> str | None:
+        try:
+            AddMultibodyPlant(candidate, DiagramBuilder())
+        except Exception as error:
+            return str(error)
+        return None
+
+    error = build_error(config)
+    if error is None:
+        return
+    for name in ("contact_model", "discrete_contact_approximation", "contact_surface_representation"):
+        if build_error(MultibodyPlantConfig(time_step=config.time_step, **{name: getattr(config, name)})):
+            raise ScenarioError(source, f"plant.{name}", error)
+    raise ScenarioError(source, "plant", error)
 
 
 def _check_values(s: Scenario, source: str) -> None:
@@ -234,6 +279,7 @@ def _check_values(s: Scenario, source: str) -> None:
 
     positive("duration", s.duration)
     positive("plant.time_step", s.plant.time_step)
+    _check_plant_config(s.plant, source)
     for i, wall in enumerate(s.walls):
         k = f"walls[{i}]"
         length(f"{k}.start", wall.start, 2)
@@ -293,7 +339,10 @@ def _check_initial_clearance(s: Scenario, source: str) -> None:
     Asks the plant's own collision geometry (built as the simulation builds it), so the check and the
     simulation cannot disagree about the robot's shape.
     """
-    from wallbounce.builder import build_robot_plant, set_initial_state  # import cycle: builder needs us
+    from wallbounce.builder import (  # import cycle: builder needs us
+        build_robot_plant,
+        set_initial_state,
+    )
 
     if not s.walls and not s.obstacles:
         return

@@ -20,8 +20,13 @@ import numpy as np
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 
-from wallbounce.builder import (BalanceDiagram, build_balance_diagram, hide_obstacles_until_they_appear,
-                                reveal_obstacle, set_initial_state)
+from wallbounce.builder import (
+    BalanceDiagram,
+    build_balance_diagram,
+    hide_obstacles_until_they_appear,
+    reveal_obstacle,
+    set_initial_state,
+)
 from wallbounce.robot import END_EFFECTOR_BODIES
 
 _log = logging.getLogger("wallbounce.simulation")

@@ -1,0 +1,146 @@
+"""The balance-only diagram in closed loop against the MultibodyPlant."""
+
+import math
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from wallbounce.arm_controller import ArmController
+from wallbounce.body_controller import BodyController
+from wallbounce.drive import MouseBallDrive
+from wallbounce.estimator import SrbStateEstimator
+from wallbounce.robot import NOMINAL_ARM_POSITIONS
+from wallbounce.scenario import parse_scenario
+from wallbounce.simulation import ScenarioRun, lean_angle
+
+
+def _simulate(text, until=None, setup=None, sample=0.01):
+    """Runs the balance diagram of a scenario; returns times, base coordinates (n, 5) and the run."""
+    run = ScenarioRun(parse_scenario(text))
+    if setup:
+        setup(run)
+    run.simulator.Initialize()
+    times = np.arange(sample, (until or run.scenario.duration) + 1e-9, sample)
+    base = []
+    for t in times:
+        run.simulator.AdvanceTo(t)
+        base.append(run.plant.GetPositions(run.plant_context, run.instance)[:5].copy())
+    return times, np.array(base), run
+
+
+def test_recovers_from_a_three_degree_lean_and_holds_position():
+    times, base, _ = _simulate("{duration: 12.0, initial: {lean_deg: [3.0, 0.0]}}")
+    lean = np.array([lean_angle(p, r) for p, r in base[:, 3:5]])
+    assert lean.max() < math.radians(6.0)
+    held = times >= 2.0  # recovery takes the ball ~10 cm out and back; from then on it holds
+    assert times[held][-1] - times[held][0] >= 9.99
+    drift = np.linalg.norm(base[held, :2], axis=1)
+    assert drift.max() < 0.05, f"drifted {drift.max():.3f} m"
+
+
+def test_sideways_lean_recovers_too():
+    times, base, _ = _simulate("{duration: 6.0, initial: {lean_deg: [0.0, -3.0], yaw_deg: 40}}")
+    held = times >= 2.0
+    assert np.linalg.norm(base[held, :2], axis=1).max() < 0.05
+
+
+def test_absorbs_a_forty_newton_shove():
+    times, base, run = _simulate(
+        "{duration: 5.0, pushes: [{start: 0.5, duration: 0.2, magnitude: 40.0, direction_deg: 30.0}]}")
+    lean = np.array([lean_angle(p, r) for p, r in base[:, 3:5]])
+    assert lean.max() < math.radians(20.0)
+    excursion = np.linalg.norm(base[:, :2], axis=1)
+    assert excursion.max() > 0.1  # the shove did move it
+    assert excursion[-1] < 0.05  # and it came back
+    # The shove pushed in its direction, 30 degrees from +x.
+    peak = base[np.argmax(excursion), :2]
+    assert math.degrees(math.atan2(peak[1], peak[0])) == pytest.approx(30.0, abs=10.0)
+
+
+def test_yaw_follows_a_ninety_degree_turn():
+    times, base, _ = _simulate("{duration: 6.0, goal: {yaw_deg: 90.0}}")
+    yaw = np.degrees(base[:, 2])
+    assert yaw[times >= 3.0].min() > 85.0 and yaw[times >= 3.0].max() < 95.0
+    assert abs(yaw[-1] - 90.0) < 2.0
+    assert np.linalg.norm(base[:, :2], axis=1).max() < 0.05  # turning on the spot
+
+
+def test_hand_pressed_against_a_wall():
+    """Reaching forward into a wall 0.45 m ahead: the plant reports a hand-wall contact force, and the
+    controllers' SDF is zero at the contact point."""
+    text = """
+    duration: 1.5
+    walls: [{name: wall, start: [0.45, -1.0], end: [0.45, 1.0], thickness: 0.1}]
+    """
+    reach = NOMINAL_ARM_POSITIONS.copy()
+    reach[0] = -1.5  # left shoulder pitch: the arm forward at shoulder height, hand past the wall face
+
+    def press(run):
+        arms = run.system.arm_controller
+        arms.GetInputPort("desired_arm_positions").FixValue(
+            arms.GetMyMutableContextFromRoot(run.context), reach)
+
+    _, base, run = _simulate(text, setup=press)
+    results = run.plant.get_contact_results_output_port().Eval(run.plant_context)
+    inspector = run.system.world.scene_graph.model_inspector()
+    hand_contacts = []
+    for i in range(results.num_point_pair_contacts()):
+        info = results.point_pair_contact_info(i)
+        names = {inspector.GetName(info.point_pair().id_A), inspector.GetName(info.point_pair().id_B)}
+        if "shmoobot::left_end_effector_collision" in names:
+            hand_contacts.append(info)
+    assert len(hand_contacts) == 1
+    info = hand_contacts[0]
+    assert np.linalg.norm(info.contact_force()) > 2.0
+    environment = run.system.world.environment
+    assert abs(environment.signed_distance(info.contact_point())) < 1e-3
+    _, normal, _ = environment.contact_frame(info.contact_point())
+    np.testing.assert_allclose(normal, [-1, 0, 0], atol=1e-9)
+    assert max(lean_angle(p, r) for p, r in base[:, 3:5]) < math.radians(20.0)
+
+
+def test_nan_state_never_reaches_an_actuator(shmoobot):
+    """The controller chain of the balance diagram fed a plant state with a NaN: every actuator-bound
+    output is zero, never NaN, and the estimator refuses to estimate."""
+    plant, instance, indices = shmoobot
+    builder = DiagramBuilder()
+    state = np.zeros(indices.nq + indices.nv)
+    state[indices.arm_q] = NOMINAL_ARM_POSITIONS
+    state[indices.base_q[3]] = 0.1  # leaning: a finite state would command torque
+    state[indices.nq + indices.base_v[0]] = np.nan
+    source = builder.AddSystem(ConstantVectorSource(state))
+    estimator = builder.AddSystem(SrbStateEstimator(plant, instance))
+    body = builder.AddSystem(BodyController(plant, instance))
+    arms = builder.AddSystem(ArmController(plant, instance))
+    drive = builder.AddSystem(MouseBallDrive(plant, instance))
+    for system in (estimator, body, arms, drive):
+        builder.Connect(source.get_output_port(), system.GetInputPort("plant_state"))
+    builder.Connect(body.GetOutputPort("ball_torque"), drive.GetInputPort("ball_torque"))
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+
+    def evaluate(system, port):
+        return system.GetOutputPort(port).Eval(system.GetMyContextFromRoot(context))
+
+    np.testing.assert_array_equal(evaluate(body, "yaw_torque"), [0.0])
+    np.testing.assert_array_equal(evaluate(arms, "arm_torque"), np.zeros(6))
+    np.testing.assert_array_equal(evaluate(drive, "ball_actuation"), np.zeros(2))
+    np.testing.assert_array_equal(evaluate(drive, "body_reaction"), np.zeros(indices.nv))
+    assert body.guard.count >= 1 and arms.guard.count == 1 and drive.guard.count >= 1
+    with pytest.raises(RuntimeError, match="non-finite"):
+        evaluate(estimator, "x")
+    # A periodic update of the integrators leaves them untouched.
+    body_context = body.GetMyContextFromRoot(context)
+    np.testing.assert_array_equal(body.EvalUniquePeriodicDiscreteUpdate(body_context).get_vector().get_value(),
+                                  np.zeros(3))
+
+
+def test_simulator_directly_on_the_diagram():
+    """The diagram is an ordinary Drake Diagram: a plain Simulator runs it from its default context."""
+    run = ScenarioRun(parse_scenario("{duration: 0.5}"))
+    simulator = Simulator(run.system.diagram)
+    simulator.AdvanceTo(0.2)
+    assert simulator.get_context().get_time() == pytest.approx(0.2)

@@ -1,0 +1,365 @@
+"""Unit tests of each LeafSystem: its ports, and its law on hand-solved cases."""
+
+import math
+from types import SimpleNamespace
+
+import numpy as np
+import pytest
+from pydrake.multibody.tree import JacobianWrtVariable
+
+from wallbounce import layout
+from wallbounce.arm_controller import ArmController, ArmControllerParams
+from wallbounce.body_controller import (
+    DESIRED_SIZE,
+    BodyController,
+    BodyControllerParams,
+    standing_still,
+)
+from wallbounce.disturbance import PushDisturbance
+from wallbounce.drive import MouseBallDrive
+from wallbounce.estimator import SrbStateEstimator
+from wallbounce.robot import NOMINAL_ARM_POSITIONS
+
+
+def _port_sizes(system):
+    inputs = {system.get_input_port(i).get_name(): system.get_input_port(i).size()
+              for i in range(system.num_input_ports())}
+    outputs = {system.get_output_port(i).get_name(): system.get_output_port(i).size()
+               for i in range(system.num_output_ports())}
+    return inputs, outputs
+
+
+def _state(indices, base_q=(0, 0, 0, 0, 0), arm_q=NOMINAL_ARM_POSITIONS, base_v=(0, 0, 0, 0, 0), arm_v=None):
+    q, v = np.zeros(indices.nq), np.zeros(indices.nv)
+    q[indices.base_q], q[indices.arm_q] = base_q, arm_q
+    v[indices.base_v] = base_v
+    if arm_v is not None:
+        v[indices.arm_v] = arm_v
+    return np.concatenate([q, v])
+
+
+# --- MouseBallDrive -------------------------------------------------------------------------------
+
+def test_drive_ports(shmoobot):
+    plant, instance, indices = shmoobot
+    inputs, outputs = _port_sizes(MouseBallDrive(plant, instance))
+    assert inputs == {"ball_torque": 2, "plant_state": indices.nq + indices.nv}
+    assert outputs == {"ball_actuation": 2, "body_reaction": indices.nv}
+
+
+def test_drive_upright_hand_solved(shmoobot):
+    plant, instance, indices = shmoobot
+    drive = MouseBallDrive(plant, instance)
+    context = drive.CreateDefaultContext()
+    drive.GetInputPort("ball_torque").FixValue(context, [1.0, 2.0])
+    drive.GetInputPort("plant_state").FixValue(context, _state(indices))
+    r = indices.ball_radius
+    np.testing.assert_allclose(drive.GetOutputPort("ball_actuation").Eval(context), [2.0 / r, -1.0 / r])
+    reaction = drive.GetOutputPort("body_reaction").Eval(context)
+    expected = np.zeros(indices.nv)
+    expected[indices.base_v[3]] = -2.0  # pitch axis is world y when upright at yaw 0
+    expected[indices.base_v[4]] = -1.0  # roll axis is world x
+    np.testing.assert_allclose(reaction, expected, atol=1e-12)
+
+
+def test_drive_does_the_virtual_work_of_the_torque_pair(shmoobot):
+    """Power of the outputs equals tau . (omega_ball - omega_body), omega_ball = (-vy, vx, 0) / r."""
+    plant, instance, indices = shmoobot
+    drive = MouseBallDrive(plant, instance)
+    context = drive.CreateDefaultContext()
+    plant_context = plant.CreateDefaultContext()
+    rng = np.random.default_rng(3)
+    for _ in range(10):
+        state = _state(indices, rng.uniform(-1, 1, 5), NOMINAL_ARM_POSITIONS, rng.uniform(-1, 1, 5),
+                       rng.uniform(-1, 1, 6))
+        tau = rng.uniform(-5, 5, 2)
+        drive.GetInputPort("ball_torque").FixValue(context, tau)
+        drive.GetInputPort("plant_state").FixValue(context, state)
+        v = state[indices.nq:]
+        power = (drive.GetOutputPort("ball_actuation").Eval(context) @ v[indices.base_v[:2]]
+                 + drive.GetOutputPort("body_reaction").Eval(context) @ v)
+        plant.SetPositionsAndVelocities(plant_context, state)
+        omega_body = plant.GetBodyByName("body", instance).EvalSpatialVelocityInWorld(plant_context).rotational()
+        vx, vy = v[indices.base_v[:2]]
+        omega_ball = np.array([-vy, vx, 0.0]) / indices.ball_radius
+        assert power == pytest.approx(np.append(tau, 0.0) @ (omega_ball - omega_body), rel=1e-12)
+
+
+# --- SrbStateEstimator ----------------------------------------------------------------------------
+
+def test_estimator_ports(shmoobot):
+    plant, instance, indices = shmoobot
+    inputs, outputs = _port_sizes(SrbStateEstimator(plant, instance))
+    assert inputs == {"plant_state": indices.nq + indices.nv}
+    assert outputs == {"x": layout.STATE_SIZE, "end_effector_positions": 6, "end_effector_velocities": 6}
+
+
+def test_estimator_translating_robot_hand_solved(shmoobot):
+    plant, instance, indices = shmoobot
+    estimator = SrbStateEstimator(plant, instance)
+    context = estimator.CreateDefaultContext()
+    state = _state(indices, base_q=(1.0, 2.0, 0.3, 0.0, 0.0), base_v=(0.5, -0.2, 0, 0, 0))
+    estimator.GetInputPort("plant_state").FixValue(context, state)
+    x = estimator.GetOutputPort("x").Eval(context)
+    m = 21.0
+    np.testing.assert_allclose(x[layout.MOMENTUM], [m * 0.5, -m * 0.2])
+    np.testing.assert_allclose(x[layout.POSITION], [1.0, 2.0])
+    np.testing.assert_allclose(x[layout.EULER], [0.3, 0.0, 0.0])
+    np.testing.assert_allclose(x[layout.ARM_POSITIONS], NOMINAL_ARM_POSITIONS)
+    # A translating rigid assembly has l = m r_com x v about the ball centre.
+    plant_context = plant.CreateDefaultContext()
+    plant.SetPositionsAndVelocities(plant_context, state)
+    r_com = plant.CalcCenterOfMassPositionInWorld(plant_context, [instance]) - [1.0, 2.0, indices.ball_radius]
+    np.testing.assert_allclose(x[layout.ANGULAR_MOMENTUM], m * np.cross(r_com, [0.5, -0.2, 0.0]), atol=1e-12)
+
+
+def test_estimator_spinning_robot_angular_momentum(shmoobot):
+    """Yaw spin with arms straight down: l_z = omega * sum of the bodies' inertia about the vertical axis."""
+    plant, instance, indices = shmoobot
+    estimator = SrbStateEstimator(plant, instance)
+    context = estimator.CreateDefaultContext()
+    estimator.GetInputPort("plant_state").FixValue(
+        context, _state(indices, arm_q=np.zeros(6), base_v=(0, 0, 2.0, 0, 0)))
+    x = estimator.GetOutputPort("x").Eval(context)
+    # body 0.15; each arm: link Izz + m d^2 with d = 0.17 m from the axis (0.05 + 0.55 + 0.45 + 0.1 kg).
+    # The ball sits below the yaw joint and does not turn.
+    arm = (1e-5 + 0.0002 + 0.0001 + 3.6e-5) + 1.15 * 0.17**2
+    np.testing.assert_allclose(x[layout.ANGULAR_MOMENTUM], [0, 0, 2.0 * (0.15 + 2 * arm)], atol=1e-12)
+
+
+def test_estimator_hands_match_plant(shmoobot):
+    plant, instance, indices = shmoobot
+    estimator = SrbStateEstimator(plant, instance)
+    context = estimator.CreateDefaultContext()
+    state = _state(indices, base_q=(0.2, -0.1, 1.0, 0.05, -0.02), base_v=(0.3, 0.1, 0.2, 0.1, 0.0),
+                   arm_v=np.linspace(-1, 1, 6))
+    estimator.GetInputPort("plant_state").FixValue(context, state)
+    plant_context = plant.CreateDefaultContext()
+    plant.SetPositionsAndVelocities(plant_context, state)
+    for k, name in enumerate(["left_end_effector", "right_end_effector"]):
+        body = plant.GetBodyByName(name, instance)
+        np.testing.assert_allclose(estimator.GetOutputPort("end_effector_positions").Eval(context)[3 * k:3 * k + 3],
+                                   body.EvalPoseInWorld(plant_context).translation())
+        np.testing.assert_allclose(estimator.GetOutputPort("end_effector_velocities").Eval(context)[3 * k:3 * k + 3],
+                                   body.EvalSpatialVelocityInWorld(plant_context).translational())
+
+
+def test_estimator_rejects_nan(shmoobot):
+    plant, instance, indices = shmoobot
+    estimator = SrbStateEstimator(plant, instance)
+    context = estimator.CreateDefaultContext()
+    state = _state(indices)
+    state[indices.nq + 3] = np.nan
+    estimator.GetInputPort("plant_state").FixValue(context, state)
+    with pytest.raises(RuntimeError, match="non-finite plant state"):
+        estimator.GetOutputPort("x").Eval(context)
+
+
+# --- BodyController -------------------------------------------------------------------------------
+
+SIMPLE_GAINS = BodyControllerParams(position_gain=1.0, velocity_gain=0.5, position_integral_gain=2.0,
+                                    lean_gain=10.0, lean_rate_gain=3.0, yaw_gain=4.0, yaw_integral_gain=1.0,
+                                    yaw_rate_gain=0.5, max_lean_command=1.0, max_ball_torque=100.0,
+                                    max_yaw_torque=100.0)
+
+
+def _body_controller(shmoobot, params=SIMPLE_GAINS):
+    plant, instance, _ = shmoobot
+    controller = BodyController(plant, instance, params)
+    return controller, controller.CreateDefaultContext()
+
+
+def test_body_controller_ports(shmoobot):
+    controller, _ = _body_controller(shmoobot)
+    _, _, indices = shmoobot
+    inputs, outputs = _port_sizes(controller)
+    assert inputs == {"plant_state": indices.nq + indices.nv, "desired_state": DESIRED_SIZE}
+    assert outputs == {"ball_torque": 2, "yaw_torque": 1}
+
+
+def test_body_controller_upright_at_target_commands_nothing(shmoobot):
+    controller, context = _body_controller(shmoobot)
+    _, _, indices = shmoobot
+    # Arms straight down put the CoM on the body axis: upright is balanced.
+    controller.GetInputPort("plant_state").FixValue(context, _state(indices, arm_q=np.zeros(6)))
+    np.testing.assert_allclose(controller.GetOutputPort("ball_torque").Eval(context), [0, 0], atol=1e-12)
+    np.testing.assert_allclose(controller.GetOutputPort("yaw_torque").Eval(context), [0], atol=1e-12)
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.pi / 2])
+def test_body_controller_cascade_hand_solved(shmoobot, yaw):
+    """Target 0.1 m ahead in world x: lean command 0.1 rad towards +x; the inner PD first rolls the
+    ball backwards (-1 N m about world y) so that the body tips towards the target."""
+    controller, context = _body_controller(shmoobot)
+    _, _, indices = shmoobot
+    controller.GetInputPort("plant_state").FixValue(context, _state(indices, base_q=(0, 0, yaw, 0, 0),
+                                                                     arm_q=np.zeros(6)))
+    controller.GetInputPort("desired_state").FixValue(context, standing_still((0.1, 0.0), yaw))
+    np.testing.assert_allclose(controller.GetOutputPort("ball_torque").Eval(context), [0.0, -1.0], atol=1e-12)
+
+
+def test_body_controller_lean_and_rate_terms(shmoobot):
+    """Leaning forward by 0.05 rad with pitch rate 0.2 rad/s: tau_y = 10 * lean_com + 3 * 0.2."""
+    controller, context = _body_controller(shmoobot)
+    plant, instance, indices = shmoobot
+    state = _state(indices, base_q=(0, 0, 0, 0.05, 0), arm_q=np.zeros(6), base_v=(0, 0, 0, 0.2, 0))
+    controller.GetInputPort("plant_state").FixValue(context, state)
+    # Arms straight down: the CoM is on the body axis, so its lean is the body's pitch.
+    expected = 10.0 * 0.05 + 3.0 * 0.2
+    # The position loop also sees the velocity error 0 and position 0: no correction.
+    np.testing.assert_allclose(controller.GetOutputPort("ball_torque").Eval(context), [0.0, expected], atol=1e-9)
+
+
+def test_body_controller_yaw_pid_wraps(shmoobot):
+    controller, context = _body_controller(shmoobot)
+    _, _, indices = shmoobot
+    controller.GetInputPort("plant_state").FixValue(context, _state(indices, base_q=(0, 0, -3.0, 0, 0),
+                                                                     arm_q=np.zeros(6),
+                                                                     base_v=(0, 0, 0.1, 0, 0)))
+    desired = standing_still((0, 0), 3.0)
+    controller.GetInputPort("desired_state").FixValue(context, desired)
+    error = 6.0 - 2 * math.pi  # the short way round
+    np.testing.assert_allclose(controller.GetOutputPort("yaw_torque").Eval(context),
+                               [4.0 * error + 0.5 * (0 - 0.1)], atol=1e-12)
+
+
+def test_body_controller_integrators_and_limits(shmoobot):
+    controller, context = _body_controller(shmoobot)
+    _, _, indices = shmoobot
+    controller.GetInputPort("plant_state").FixValue(context, _state(indices, arm_q=np.zeros(6)))
+    controller.GetInputPort("desired_state").FixValue(context, standing_still((0.1, -0.2), 0.3))
+    update = controller.EvalUniquePeriodicDiscreteUpdate(context)
+    dt = SIMPLE_GAINS.update_period
+    np.testing.assert_allclose(update.get_vector().get_value(), [0.1 * dt, -0.2 * dt, 0.3 * dt])
+    # Saturation: a huge yaw error stays within the yaw torque limit.
+    limited, limited_context = _body_controller(shmoobot, BodyControllerParams(max_yaw_torque=1.5))
+    limited.GetInputPort("plant_state").FixValue(limited_context, _state(indices))
+    limited.GetInputPort("desired_state").FixValue(limited_context, standing_still((0, 0), 3.0))
+    assert limited.GetOutputPort("yaw_torque").Eval(limited_context)[0] == pytest.approx(1.5)
+
+
+def test_body_controller_nan_gives_zero_torque(shmoobot):
+    controller, context = _body_controller(shmoobot)
+    _, _, indices = shmoobot
+    state = _state(indices, base_q=(0, 0, 0, 0.1, 0))
+    state[0] = np.nan
+    controller.GetInputPort("plant_state").FixValue(context, state)
+    np.testing.assert_array_equal(controller.GetOutputPort("ball_torque").Eval(context), [0, 0])
+    np.testing.assert_array_equal(controller.GetOutputPort("yaw_torque").Eval(context), [0])
+    desired = standing_still()
+    desired[3] = np.inf
+    controller.GetInputPort("plant_state").FixValue(context, _state(indices, base_q=(0, 0, 0, 0.1, 0)))
+    controller.GetInputPort("desired_state").FixValue(context, desired)
+    np.testing.assert_array_equal(controller.GetOutputPort("ball_torque").Eval(context), [0, 0])
+    assert controller.guard.count == 2
+
+
+# --- ArmController --------------------------------------------------------------------------------
+
+NO_GRAVITY = ArmControllerParams(compensate_gravity=False)
+
+
+def _arm_controller(shmoobot, params=NO_GRAVITY):
+    plant, instance, _ = shmoobot
+    controller = ArmController(plant, instance, params)
+    return controller, controller.CreateDefaultContext()
+
+
+def test_arm_controller_ports(shmoobot):
+    controller, _ = _arm_controller(shmoobot)
+    _, _, indices = shmoobot
+    inputs, outputs = _port_sizes(controller)
+    assert inputs == {"plant_state": indices.nq + indices.nv, "desired_arm_positions": 6, "contact_force": 6}
+    assert outputs == {"arm_torque": 6}
+
+
+def test_arm_controller_holds_nominal_by_default(shmoobot):
+    controller, context = _arm_controller(shmoobot)
+    _, _, indices = shmoobot
+    controller.GetInputPort("plant_state").FixValue(context, _state(indices))
+    np.testing.assert_allclose(controller.GetOutputPort("arm_torque").Eval(context), np.zeros(6), atol=1e-12)
+
+
+@pytest.mark.parametrize("yaw", [0.0, math.pi / 2])
+def test_arm_controller_contact_force_feed_forward_hand_solved(shmoobot, yaw):
+    """Arms straight down, a wall ahead is to push the left hand back with 20 N: the hand pushes
+    forward, tau = J^T (20, 0, 0)_B = (-0.56 * 20, 0, -0.28 * 20) on the left arm."""
+    controller, context = _arm_controller(shmoobot)
+    _, _, indices = shmoobot
+    controller.GetInputPort("plant_state").FixValue(context, _state(indices, base_q=(0, 0, yaw, 0, 0),
+                                                                     arm_q=np.zeros(6)))
+    controller.GetInputPort("desired_arm_positions").FixValue(context, np.zeros(6))
+    backwards_in_world = -20.0 * np.array([math.cos(yaw), math.sin(yaw), 0.0])
+    controller.GetInputPort("contact_force").FixValue(context, np.concatenate([backwards_in_world, np.zeros(3)]))
+    np.testing.assert_allclose(controller.GetOutputPort("arm_torque").Eval(context),
+                               [-11.2, 0.0, -5.6, 0, 0, 0], atol=1e-9)
+
+
+def test_arm_controller_impedance(shmoobot):
+    """Elbow 0.1 rad off its reference: f = K (p~ - p) with the hand positions solved by hand."""
+    controller, context = _arm_controller(shmoobot)
+    plant, instance, indices = shmoobot
+    arm_q = np.zeros(6)
+    arm_q[2] = -0.1
+    state = _state(indices, arm_q=arm_q, arm_v=[0, 0, 0.5, 0, 0, 0])
+    controller.GetInputPort("plant_state").FixValue(context, state)
+    controller.GetInputPort("desired_arm_positions").FixValue(context, np.zeros(6))
+    # Forearm of 0.28 m rotated by -0.1 about y: the hand is 0.28 (sin 0.1, 0, -cos 0.1) below the elbow.
+    delta = np.array([0, 0, -0.28]) - 0.28 * np.array([math.sin(0.1), 0, -math.cos(0.1)])
+    plant_context = plant.CreateDefaultContext()
+    plant.SetPositionsAndVelocities(plant_context, state)
+    body, hand = (plant.GetBodyByName(n, instance).body_frame() for n in ("body", "left_end_effector"))
+    J = plant.CalcJacobianTranslationalVelocity(plant_context, JacobianWrtVariable.kV, hand, np.zeros(3), body, body)
+    hand_velocity = J @ state[indices.nq:]
+    force = 400.0 * delta - 25.0 * hand_velocity
+    expected = (J.T @ force)[indices.arm_v]
+    np.testing.assert_allclose(controller.GetOutputPort("arm_torque").Eval(context), expected, atol=1e-9)
+    assert np.all(expected[3:] == 0) and abs(expected[2]) > 1.0
+
+
+def test_arm_controller_gravity_compensation_hand_solved(shmoobot):
+    """Left arm held straight forward: gravity pulls it down with 9.81 * (0.55*0.14 + 0.45*0.42 + 0.1*0.56)
+    N m about the shoulder and 9.81 * (0.45*0.14 + 0.1*0.28) about the elbow; the controller cancels it."""
+    controller, context = _arm_controller(shmoobot, ArmControllerParams(compensate_gravity=True))
+    _, _, indices = shmoobot
+    arm_q = np.array([-math.pi / 2, 0, 0, 0, 0, 0])
+    controller.GetInputPort("plant_state").FixValue(context, _state(indices, arm_q=arm_q))
+    controller.GetInputPort("desired_arm_positions").FixValue(context, arm_q)
+    shoulder = 9.81 * (0.55 * 0.14 + 0.45 * 0.42 + 0.1 * 0.56)
+    elbow = 9.81 * (0.45 * 0.14 + 0.1 * 0.28)
+    np.testing.assert_allclose(controller.GetOutputPort("arm_torque").Eval(context),
+                               [-shoulder, 0, -elbow, 0, 0, 0], atol=1e-9)
+
+
+def test_arm_controller_nan_gives_zero_torque(shmoobot):
+    controller, context = _arm_controller(shmoobot)
+    _, _, indices = shmoobot
+    controller.GetInputPort("plant_state").FixValue(context, _state(indices, arm_q=np.ones(6) * 0.3))
+    controller.GetInputPort("contact_force").FixValue(context, [np.nan, 0, 0, 0, 0, 0])
+    np.testing.assert_array_equal(controller.GetOutputPort("arm_torque").Eval(context), np.zeros(6))
+    assert controller.guard.count == 1
+
+
+# --- PushDisturbance ------------------------------------------------------------------------------
+
+def test_push_disturbance(shmoobot):
+    plant, instance, _ = shmoobot
+    pushes = [SimpleNamespace(start=1.0, duration=0.2, magnitude=40.0, direction_deg=90.0, height=0.7),
+              SimpleNamespace(start=1.1, duration=0.5, magnitude=10.0, direction_deg=0.0, height=0.5)]
+    push = PushDisturbance(plant, instance, pushes)
+    assert push.num_input_ports() == 0
+    assert push.get_output_port().get_name() == "spatial_forces"
+    context = push.CreateDefaultContext()
+    context.SetTime(0.5)
+    assert push.get_output_port().Eval(context) == []
+    context.SetTime(1.05)
+    (force,) = push.get_output_port().Eval(context)
+    assert force.body_index == plant.GetBodyByName("body", instance).index()
+    np.testing.assert_allclose(force.F_Bq_W.translational(), [0, 40, 0], atol=1e-12)
+    np.testing.assert_allclose(force.F_Bq_W.rotational(), [0, 0, 0])
+    np.testing.assert_allclose(force.p_BoBq_B, [0, 0, 0.7])
+    context.SetTime(1.15)
+    assert len(push.get_output_port().Eval(context)) == 2
+    np.testing.assert_allclose(push.force_at(1.15), [10, 40, 0], atol=1e-12)
+    context.SetTime(1.2)  # the first push has ended (half-open interval)
+    assert len(push.get_output_port().Eval(context)) == 1
