@@ -144,3 +144,20 @@ def test_simulator_directly_on_the_diagram():
     simulator = Simulator(run.system.diagram)
     simulator.AdvanceTo(0.2)
     assert simulator.get_context().get_time() == pytest.approx(0.2)
+
+
+@pytest.mark.parametrize("appear_time, touches", [(0.3, True), (50.0, False)])
+def test_obstacle_takes_part_in_contact_only_after_it_appears(appear_time, touches):
+    """A shove towards a box whose near face is 0.45 m ahead of the ball centre: the hands reach it
+    only if the box has appeared by then."""
+    text = f"""
+    duration: 1.5
+    obstacles: [{{name: box, center: [0.65, 0.0], size: [0.4, 1.0, 1.2], appear_time: {appear_time}}}]
+    pushes: [{{start: 0.4, duration: 0.2, magnitude: 40.0, direction_deg: 0.0}}]
+    """
+    run = ScenarioRun(parse_scenario(text))
+    summary = run.run()
+    if touches:
+        assert summary.max_contact_force > 1.0 and "box" in summary.max_contact_force_pair
+    else:
+        assert summary.max_contact_force == 0.0

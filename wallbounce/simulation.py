@@ -160,6 +160,9 @@ def run_scenario(scenario, output_dir: Path, meshcat: Meshcat | None = None,
         meshcat = Meshcat()
     if meshcat is not None:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
+        # From behind and to the side of the start, so a wall ahead and the arms both show.
+        start = np.array([*scenario.initial.position, 0.6])
+        meshcat.SetCameraPose(camera_in_world=start + [-1.8, -2.2, 1.0], target_in_world=start + [0.4, 0.0, 0.0])
     run = ScenarioRun(scenario, meshcat)
     recording = meshcat is not None and vis.record_html
     if recording:
