@@ -102,7 +102,8 @@ def test_estimator_translating_robot_hand_solved(shmoobot):
     estimator.GetInputPort("plant_state").FixValue(context, state)
     x = estimator.GetOutputPort("x").Eval(context)
     m = 21.0
-    np.testing.assert_allclose(x[layout.MOMENTUM], [m * 0.5, -m * 0.2])
+    rolling_mass = m + 0.5 * 1.2  # the ball's spin inertia I / r^2 = 0.5 m_ball rolls along
+    np.testing.assert_allclose(x[layout.MOMENTUM], [rolling_mass * 0.5, -rolling_mass * 0.2])
     np.testing.assert_allclose(x[layout.POSITION], [1.0, 2.0])
     np.testing.assert_allclose(x[layout.EULER], [0.3, 0.0, 0.0])
     np.testing.assert_allclose(x[layout.ARM_POSITIONS], NOMINAL_ARM_POSITIONS)

@@ -63,24 +63,27 @@ def box_signed_distance(footprint: BoxFootprint, points_W: np.ndarray) -> tuple[
 
     Negative inside. The gradient is the unit outward normal of the nearest face outside and inside
     the box (on an edge or corner region outside, the direction from the nearest surface point).
+    Complex-step safe: every branch (abs, max, the nearest face) is chosen on the real part, so a
+    complex point gives the exact derivative along its imaginary part (see wallbounce.derivatives).
     """
     c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
     R_WB = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
     p_WBo = np.array([footprint.center_xy[0], footprint.center_xy[1], footprint.half_extents[2]])
     half = np.asarray(footprint.half_extents)
     p_B = (np.atleast_2d(points_W) - p_WBo) @ R_WB  # rows: R_BW p
-    q = np.abs(p_B) - half
-    sign = np.where(p_B >= 0.0, 1.0, -1.0)
-    outside = np.maximum(q, 0.0)
-    outside_norm = np.linalg.norm(outside, axis=1)
-    inside_max = np.max(q, axis=1)
-    distance = outside_norm + np.minimum(inside_max, 0.0)
+    sign = np.where(p_B.real >= 0.0, 1.0, -1.0)
+    q = sign * p_B - half
+    outside = np.where(q.real > 0.0, q, 0.0)
+    outside_norm = np.sqrt(np.sum(outside * outside, axis=1))
+    nearest_face = np.argmax(q.real, axis=1)
+    inside_max = np.take_along_axis(q, nearest_face[:, None], axis=1)[:, 0]
+    distance = outside_norm + np.where(inside_max.real < 0.0, inside_max, 0.0)
 
-    grad_B = np.zeros_like(p_B)
-    is_out = outside_norm > 0.0
+    grad_B = np.zeros_like(q)
+    is_out = outside_norm.real > 0.0
     grad_B[is_out] = outside[is_out] / outside_norm[is_out, None]
     inside_rows = np.nonzero(~is_out)[0]
-    grad_B[inside_rows, np.argmax(q[inside_rows], axis=1)] = 1.0
+    grad_B[inside_rows, nearest_face[inside_rows]] = 1.0
     grad_B *= sign
     return distance, grad_B @ R_WB.T
 
@@ -91,19 +94,21 @@ class Environment:
     `D` is the minimum over walls of the exact box distance; its gradient is that of the nearest wall.
     With no walls, `D` is +inf and the normal is undefined (NaN), which every caller must treat as
     "no contact possible". All functions accept one point (3,) or many (n, 3) and return matching
-    shapes.
+    shapes, real or complex (complex-step safe, as box_signed_distance).
     """
 
     def __init__(self, walls: list[BoxFootprint]):
         self.walls = list(walls)
 
     def _nearest(self, points_W):
-        points = np.atleast_2d(np.asarray(points_W, dtype=float))
-        distance = np.full(len(points), np.inf)
-        normal = np.full((len(points), 3), np.nan)
+        points = np.atleast_2d(np.asarray(points_W))
+        if not np.iscomplexobj(points):
+            points = points.astype(float)
+        distance = np.full(len(points), np.inf, dtype=points.dtype)
+        normal = np.full((len(points), 3), np.nan, dtype=points.dtype)
         for wall in self.walls:
             d, g = box_signed_distance(wall, points)
-            closer = d < distance
+            closer = d.real < distance.real
             distance[closer] = d[closer]
             normal[closer] = g[closer]
         return distance, normal
@@ -129,9 +134,9 @@ class Environment:
         distance, normal = self._nearest(points_W)
         horizontal = normal.copy()
         horizontal[:, 2] = 0.0
-        norm = np.linalg.norm(horizontal, axis=1, keepdims=True)
+        norm = np.sqrt(np.sum(horizontal * horizontal, axis=1, keepdims=True))
         with np.errstate(invalid="ignore", divide="ignore"):
-            e_normal = np.where(norm > 1e-12, horizontal / norm, np.nan)
+            e_normal = np.where(norm.real > 1e-12, horizontal / norm, np.nan)
         e_tangent = np.cross(e_normal, E_Z)
         if np.ndim(points_W) == 1:
             return distance[0], e_normal[0], e_tangent[0]

@@ -15,8 +15,10 @@ from wallbounce.robot import END_EFFECTOR_BODIES, RobotIndices
 class SrbStateEstimator(LeafSystem):
     """Computes the 16-vector `x` (layout in wallbounce.layout) from the plant's state.
 
-    `m v` is the robot's total mass (from the plant) times the ball-centre velocity; `l` is the robot's
-    angular momentum about the ball centre, world frame (the plant's spatial momentum about that point).
+    `m v` is the plant's generalized momentum of the ball joints, (M(q) v) at ball_x, ball_y: the robot's
+    linear momentum, with the ball's spin inertia, whose rate is exactly the horizontal force (see
+    wallbounce.layout); `l` is the robot's angular momentum about the ball centre, world frame (the
+    plant's spatial momentum about that point).
 
     Input port:
       plant_state (nq + nv): the plant's positions and velocities.
@@ -33,7 +35,6 @@ class SrbStateEstimator(LeafSystem):
         self._instance = instance
         self._context = plant.CreateDefaultContext()
         self._indices = RobotIndices.from_plant(plant, instance)
-        self._mass = plant.CalcTotalMass(self._context, [instance])
         self._hands = [plant.GetBodyByName(name, instance) for name in END_EFFECTOR_BODIES]
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         # One cache entry, so the three outputs share a single kinematics update per state.
@@ -43,11 +44,6 @@ class SrbStateEstimator(LeafSystem):
         declare_cached_vector_output(self, "x", layout.STATE_SIZE, self._estimate, "x")
         declare_cached_vector_output(self, "end_effector_positions", 6, self._estimate, "p_hands")
         declare_cached_vector_output(self, "end_effector_velocities", 6, self._estimate, "v_hands")
-
-    @property
-    def mass(self) -> float:
-        """Total robot mass used for `m v`, kg."""
-        return self._mass
 
     def _calc_estimate(self, context, estimate):
         state = self._state.Eval(context)
@@ -60,7 +56,7 @@ class SrbStateEstimator(LeafSystem):
         p_ball = np.array([q[idx.base_q[0]], q[idx.base_q[1]], idx.ball_radius])
         momentum = plant.CalcSpatialMomentumInWorldAboutPoint(self._context, [self._instance], p_ball)
         x = np.empty(layout.STATE_SIZE)
-        x[layout.MOMENTUM] = self._mass * v[idx.base_v[:2]]
+        x[layout.MOMENTUM] = (plant.CalcMassMatrix(self._context) @ v)[idx.base_v[:2]]
         x[layout.ANGULAR_MOMENTUM] = momentum.rotational()
         x[layout.BASE_POSE] = q[idx.base_q]  # ball_x, ball_y, yaw, pitch, roll
         x[layout.ARM_POSITIONS] = q[idx.arm_q]

@@ -84,3 +84,16 @@ def ball_radius(plant: MultibodyPlant, instance: ModelInstanceIndex) -> float:
     """
     X_WJ = plant.GetJointByName("ball_x", instance).frame_on_parent().GetFixedPoseInBodyFrame()
     return float(X_WJ.translation()[2])
+
+
+def collision_sphere_radius(body_name: str) -> float:
+    """Radius (m) of the collision sphere of `body_name` in the model file (the ball, a hand)."""
+    from pydrake.geometry import SceneGraph
+
+    scene_graph = SceneGraph()
+    plant = MultibodyPlant(0.0)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    instance = add_shmoobot(plant)
+    plant.Finalize()
+    (geometry,) = plant.GetCollisionGeometriesForBody(plant.GetBodyByName(body_name, instance))
+    return float(scene_graph.model_inspector().GetShape(geometry).radius())

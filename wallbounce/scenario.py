@@ -20,7 +20,9 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 
 from wallbounce.arm_controller import ArmControllerParams
 from wallbounce.body_controller import BodyControllerParams
+from wallbounce.contact_params import ContactParams
 from wallbounce.environment import BoxFootprint
+from wallbounce.schedule import ScheduleParams
 
 DIAGRAMS_DIR = Path(__file__).resolve().parent.parent / "diagrams"
 DEFAULT_SCENARIO = DIAGRAMS_DIR / "default.yaml"
@@ -132,6 +134,8 @@ class Scenario:
     goal: Goal = dataclasses.field(default_factory=Goal)
     body_controller: BodyControllerParams = dataclasses.field(default_factory=BodyControllerParams)
     arm_controller: ArmControllerParams = dataclasses.field(default_factory=ArmControllerParams)
+    contact: ContactParams = dataclasses.field(default_factory=ContactParams)
+    schedule: ScheduleParams = dataclasses.field(default_factory=ScheduleParams)
     visualization: Visualization = dataclasses.field(default_factory=Visualization)
 
     def goal_position(self) -> np.ndarray:
@@ -330,6 +334,17 @@ def _check_values(s: Scenario, source: str) -> None:
         if min(gains) < 0:
             fail(f"arm_controller.{key}", f"must not be negative, got {gains}")
     positive("body_controller.update_period", s.body_controller.update_period)
+    for key in ("mu", "f_max", "alpha", "max_normal_force"):
+        positive(f"contact.{key}", getattr(s.contact, key))
+    for key in ("beta", "penetration_weight", "slip_weight", "friction_weight", "min_normal_force"):
+        finite(f"contact.{key}", getattr(s.contact, key))
+        if getattr(s.contact, key) < 0:
+            fail(f"contact.{key}", f"must not be negative, got {getattr(s.contact, key)}")
+    if s.contact.min_normal_force > s.contact.max_normal_force:
+        fail("contact.min_normal_force", "must not exceed max_normal_force")
+    finite("schedule.force_threshold", s.schedule.force_threshold)
+    if s.schedule.force_threshold < 0 or s.schedule.min_duration < 0:
+        fail("schedule", "force_threshold and min_duration must not be negative")
     _check_initial_clearance(s, source)
 
 

@@ -1,0 +1,233 @@
+"""Soft (contact-implicit) and hybrid contact models: hand-solved cases and derivatives."""
+
+import numpy as np
+import pytest
+from derivative_checks import (
+    assert_matches_finite_differences,
+    central_differences,
+    random_states,
+)
+
+from wallbounce import hybrid_contact, layout, soft_contact, srb
+from wallbounce.contact_params import ContactParams
+from wallbounce.environment import BoxFootprint, Environment
+from wallbounce.layout import ContactImplicitInput, HybridInput
+from wallbounce.robot import NOMINAL_ARM_POSITIONS
+
+PARAMS = ContactParams()
+
+
+@pytest.fixture(scope="module")
+def model():
+    return srb.SrbParameters.from_model()
+
+
+def _wall_at(x_face, thickness=0.1):
+    """A wall whose near face is the plane x = x_face, facing -x."""
+    centre = x_face + thickness / 2
+    return Environment([BoxFootprint.from_segment((centre, -2.0), (centre, 2.0), thickness, 2.0)])
+
+
+def _upright(q_j=NOMINAL_ARM_POSITIONS):
+    x = np.zeros(layout.STATE_SIZE)
+    x[layout.ARM_POSITIONS] = q_j
+    return x
+
+
+def test_activation_shape_and_derivatives():
+    f = lambda d: soft_contact.activation(d, PARAMS)  # noqa: E731
+    assert f(-0.1) > 0.999 * PARAMS.f_max
+    assert f(-PARAMS.beta) == pytest.approx(0.5 * PARAMS.f_max)
+    beyond = np.linspace(PARAMS.beta, 1.0, 200)
+    assert np.all(f(beyond) < 0.02 * PARAMS.f_max)
+    d = np.linspace(-0.1, 0.1, 401)
+    assert np.all(np.diff(f(d)) < 0)
+    first, second = soft_contact.activation_derivatives(d, PARAMS)
+    h = 1e-6
+    np.testing.assert_allclose(first, (f(d + h) - f(d - h)) / (2 * h), rtol=1e-6, atol=1e-6)
+    f1 = lambda d: soft_contact.activation_derivatives(d, PARAMS)[0]  # noqa: E731
+    np.testing.assert_allclose(second, (f1(d + h) - f1(d - h)) / (2 * h), rtol=1e-6, atol=1e-3)
+    assert np.all(np.isfinite(second))  # twice differentiable everywhere, bounded
+
+
+def test_soft_force_hand_solved(model):
+    """Left hand 2 mm into a wall ahead: lambda = f(-0.002) along -x, tangential parts alpha * lambda."""
+    x = _upright()
+    hand = srb.hand_positions(model, x[None])[0, 0]
+    environment = _wall_at(hand[0] + model.arms.hand_radius - 0.002)
+    alpha = np.array([[0.3, -0.2, 0.0, 0.0]])
+    forces, normal = soft_contact.contact_forces(model, PARAMS, environment, x[None], alpha)
+    expected = soft_contact.activation(-0.002, PARAMS)
+    assert normal[0, 0] == pytest.approx(expected)
+    # e_n = -x (the wall pushes back), e_t = e_n x e_z = (0, 1, 0), e_z up.
+    np.testing.assert_allclose(forces[0, 0], expected * np.array([-1.0, 0.3, -0.2]), atol=1e-9)
+    gap, *_ = soft_contact.hand_gaps(model, environment, x[None])
+    assert gap[0, 0] == pytest.approx(-0.002)
+
+
+def test_soft_forces_lie_in_the_friction_pyramid(model):
+    rng = np.random.default_rng(7)
+    x = random_states(rng, 50)
+    environment = _wall_at(0.3)
+    alpha = rng.uniform(-PARAMS.mu, PARAMS.mu, (50, 4))
+    forces, normal = soft_contact.contact_forces(model, PARAMS, environment, x, alpha)
+    gap, e_n, e_t, _ = soft_contact.hand_gaps(model, environment, x)
+    f_n = np.sum(forces * e_n, -1)
+    np.testing.assert_allclose(f_n, normal, atol=1e-9)
+    assert np.all(normal >= 0)
+    assert np.all(np.abs(np.sum(forces * e_t, -1)) <= PARAMS.mu * f_n + 1e-9)
+    assert np.all(np.abs(forces[..., 2]) <= PARAMS.mu * f_n + 1e-9)
+    assert normal.max() > 1.0  # some hands did touch
+
+
+def test_no_walls_no_force_and_finite_everything(model):
+    rng = np.random.default_rng(8)
+    x, u = random_states(rng, 10), rng.uniform(-1, 1, (10, ContactImplicitInput.SIZE))
+    empty = Environment([])
+    forces, normal = soft_contact.contact_forces(model, PARAMS, empty, x, u[:, ContactImplicitInput.ALPHA])
+    assert np.all(forces == 0) and np.all(normal == 0)
+    assert np.all(np.isfinite(soft_contact.dynamics(model, PARAMS, empty, x, u)))
+    residuals = soft_contact.penalty_residuals(model, PARAMS, empty, x, u)
+    assert residuals.shape == (10, soft_contact.PENALTY_SIZE) and np.all(np.isfinite(residuals))
+
+
+def test_ci_dynamics_is_srb_with_soft_forces(model):
+    rng = np.random.default_rng(9)
+    x, u_ci = random_states(rng, 10), rng.uniform(-1, 1, (10, ContactImplicitInput.SIZE))
+    environment = _wall_at(0.3)
+    u = soft_contact.to_hybrid_input(model, PARAMS, environment, x, u_ci)
+    forces, _ = soft_contact.contact_forces(model, PARAMS, environment, x, u_ci[:, ContactImplicitInput.ALPHA])
+    np.testing.assert_array_equal(u[:, HybridInput.IMBD], u_ci[:, ContactImplicitInput.IMBD])
+    np.testing.assert_array_equal(u[:, HybridInput.JOINT_VELOCITY], u_ci[:, ContactImplicitInput.JOINT_VELOCITY])
+    np.testing.assert_allclose(u[:, HybridInput.CONTACT_FORCE], forces.reshape(-1, 6))
+    np.testing.assert_allclose(soft_contact.dynamics(model, PARAMS, environment, x, u_ci), srb.dynamics(model, x, u))
+
+
+def test_penalty_residuals_hand_solved(model):
+    q_j = NOMINAL_ARM_POSITIONS.copy()
+    q_j[3] = 0.3  # the right arm swung back, clear of the wall
+    x = _upright(q_j)
+    hand = srb.hand_positions(model, x[None])[0, 0]
+    environment = _wall_at(hand[0] + model.arms.hand_radius - 0.01)  # 1 cm penetration
+    u_ci = np.zeros(ContactImplicitInput.SIZE)
+    u_ci[ContactImplicitInput.JOINT_VELOCITY][2] = 1.0  # left elbow moving: the hand slides
+    u_ci[ContactImplicitInput.ALPHA] = [0.9, 0.0, -0.1, 0.0]  # left alpha_t beyond mu = 0.6
+    r = soft_contact.penalty_residuals(model, PARAMS, environment, x[None], u_ci[None])[0]
+    assert r[0] == pytest.approx(np.sqrt(PARAMS.penetration_weight) * -0.01)
+    assert r[1] == 0.0  # the right hand is clear
+    lam = soft_contact.activation(-0.01, PARAMS)
+    velocity = srb.hand_velocities(model, x[None], u_ci[None, ContactImplicitInput.JOINT_VELOCITY])[0, 0]
+    np.testing.assert_allclose(r[2:5], np.sqrt(PARAMS.slip_weight) * lam * velocity)
+    np.testing.assert_allclose(r[8:12], np.sqrt(PARAMS.friction_weight) * np.array([0.3, 0, 0, 0]), atol=1e-12)
+
+
+def _states_near_a_wall(model, rng, n):
+    """Random states with the hands within a few cm of a wall, away from the model's kinks."""
+    x = random_states(rng, n)
+    x[:, layout.EULER] = np.column_stack([rng.uniform(-0.3, 0.3, n), rng.uniform(-0.1, 0.1, (n, 2))])
+    x[:, layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS + rng.uniform(-0.3, 0.3, (n, 6))
+    x[:, layout.ARM_POSITIONS.start] = -1.4 + rng.uniform(-0.2, 0.2, n)  # left arm reaching forward
+    hands = srb.hand_positions(model, x)
+    x[:, layout.POSITION.start] += 0.5 - model.arms.hand_radius - hands[:, 0, 0] + rng.uniform(-0.02, 0.03, n)
+    return x, _wall_at(0.5)
+
+
+def test_soft_contact_derivatives_match_finite_differences(model):
+    rng = np.random.default_rng(10)
+    x, environment = _states_near_a_wall(model, rng, 20)
+    u_ci = rng.uniform(-0.5, 0.5, (20, ContactImplicitInput.SIZE))
+    gap, *_ = soft_contact.hand_gaps(model, environment, x)
+    keep = np.all(np.abs(gap) > 1e-4, axis=1)  # the penetration penalty's kink at gap = 0
+    x, u_ci = x[keep], u_ci[keep]
+    assert len(x) >= 10
+    assert_matches_finite_differences(lambda xx: soft_contact.hand_gaps(model, environment, xx)[0], [x])
+    assert_matches_finite_differences(
+        lambda xx, aa: soft_contact.contact_forces(model, PARAMS, environment, xx, aa)[0],
+        [x, u_ci[:, ContactImplicitInput.ALPHA]])
+    assert_matches_finite_differences(lambda xx, uu: soft_contact.dynamics(model, PARAMS, environment, xx, uu),
+                                      [x, u_ci])
+    assert_matches_finite_differences(
+        lambda xx, uu: soft_contact.penalty_residuals(model, PARAMS, environment, xx, uu), [x, u_ci])
+
+
+def test_sdf_derivatives_match_finite_differences():
+    environment = Environment([BoxFootprint.from_segment((0.5, -1.0), (0.5, 1.0), 0.1, 1.5),
+                               BoxFootprint.from_segment((-1.0, 0.8), (1.0, 1.2), 0.1, 1.5)])
+    rng = np.random.default_rng(11)
+    points = rng.uniform([-0.5, -0.5, 0.2], [0.4, 0.7, 1.3], (40, 3))
+    assert_matches_finite_differences(lambda p: environment.signed_distance(p), [points])
+    assert_matches_finite_differences(lambda p: environment.contact_frame(p)[1], [points])
+
+
+# --- hybrid model ---------------------------------------------------------------------------------
+
+def _touching(model):
+    """Upright at rest, the left hand touching a wall ahead (gap 0)."""
+    x = _upright()
+    hand = srb.hand_positions(model, x[None])[0, 0]
+    return x, _wall_at(hand[0] + model.arms.hand_radius)
+
+
+def _input(left_force=(0, 0, 0), v_j=np.zeros(6)):
+    u = np.zeros(HybridInput.SIZE)
+    u[HybridInput.contact_force(0)] = left_force
+    u[HybridInput.JOINT_VELOCITY] = v_j
+    return u
+
+
+def _violation(model, environment, x, u, closed):
+    values = hybrid_contact.constraint_values(model, PARAMS, environment, x[None], u[None])[0, 0]
+    return hybrid_contact.violation(values, *hybrid_contact.bounds(closed, PARAMS))
+
+
+def test_hybrid_closed_contact_hand_solved(model):
+    x, environment = _touching(model)
+    good = _input(left_force=(-20.0, 5.0, 3.0))  # pushes the robot back, inside mu = 0.6
+    assert _violation(model, environment, x, good, closed=True).max() < 1e-12
+    values = hybrid_contact.constraint_values(model, PARAMS, environment, x[None], good[None])[0, 0]
+    assert values[hybrid_contact.NORMAL] == pytest.approx(20.0)
+    np.testing.assert_allclose(values[hybrid_contact.TANGENT_PYRAMID], [5 - 12, -5 - 12])
+    # The same force is not allowed open; a pulling force, a slipping force or a moving hand not closed.
+    assert _violation(model, environment, x, good, closed=False)[hybrid_contact.FORCE].max() == pytest.approx(20.0)
+    pulling = _violation(model, environment, x, _input(left_force=(5.0, 0, 0)), closed=True)
+    assert pulling[hybrid_contact.NORMAL] == pytest.approx(5.0)
+    slipping = _violation(model, environment, x, _input(left_force=(-10.0, 8.0, 0)), closed=True)
+    assert slipping[hybrid_contact.TANGENT_PYRAMID].max() == pytest.approx(2.0)
+    moving = _violation(model, environment, x, _input(left_force=(-10, 0, 0), v_j=[0, 0, 0.5, 0, 0, 0]), closed=True)
+    assert moving[hybrid_contact.VELOCITY].max() > 0.05
+
+
+def test_hybrid_open_contact_hand_solved(model):
+    x, environment = _touching(model)
+    assert _violation(model, environment, x, _input(), closed=False).max() < 1e-12
+    x_in = x.copy()
+    x_in[layout.POSITION.start] += 0.01  # 1 cm through the wall
+    assert _violation(model, environment, x_in, _input(), closed=False)[hybrid_contact.GAP] == pytest.approx(0.01)
+    x_away = x.copy()
+    x_away[layout.POSITION.start] -= 0.1
+    assert _violation(model, environment, x_away, _input(), closed=True)[hybrid_contact.GAP] == pytest.approx(0.1)
+
+
+def test_hybrid_rows_are_the_same_in_both_modes():
+    for closed in (True, False):
+        lower, upper = hybrid_contact.bounds(closed, PARAMS)
+        assert lower.shape == upper.shape == (hybrid_contact.CONSTRAINT_ROWS,)
+        assert np.all(lower <= upper)
+
+
+def test_hybrid_input_bounds_come_from_the_plant(model):
+    lower, upper = hybrid_contact.input_bounds(model)
+    np.testing.assert_allclose(upper[HybridInput.IMBD], [105, 105, 6])
+    np.testing.assert_allclose(upper[HybridInput.JOINT_VELOCITY], 10)
+    np.testing.assert_array_equal(lower, -upper)
+
+
+def test_hybrid_derivatives_match_finite_differences(model):
+    rng = np.random.default_rng(12)
+    x, environment = _states_near_a_wall(model, rng, 20)
+    u = rng.uniform(-20, 20, (20, HybridInput.SIZE))
+    assert_matches_finite_differences(
+        lambda xx, uu: hybrid_contact.constraint_values(model, PARAMS, environment, xx, uu), [x, u])
+    # And the derivatives are not trivially zero where they matter: the gap moves with the ball.
+    J = central_differences(lambda xx: hybrid_contact.constraint_values(model, PARAMS, environment, xx, u), [x], 0)
+    np.testing.assert_allclose(J[:, 0, hybrid_contact.GAP, layout.POSITION.start], -1.0, atol=1e-6)

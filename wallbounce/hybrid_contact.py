@@ -1,0 +1,78 @@
+"""The hybrid MPC's contact model (paper V-C): hard constraints gated by each arm's contact mode.
+
+Every knot and arm carries the same CONSTRAINT_ROWS rows; the mode only changes their bounds
+(`bounds(closed)`), so a program built once switches an arm between open and closed by updating
+bounds, never by adding or removing constraints (OCS2 gates its mode constraints the same way).
+
+Rows, for hand i with contact frame (e_n, e_t, e_z) at its centre and force f = f_c,i:
+  0-2  pdot_i (m/s)                closed: = 0 (eq. 14)            open: free
+  3    gap_i (m)                   closed: = 0 (eq. 14)            open: >= 0 (eq. 15)
+  4    f . e_n (N)                 closed: [min_normal, max_normal] open: free (f = 0 below)
+  5-6  +-f . e_t - mu f . e_n      closed: <= 0 (friction pyramid)  open: free
+  7-8  +-f . e_z - mu f . e_n      closed: <= 0                     open: free
+  9-11 f (N, world)                closed: free                     open: = 0 (eq. 15)
+Functions are batched over knots and complex-step safe.
+"""
+
+import numpy as np
+
+from wallbounce import layout, srb
+from wallbounce.contact_params import ContactParams
+from wallbounce.environment import E_Z, Environment
+from wallbounce.layout import HybridInput
+from wallbounce.soft_contact import hand_gaps
+
+CONSTRAINT_ROWS = 12
+VELOCITY, GAP, NORMAL, TANGENT_PYRAMID, VERTICAL_PYRAMID, FORCE = (
+    slice(0, 3), 3, 4, slice(5, 7), slice(7, 9), slice(9, 12))
+
+
+def constraint_values(model: srb.SrbParameters, params: ContactParams, environment: Environment,
+                      x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """The rows above for both arms: (n, 2, CONSTRAINT_ROWS), for states x (n, 16), inputs u (n, 15)."""
+    gap, e_n, e_t, _ = hand_gaps(model, environment, x)
+    velocity = srb.hand_velocities(model, x, u[:, HybridInput.JOINT_VELOCITY])
+    force = u[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)
+    normal = np.sum(force * e_n, axis=-1)
+    tangent = np.sum(force * e_t, axis=-1)
+    vertical = force @ E_Z
+    mu_normal = params.mu * normal
+    # Far from any wall the gap is inf: it only ever meets ">= 0", so a large finite value is exact.
+    finite_gap = np.where(np.isinf(gap.real), 1e3, gap)
+    return np.concatenate([
+        velocity,
+        finite_gap[..., None],
+        normal[..., None],
+        np.stack([tangent - mu_normal, -tangent - mu_normal], -1),
+        np.stack([vertical - mu_normal, -vertical - mu_normal], -1),
+        force,
+    ], axis=-1)
+
+
+def bounds(closed: bool, params: ContactParams) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) of the CONSTRAINT_ROWS rows for one arm in the given mode."""
+    lower = np.full(CONSTRAINT_ROWS, -np.inf)
+    upper = np.full(CONSTRAINT_ROWS, np.inf)
+    if closed:
+        lower[VELOCITY] = upper[VELOCITY] = 0.0
+        lower[GAP] = upper[GAP] = 0.0
+        lower[NORMAL], upper[NORMAL] = params.min_normal_force, params.max_normal_force
+        upper[TANGENT_PYRAMID] = upper[VERTICAL_PYRAMID] = 0.0
+    else:
+        lower[GAP] = 0.0
+        lower[FORCE] = upper[FORCE] = 0.0
+    return lower, upper
+
+
+def violation(values: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
+    """How far each row lies outside its bounds (0 inside), same shape as values."""
+    return np.maximum(lower - values, 0.0) + np.maximum(values - upper, 0.0)
+
+
+def input_bounds(model: srb.SrbParameters) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) of the hybrid input u (15): actuator effort and joint-rate limits; forces free
+    (the contact rows bound them)."""
+    upper = np.full(HybridInput.SIZE, np.inf)
+    upper[HybridInput.IMBD] = model.imbd_limit
+    upper[HybridInput.JOINT_VELOCITY] = model.arm_velocity_limit
+    return -upper, upper

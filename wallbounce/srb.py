@@ -1,0 +1,289 @@
+"""Single-rigid-body model of the shmoobot for the MPCs: dynamics xdot = f(x, u) (paper eq. 17 with
+eq. 6-7), the momentum matrix A_b(q_b), and forward kinematics of both hands (eq. 18).
+
+The robot above the ball (body and arms, the arms locked at their nominal pose: "arms massless" of
+IV-B) is one rigid body pivoting about the ball centre P; its parameters are read from the
+MultibodyPlant. With h_b = [m v; l] as in wallbounce.layout:
+
+  d(m v)/dt = f_IMBD,xy + sum_i f_c,i,xy                                              (eq. 6)
+  dl/dt     = sum_i (p_i - P) x f_c,i + r_com x m_a g + tau_z n_yaw - v_P x m_a (omega x r_com)  (eq. 7)
+  dq_b/dt   = A_b(q_b)^-1 h_b,   dq_j/dt = v_j                                          (eq. 17)
+
+`l` is the angular momentum about the moving ball centre with absolute velocities, so the coupling
+between the ball's acceleration and the lean, which eq. 7 writes as r_com x m vdot, sits in A_b
+instead, and the equations hold without the small-rate approximation (the last term of dl/dt is the
+only second-order one, kept). n_yaw is the direction in which the yaw actuator's torque reaches the
+body (`yaw_torque_axis`), e_z when upright. They are exact for the plant with its arms locked: see
+tests/test_srb.py. All functions are vectorised over a leading knot axis and complex-step safe.
+"""
+
+import dataclasses
+
+import numpy as np
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.multibody.tree import ModelInstanceIndex
+
+from wallbounce import layout
+from wallbounce.layout import HybridInput
+from wallbounce.robot import (
+    ARM_JOINTS,
+    ARMS,
+    NOMINAL_ARM_POSITIONS,
+    RobotIndices,
+    add_shmoobot,
+    collision_sphere_radius,
+)
+
+
+@dataclasses.dataclass(frozen=True)
+class ArmKinematics:
+    """Both arms' kinematic parameters (body frame B at the ball centre, metres).
+
+    Arm i: hand centre a_i = shoulder_i + R(axis_0, q0) R(axis_1, q1) (elbow_i + R(axis_2, q2) wrist_i),
+    each R a rotation about a unit axis in the rotated frame. Arrays are indexed [arm, ...].
+    """
+
+    shoulder: np.ndarray  # (2, 3) shoulder joint position
+    axes: np.ndarray  # (2, 3, 3) joint axes, [arm, joint, xyz]
+    elbow: np.ndarray  # (2, 3) elbow position in the upper-arm frame
+    wrist: np.ndarray  # (2, 3) hand centre in the forearm frame
+    hand_radius: float  # radius of the hand sphere
+
+
+@dataclasses.dataclass(frozen=True)
+class SrbParameters:
+    """The MPC's model of the robot, read from the MultibodyPlant (never typed twice).
+
+    effective_mass: the ball joints' mass-matrix entry (robot mass plus ball spin inertia / r^2), kg.
+    upper_mass: mass of body and arms, kg. com_B: their CoM from the ball centre, body frame, m.
+    inertia_B: their rotational inertia about the ball centre, body frame, kg m^2.
+    gravity: signed z acceleration of gravity (negative), m/s^2.
+    """
+
+    effective_mass: float
+    upper_mass: float
+    com_B: np.ndarray
+    inertia_B: np.ndarray
+    ball_radius: float
+    gravity: float
+    arms: ArmKinematics
+    imbd_limit: np.ndarray  # (3,) |f_x|, |f_y| (N), |tau_z| (N m): the ball and yaw actuators' effort limits
+    arm_velocity_limit: np.ndarray  # (6,) |v_j|, rad/s
+    arm_position_limits: np.ndarray  # (6, 2) lower, upper q_j, rad
+
+    @staticmethod
+    def from_plant(plant: MultibodyPlant, instance: ModelInstanceIndex) -> "SrbParameters":
+        """Composite body + arms at the nominal arm pose, upright; arm geometry from the joints."""
+        indices = RobotIndices.from_plant(plant, instance)
+        context = plant.CreateDefaultContext()
+        q = np.zeros(indices.nq)
+        q[indices.arm_q] = NOMINAL_ARM_POSITIONS
+        plant.SetPositions(context, q)
+        body = plant.GetBodyByName("body", instance)
+        upper = [b for b in plant.GetBodyIndices(instance)
+                 if b != plant.GetBodyByName("ball", instance).index()]
+        inertia = plant.CalcSpatialInertia(context, body.body_frame(), upper)
+        M = plant.CalcMassMatrix(context)
+        return SrbParameters(
+            effective_mass=float(M[indices.base_v[0], indices.base_v[0]]),
+            upper_mass=float(inertia.get_mass()),
+            com_B=np.array(inertia.get_com()),
+            inertia_B=np.array(inertia.CalcRotationalInertia().CopyToFullMatrix3()),
+            ball_radius=indices.ball_radius,
+            gravity=float(plant.gravity_field().gravity_vector()[2]),
+            arms=_arm_kinematics(plant, instance),
+            imbd_limit=np.array([plant.GetJointActuatorByName(n, instance).effort_limit()
+                                 for n in ("ball_x", "ball_y", "yaw")]),
+            arm_velocity_limit=np.array([plant.GetJointByName(n, instance).velocity_upper_limits()[0]
+                                         for n in ARM_JOINTS]),
+            arm_position_limits=np.array([[plant.GetJointByName(n, instance).position_lower_limits()[0],
+                                           plant.GetJointByName(n, instance).position_upper_limits()[0]]
+                                          for n in ARM_JOINTS]),
+        )
+
+    @staticmethod
+    def from_model() -> "SrbParameters":
+        """Parameters of the shipped model file."""
+        plant = MultibodyPlant(0.0)
+        instance = add_shmoobot(plant)
+        plant.Finalize()
+        return SrbParameters.from_plant(plant, instance)
+
+
+def _arm_kinematics(plant, instance) -> ArmKinematics:
+    shoulder, axes, elbow, wrist = [], [], [], []
+    for arm in ARMS:
+        joints = [plant.GetJointByName(n, instance) for n in ARM_JOINTS if n.startswith(arm)]
+        offsets = []
+        for joint in joints + [plant.GetJointByName(f"{arm}_wrist_fixed", instance)]:
+            X = joint.frame_on_parent().GetFixedPoseInBodyFrame()
+            X_child = joint.frame_on_child().GetFixedPoseInBodyFrame()
+            if not (np.allclose(X.rotation().matrix(), np.eye(3)) and np.allclose(X_child.GetAsMatrix4(), np.eye(4))):
+                raise ValueError(f"{joint.name()}: the SRB kinematics assume untwisted joint frames")
+            offsets.append(X.translation())
+        if np.linalg.norm(offsets[1]) > 0:
+            raise ValueError(f"{arm}: the shoulder's two joints must share an origin")
+        shoulder.append(offsets[0])
+        elbow.append(offsets[2])
+        wrist.append(offsets[3])
+        axes.append([j.revolute_axis() for j in joints])
+    radius = collision_sphere_radius("left_end_effector")
+    return ArmKinematics(np.array(shoulder), np.array(axes), np.array(elbow), np.array(wrist), radius)
+
+
+# --- rotations (batched, complex safe) --------------------------------------------------------------
+
+def _skew(v):
+    """[v]x for v (..., 3)."""
+    zero = np.zeros_like(v[..., 0])
+    return np.stack([np.stack([zero, -v[..., 2], v[..., 1]], -1),
+                     np.stack([v[..., 2], zero, -v[..., 0]], -1),
+                     np.stack([-v[..., 1], v[..., 0], zero], -1)], -2)
+
+
+def axis_rotation(axis: np.ndarray, angle) -> np.ndarray:
+    """Rotation (n, 3, 3) by angle (n,) about a fixed unit axis (3,) (Rodrigues)."""
+    K = _skew(np.asarray(axis, float))
+    angle = np.asarray(angle)[..., None, None]
+    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
+
+
+def rotation_zyx(euler: np.ndarray) -> np.ndarray:
+    """R_WB (n, 3, 3) = Rz(psi) Ry(theta) Rx(phi) for euler (n, 3) = [psi, theta, phi]."""
+    return (axis_rotation([0, 0, 1], euler[:, 0]) @ axis_rotation([0, 1, 0], euler[:, 1])
+            @ axis_rotation([1, 0, 0], euler[:, 2]))
+
+
+def euler_rate_map(euler: np.ndarray) -> np.ndarray:
+    """W (n, 3, 3) with omega_W = W [psi_dot, theta_dot, phi_dot] for ZYX Euler angles."""
+    psi, theta = euler[:, 0], euler[:, 1]
+    c_psi, s_psi, c_th, s_th = np.cos(psi), np.sin(psi), np.cos(theta), np.sin(theta)
+    zero, one = np.zeros_like(psi), np.ones_like(psi)
+    # Columns: e_z; Rz e_y; Rz Ry e_x.
+    return np.stack([np.stack([zero, -s_psi, c_psi * c_th], -1),
+                     np.stack([zero, c_psi, s_psi * c_th], -1),
+                     np.stack([one, zero, -s_th], -1)], -2)
+
+
+# --- kinematics ---------------------------------------------------------------------------------------
+
+def momentum_matrix(params: SrbParameters, euler: np.ndarray) -> np.ndarray:
+    """A_b (n, 5, 5): h_b = A_b [v_xy; psi_dot, theta_dot, phi_dot] (the centroidal momentum map)."""
+    R = rotation_zyx(euler)
+    W = euler_rate_map(euler)
+    r = R @ params.com_B  # (n, 3)
+    I_P = R @ params.inertia_B @ np.swapaxes(R, -1, -2)
+    n = euler.shape[0]
+    A = np.zeros((n, 5, 5), dtype=np.result_type(euler, float))
+    A[:, 0, 0] = A[:, 1, 1] = params.effective_mass
+    r_cross = _skew(r)
+    A[:, 0:2, 2:5] = -params.upper_mass * (r_cross @ W)[:, 0:2, :]  # m_a (omega x r)
+    A[:, 2:5, 0:2] = params.upper_mass * r_cross[:, :, 0:2]  # m_a r x v
+    A[:, 2:5, 2:5] = I_P @ W
+    return A
+
+
+def base_velocity(params: SrbParameters, x: np.ndarray) -> np.ndarray:
+    """qdot_b (n, 5) = A_b^-1 h_b: [v_x, v_y, psi_dot, theta_dot, phi_dot]."""
+    A = momentum_matrix(params, x[:, layout.EULER])
+    return np.linalg.solve(A, x[:, layout.BASE_MOMENTUM][..., None])[..., 0]
+
+
+def _arm_terms(params: SrbParameters, q_j: np.ndarray, arm: int):
+    """Hand centre a (n, 3) in body frame and da/dq (n, 3, 3) (columns: the arm's three joints)."""
+    k = params.arms
+    q = q_j[:, 3 * arm: 3 * arm + 3]
+    R0, R1, R2 = (axis_rotation(k.axes[arm, j], q[:, j]) for j in range(3))
+    K0, K1, K2 = (_skew(k.axes[arm, j]) for j in range(3))
+    forearm = R2 @ k.wrist[arm]  # (n, 3)
+    below_shoulder = k.elbow[arm] + forearm
+    R01 = R0 @ R1
+    a = k.shoulder[arm] + (R01 @ below_shoulder[..., None])[..., 0]
+    da = np.stack([(R0 @ K0 @ R1 @ below_shoulder[..., None])[..., 0],
+                   (R01 @ K1 @ below_shoulder[..., None])[..., 0],
+                   (R01 @ R2 @ K2 @ k.wrist[arm])], -1)
+    return a, da
+
+
+def hand_positions(params: SrbParameters, x: np.ndarray) -> np.ndarray:
+    """FK_i(q_b, q_j) (eq. 18): hand-sphere centres in world, (n, 2, 3)."""
+    R = rotation_zyx(x[:, layout.EULER])
+    ball = _ball_centre(params, x)
+    return np.stack([ball + (R @ _arm_terms(params, x[:, layout.ARM_POSITIONS], arm)[0][..., None])[..., 0]
+                     for arm in range(layout.NUM_ARMS)], 1)
+
+
+def hand_velocities(params: SrbParameters, x: np.ndarray, v_j: np.ndarray) -> np.ndarray:
+    """Hand-centre velocities in world (n, 2, 3), from the state's momenta and joint rates v_j (n, 6)."""
+    R = rotation_zyx(x[:, layout.EULER])
+    qdot_b = base_velocity(params, x)
+    omega = (euler_rate_map(x[:, layout.EULER]) @ qdot_b[:, 2:5, None])[..., 0]
+    v_ball = np.concatenate([qdot_b[:, 0:2], np.zeros_like(qdot_b[:, :1])], 1)
+    out = []
+    for arm in range(layout.NUM_ARMS):
+        a, da = _arm_terms(params, x[:, layout.ARM_POSITIONS], arm)
+        a_W = (R @ a[..., None])[..., 0]
+        adot_W = (R @ (da @ v_j[:, 3 * arm: 3 * arm + 3, None]))[..., 0]
+        out.append(v_ball + np.cross(omega, a_W) + adot_W)
+    return np.stack(out, 1)
+
+
+def _ball_centre(params, x):
+    p = x[:, layout.POSITION]
+    return np.concatenate([p, np.full_like(p[:, :1], params.ball_radius)], 1)
+
+
+# --- dynamics -----------------------------------------------------------------------------------------
+
+def dynamics(params: SrbParameters, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """xdot (n, 16) = f(x, u) for states (n, 16) and hybrid inputs u (n, 15) (layout.HybridInput)."""
+    euler = x[:, layout.EULER]
+    R = rotation_zyx(euler)
+    qdot_b = base_velocity(params, x)
+    omega = (euler_rate_map(euler) @ qdot_b[:, 2:5, None])[..., 0]
+    r = (R @ params.com_B)
+    v_ball = np.concatenate([qdot_b[:, 0:2], np.zeros_like(qdot_b[:, :1])], 1)
+    f_imbd = u[:, HybridInput.IMBD]
+    hands = hand_positions(params, x) - _ball_centre(params, x)[:, None, :]
+    forces = u[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)
+
+    xdot = np.zeros_like(x, dtype=np.result_type(x, u, float))
+    xdot[:, layout.MOMENTUM] = f_imbd[:, 0:2] + forces[:, :, 0:2].sum(1)
+    gravity = np.array([0.0, 0.0, params.upper_mass * params.gravity])
+    xdot[:, layout.ANGULAR_MOMENTUM] = (
+        np.cross(hands, forces).sum(1) + np.cross(r, gravity) + f_imbd[:, 2:3] * yaw_torque_axis(euler)
+        - params.upper_mass * np.cross(v_ball, np.cross(omega, r)))
+    xdot[:, layout.BASE_POSE] = qdot_b
+    xdot[:, layout.ARM_POSITIONS] = u[:, HybridInput.JOINT_VELOCITY]
+    return xdot
+
+
+def yaw_torque_axis(euler: np.ndarray) -> np.ndarray:
+    """World torque (n, 3) on the body per N m of the yaw actuator: W^-T e_1.
+
+    The yaw joint turns the body through the pitch and roll joints, which carry no torque about their
+    own axes, so the torque reaching the body is orthogonal to both and has unit e_z component:
+    e_z upright, tilted with the body when it leans (the paper's tau_yaw e_z is its upright limit).
+    """
+    W = euler_rate_map(euler)
+    normal = np.cross(W[:, :, 1], W[:, :, 2])
+    return normal / normal[:, 2:3]
+
+
+def discrete_dynamics(params: SrbParameters, x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """x_{k+1} = x_k + dt f(x_k, u_k): the transcription's explicit-Euler step."""
+    return x + dt * dynamics(params, x, u)
+
+
+def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray):
+    """(f (n, 16), df/dx (n, 16, 16), df/du (n, 16, 15)) by complex step (wallbounce.derivatives)."""
+    from wallbounce.derivatives import complex_step_jacobian
+
+    value, (A, B) = complex_step_jacobian(lambda xx, uu: dynamics(params, xx, uu), x, u)
+    return value, A, B
+
+
+def discrete_dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray, dt: float):
+    """(x_{k+1}, dx_{k+1}/dx_k, dx_{k+1}/du_k) of discrete_dynamics."""
+    f, A, B = dynamics_jacobians(params, x, u)
+    return x + dt * f, np.eye(x.shape[1]) + dt * A, dt * B
