@@ -13,7 +13,7 @@ import time
 from pathlib import Path
 
 import numpy as np
-from pydrake.autodiffutils import InitializeAutoDiff, ExtractGradient
+from pydrake.autodiffutils import ExtractGradient, InitializeAutoDiff
 from pydrake.multibody.plant import MultibodyPlant
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))

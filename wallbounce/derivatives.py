@@ -4,8 +4,10 @@ Every model function of the MPCs (SRB dynamics, forward kinematics, the walls' S
 model) is written to accept complex arrays and to pick its branches (abs, max, nearest wall) on the
 real part, so f(x + i h e_k) = f(x) + i h df/dx e_k to machine precision for h = 1e-30: exact
 derivatives with no step-size trade-off. All perturbations of all knots are stacked into one batch
-and evaluated in a single vectorised call. Chosen by measured speed: scripts/bench_models.py times it
-against AutoDiffXd through the MultibodyPlant and against central differences.
+and evaluated in a single vectorised call. Chosen by measured speed (scripts/bench_models.py, N = 20
+knots, this 2-core machine): the hands' FK with Jacobians 0.50 ms against 0.99 ms for AutoDiffXd
+through the MultibodyPlant knot by knot and 4.0 ms for central differences; SRB dynamics 2.6 ms
+against 20 ms for central differences (AutoDiffXd cannot run the numpy model).
 """
 
 import numpy as np

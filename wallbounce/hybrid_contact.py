@@ -30,8 +30,9 @@ VELOCITY, GAP, NORMAL, TANGENT_PYRAMID, VERTICAL_PYRAMID, FORCE = (
 def constraint_values(model: srb.SrbParameters, params: ContactParams, environment: Environment,
                       x: np.ndarray, u: np.ndarray) -> np.ndarray:
     """The rows above for both arms: (n, 2, CONSTRAINT_ROWS), for states x (n, 16), inputs u (n, 15)."""
-    gap, e_n, e_t, _ = hand_gaps(model, environment, x)
-    velocity = srb.hand_velocities(model, x, u[:, HybridInput.JOINT_VELOCITY])
+    kinematics = srb.Kinematics(model, x)
+    gap, e_n, e_t, _ = hand_gaps(model, environment, x, kinematics)
+    velocity = kinematics.hand_velocities(u[:, HybridInput.JOINT_VELOCITY])
     force = u[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)
     normal = np.sum(force * e_n, axis=-1)
     tangent = np.sum(force * e_t, axis=-1)

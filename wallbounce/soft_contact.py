@@ -32,13 +32,14 @@ def activation_derivatives(d, params: ContactParams):
     return first, second
 
 
-def hand_gaps(model: srb.SrbParameters, environment: Environment, x: np.ndarray):
+def hand_gaps(model: srb.SrbParameters, environment: Environment, x: np.ndarray,
+              kinematics: srb.Kinematics | None = None):
     """(gap (n, 2), e_normal (n, 2, 3), e_tangent (n, 2, 3), hands (n, 2, 3)) for states x (n, 16).
 
     gap: distance from each hand sphere to the nearest wall, m (inf with no walls). Where there is no
     contact frame (no walls, or straight above a wall) the frame is zero, so no force can arise.
     """
-    hands = srb.hand_positions(model, x)
+    hands = srb.hand_positions(model, x, kinematics)
     n = hands.shape[0]
     distance, e_n, e_t = environment.contact_frame(hands.reshape(-1, 3))
     missing = np.isnan(e_n.real)
@@ -47,18 +48,22 @@ def hand_gaps(model: srb.SrbParameters, environment: Environment, x: np.ndarray)
     return gap, e_n.reshape(n, layout.NUM_ARMS, 3), e_t.reshape(n, layout.NUM_ARMS, 3), hands
 
 
-def contact_forces(model, params: ContactParams, environment, x, alpha):
+def contact_forces(model, params: ContactParams, environment, x, alpha, kinematics=None):
     """(f_c (n, 2, 3) world N, lambda_n (n, 2) N) for states x (n, 16) and alpha (n, 4)."""
-    gap, e_n, e_t, _ = hand_gaps(model, environment, x)
+    return _forces(params, hand_gaps(model, environment, x, kinematics), alpha)
+
+
+def _forces(params, gaps, alpha):
+    gap, e_n, e_t, _ = gaps
     normal = activation(np.where(np.isinf(gap.real), 1e3, gap), params)  # inf -> far away
     a = alpha.reshape(-1, layout.NUM_ARMS, 2)
     direction = e_n + a[..., 0:1] * e_t + a[..., 1:2] * E_Z
     return normal[..., None] * direction, normal
 
 
-def to_hybrid_input(model, params, environment, x, u_ci):
+def to_hybrid_input(model, params, environment, x, u_ci, kinematics=None):
     """The hybrid input u (n, 15) that the CI input u~ (n, 13) produces at states x: the soft forces."""
-    forces, _ = contact_forces(model, params, environment, x, u_ci[:, ContactImplicitInput.ALPHA])
+    forces, _ = contact_forces(model, params, environment, x, u_ci[:, ContactImplicitInput.ALPHA], kinematics)
     u = np.zeros((x.shape[0], HybridInput.SIZE), dtype=np.result_type(x, u_ci, float))
     u[:, HybridInput.IMBD] = u_ci[:, ContactImplicitInput.IMBD]
     u[:, HybridInput.CONTACT_FORCE] = forces.reshape(-1, 6)
@@ -68,7 +73,8 @@ def to_hybrid_input(model, params, environment, x, u_ci):
 
 def dynamics(model, params, environment, x, u_ci):
     """xdot (n, 16) of the contact-implicit model: SRB dynamics with the soft forces substituted."""
-    return srb.dynamics(model, x, to_hybrid_input(model, params, environment, x, u_ci))
+    kinematics = srb.Kinematics(model, x)
+    return srb.dynamics(model, x, to_hybrid_input(model, params, environment, x, u_ci, kinematics), kinematics)
 
 
 PENALTY_SIZE = 2 + 6 + 4  # penetration per arm, slip per arm and axis, friction per alpha
@@ -76,10 +82,11 @@ PENALTY_SIZE = 2 + 6 + 4  # penetration per arm, slip per arm and axis, friction
 
 def penalty_residuals(model, params: ContactParams, environment, x, u_ci):
     """Residuals r (n, 12) of VI-B.2, cost 0.5 |r|^2: [penetration (2), slip (2 x 3), friction (4)]."""
-    gap, _, _, _ = hand_gaps(model, environment, x)
-    finite_gap = np.where(np.isinf(gap.real), 1e3, gap)
-    _, normal = contact_forces(model, params, environment, x, u_ci[:, ContactImplicitInput.ALPHA])
-    velocity = srb.hand_velocities(model, x, u_ci[:, ContactImplicitInput.JOINT_VELOCITY])
+    kinematics = srb.Kinematics(model, x)
+    gaps = hand_gaps(model, environment, x, kinematics)
+    finite_gap = np.where(np.isinf(gaps[0].real), 1e3, gaps[0])
+    _, normal = _forces(params, gaps, u_ci[:, ContactImplicitInput.ALPHA])
+    velocity = kinematics.hand_velocities(u_ci[:, ContactImplicitInput.JOINT_VELOCITY])
     alpha = u_ci[:, ContactImplicitInput.ALPHA]
     excess = np.where(alpha.real >= 0.0, alpha, -alpha) - params.mu
     return np.concatenate([

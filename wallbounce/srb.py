@@ -18,6 +18,7 @@ tests/test_srb.py. All functions are vectorised over a leading knot axis and com
 """
 
 import dataclasses
+import functools
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
@@ -48,6 +49,15 @@ class ArmKinematics:
     elbow: np.ndarray  # (2, 3) elbow position in the upper-arm frame
     wrist: np.ndarray  # (2, 3) hand centre in the forearm frame
     hand_radius: float  # radius of the hand sphere
+
+    @functools.cached_property
+    def skews(self) -> np.ndarray:
+        """[axis]x of every joint, (2, 3, 3, 3)."""
+        return _skew(self.axes)
+
+    @functools.cached_property
+    def skews_squared(self) -> np.ndarray:
+        return self.skews @ self.skews
 
 
 @dataclasses.dataclass(frozen=True)
@@ -141,17 +151,14 @@ def _skew(v):
                      np.stack([-v[..., 1], v[..., 0], zero], -1)], -2)
 
 
-def axis_rotation(axis: np.ndarray, angle) -> np.ndarray:
-    """Rotation (n, 3, 3) by angle (n,) about a fixed unit axis (3,) (Rodrigues)."""
-    K = _skew(np.asarray(axis, float))
-    angle = np.asarray(angle)[..., None, None]
-    return np.eye(3) + np.sin(angle) * K + (1.0 - np.cos(angle)) * (K @ K)
-
-
 def rotation_zyx(euler: np.ndarray) -> np.ndarray:
     """R_WB (n, 3, 3) = Rz(psi) Ry(theta) Rx(phi) for euler (n, 3) = [psi, theta, phi]."""
-    return (axis_rotation([0, 0, 1], euler[:, 0]) @ axis_rotation([0, 1, 0], euler[:, 1])
-            @ axis_rotation([1, 0, 0], euler[:, 2]))
+    c, s = np.cos(euler), np.sin(euler)
+    cz, cy, cx, sz, sy, sx = c[:, 0], c[:, 1], c[:, 2], s[:, 0], s[:, 1], s[:, 2]
+    return np.stack([
+        np.stack([cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx], -1),
+        np.stack([sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx], -1),
+        np.stack([-sy, cy * sx, cy * cx], -1)], -2)
 
 
 def euler_rate_map(euler: np.ndarray) -> np.ndarray:
@@ -167,14 +174,10 @@ def euler_rate_map(euler: np.ndarray) -> np.ndarray:
 
 # --- kinematics ---------------------------------------------------------------------------------------
 
-def momentum_matrix(params: SrbParameters, euler: np.ndarray) -> np.ndarray:
-    """A_b (n, 5, 5): h_b = A_b [v_xy; psi_dot, theta_dot, phi_dot] (the centroidal momentum map)."""
-    R = rotation_zyx(euler)
-    W = euler_rate_map(euler)
+def _momentum_matrix(params: SrbParameters, R, W) -> np.ndarray:
     r = R @ params.com_B  # (n, 3)
     I_P = R @ params.inertia_B @ np.swapaxes(R, -1, -2)
-    n = euler.shape[0]
-    A = np.zeros((n, 5, 5), dtype=np.result_type(euler, float))
+    A = np.zeros((R.shape[0], 5, 5), dtype=R.dtype)
     A[:, 0, 0] = A[:, 1, 1] = params.effective_mass
     r_cross = _skew(r)
     A[:, 0:2, 2:5] = -params.upper_mass * (r_cross @ W)[:, 0:2, :]  # m_a (omega x r)
@@ -183,77 +186,124 @@ def momentum_matrix(params: SrbParameters, euler: np.ndarray) -> np.ndarray:
     return A
 
 
+def momentum_matrix(params: SrbParameters, euler: np.ndarray) -> np.ndarray:
+    """A_b (n, 5, 5): h_b = A_b [v_xy; psi_dot, theta_dot, phi_dot] (the centroidal momentum map)."""
+    return _momentum_matrix(params, rotation_zyx(euler), euler_rate_map(euler))
+
+
+class Kinematics:
+    """Everything the model functions share for one batch of states x (n, 16), each part computed
+    once on demand: R (rotation), W (Euler-rate map), base_velocity, omega, ball_centre, hand_offsets,
+    hand_velocities(v_j). Pass one to several model functions to evaluate the kinematics once."""
+
+    def __init__(self, params: SrbParameters, x: np.ndarray):
+        self.params, self.x = params, x
+        euler = x[:, layout.EULER]
+        self.R = rotation_zyx(euler)
+        self.W = euler_rate_map(euler)
+        self._base_velocity = None
+        self._arms = {}
+
+    @property
+    def base_velocity(self):
+        if self._base_velocity is None:
+            A = _momentum_matrix(self.params, self.R, self.W)
+            self._base_velocity = np.linalg.solve(A, self.x[:, layout.BASE_MOMENTUM][..., None])[..., 0]
+        return self._base_velocity
+
+    @property
+    def omega(self):
+        return (self.W @ self.base_velocity[:, 2:5, None])[..., 0]
+
+    @property
+    def ball_velocity(self):
+        v = self.base_velocity
+        return np.concatenate([v[:, 0:2], np.zeros_like(v[:, :1])], 1)
+
+    @property
+    def ball_centre(self):
+        p = self.x[:, layout.POSITION]
+        return np.concatenate([p, np.full_like(p[:, :1], self.params.ball_radius)], 1)
+
+    def _rotate(self, arm: int, joint: int, v):
+        """R(axis, q) v for the batch (Rodrigues on vectors: two constant matrix products)."""
+        k = self.params.arms
+        angle = self.x[:, layout.ARM_POSITIONS.start + 3 * arm + joint][:, None]
+        return (v + np.sin(angle) * (v @ k.skews[arm, joint].T)
+                + (1.0 - np.cos(angle)) * (v @ k.skews_squared[arm, joint].T))
+
+    def arm(self, arm: int):
+        """(a, y1, y2): hand centre a (n, 3) in body frame, and the partial chains below the shoulder
+        y1 = R1 (e + R2 w), y2 = e + R2 w that its derivatives reuse."""
+        if arm not in self._arms:
+            k = self.params.arms
+            n = self.x.shape[0]
+            y2 = k.elbow[arm] + self._rotate(arm, 2, np.broadcast_to(k.wrist[arm], (n, 3)))
+            y1 = self._rotate(arm, 1, y2)
+            self._arms[arm] = (k.shoulder[arm] + self._rotate(arm, 0, y1), y1, y2)
+        return self._arms[arm]
+
+    def arm_jacobian(self, arm: int):
+        """da/dq (n, 3, 3) in body frame, columns: the arm's three joints."""
+        k = self.params.arms
+        _, y1, y2 = self.arm(arm)
+        K = k.skews[arm]
+        n = self.x.shape[0]
+        d0 = self._rotate(arm, 0, y1 @ K[0].T)
+        d1 = self._rotate(arm, 0, self._rotate(arm, 1, y2 @ K[1].T))
+        d2 = self._rotate(arm, 0, self._rotate(arm, 1, self._rotate(arm, 2, np.broadcast_to(K[2] @ k.wrist[arm], (n, 3)))))
+        return np.stack([d0, d1, d2], -1)
+
+    @functools.cached_property
+    def _hand_offsets(self):
+        return np.stack([(self.R @ self.arm(i)[0][..., None])[..., 0] for i in range(layout.NUM_ARMS)], 1)
+
+    def hand_offsets(self):
+        """Hand centres relative to the ball centre, world, (n, 2, 3)."""
+        return self._hand_offsets
+
+    def hand_velocities(self, v_j):
+        offsets = self.hand_offsets()
+        out = []
+        for i in range(layout.NUM_ARMS):
+            adot_W = (self.R @ (self.arm_jacobian(i) @ v_j[:, 3 * i: 3 * i + 3, None]))[..., 0]
+            out.append(self.ball_velocity + np.cross(self.omega, offsets[:, i]) + adot_W)
+        return np.stack(out, 1)
+
+
 def base_velocity(params: SrbParameters, x: np.ndarray) -> np.ndarray:
     """qdot_b (n, 5) = A_b^-1 h_b: [v_x, v_y, psi_dot, theta_dot, phi_dot]."""
-    A = momentum_matrix(params, x[:, layout.EULER])
-    return np.linalg.solve(A, x[:, layout.BASE_MOMENTUM][..., None])[..., 0]
+    return Kinematics(params, x).base_velocity
 
 
-def _arm_terms(params: SrbParameters, q_j: np.ndarray, arm: int):
-    """Hand centre a (n, 3) in body frame and da/dq (n, 3, 3) (columns: the arm's three joints)."""
-    k = params.arms
-    q = q_j[:, 3 * arm: 3 * arm + 3]
-    R0, R1, R2 = (axis_rotation(k.axes[arm, j], q[:, j]) for j in range(3))
-    K0, K1, K2 = (_skew(k.axes[arm, j]) for j in range(3))
-    forearm = R2 @ k.wrist[arm]  # (n, 3)
-    below_shoulder = k.elbow[arm] + forearm
-    R01 = R0 @ R1
-    a = k.shoulder[arm] + (R01 @ below_shoulder[..., None])[..., 0]
-    da = np.stack([(R0 @ K0 @ R1 @ below_shoulder[..., None])[..., 0],
-                   (R01 @ K1 @ below_shoulder[..., None])[..., 0],
-                   (R01 @ R2 @ K2 @ k.wrist[arm])], -1)
-    return a, da
-
-
-def hand_positions(params: SrbParameters, x: np.ndarray) -> np.ndarray:
+def hand_positions(params: SrbParameters, x: np.ndarray, kinematics: Kinematics | None = None) -> np.ndarray:
     """FK_i(q_b, q_j) (eq. 18): hand-sphere centres in world, (n, 2, 3)."""
-    R = rotation_zyx(x[:, layout.EULER])
-    ball = _ball_centre(params, x)
-    return np.stack([ball + (R @ _arm_terms(params, x[:, layout.ARM_POSITIONS], arm)[0][..., None])[..., 0]
-                     for arm in range(layout.NUM_ARMS)], 1)
+    kinematics = kinematics or Kinematics(params, x)
+    return kinematics.ball_centre[:, None, :] + kinematics.hand_offsets()
 
 
 def hand_velocities(params: SrbParameters, x: np.ndarray, v_j: np.ndarray) -> np.ndarray:
     """Hand-centre velocities in world (n, 2, 3), from the state's momenta and joint rates v_j (n, 6)."""
-    R = rotation_zyx(x[:, layout.EULER])
-    qdot_b = base_velocity(params, x)
-    omega = (euler_rate_map(x[:, layout.EULER]) @ qdot_b[:, 2:5, None])[..., 0]
-    v_ball = np.concatenate([qdot_b[:, 0:2], np.zeros_like(qdot_b[:, :1])], 1)
-    out = []
-    for arm in range(layout.NUM_ARMS):
-        a, da = _arm_terms(params, x[:, layout.ARM_POSITIONS], arm)
-        a_W = (R @ a[..., None])[..., 0]
-        adot_W = (R @ (da @ v_j[:, 3 * arm: 3 * arm + 3, None]))[..., 0]
-        out.append(v_ball + np.cross(omega, a_W) + adot_W)
-    return np.stack(out, 1)
-
-
-def _ball_centre(params, x):
-    p = x[:, layout.POSITION]
-    return np.concatenate([p, np.full_like(p[:, :1], params.ball_radius)], 1)
+    return Kinematics(params, x).hand_velocities(v_j)
 
 
 # --- dynamics -----------------------------------------------------------------------------------------
 
-def dynamics(params: SrbParameters, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+def dynamics(params: SrbParameters, x: np.ndarray, u: np.ndarray,
+             kinematics: Kinematics | None = None) -> np.ndarray:
     """xdot (n, 16) = f(x, u) for states (n, 16) and hybrid inputs u (n, 15) (layout.HybridInput)."""
-    euler = x[:, layout.EULER]
-    R = rotation_zyx(euler)
-    qdot_b = base_velocity(params, x)
-    omega = (euler_rate_map(euler) @ qdot_b[:, 2:5, None])[..., 0]
-    r = (R @ params.com_B)
-    v_ball = np.concatenate([qdot_b[:, 0:2], np.zeros_like(qdot_b[:, :1])], 1)
+    k = kinematics or Kinematics(params, x)
+    r = k.R @ params.com_B
     f_imbd = u[:, HybridInput.IMBD]
-    hands = hand_positions(params, x) - _ball_centre(params, x)[:, None, :]
     forces = u[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)
-
     xdot = np.zeros_like(x, dtype=np.result_type(x, u, float))
     xdot[:, layout.MOMENTUM] = f_imbd[:, 0:2] + forces[:, :, 0:2].sum(1)
     gravity = np.array([0.0, 0.0, params.upper_mass * params.gravity])
     xdot[:, layout.ANGULAR_MOMENTUM] = (
-        np.cross(hands, forces).sum(1) + np.cross(r, gravity) + f_imbd[:, 2:3] * yaw_torque_axis(euler)
-        - params.upper_mass * np.cross(v_ball, np.cross(omega, r)))
-    xdot[:, layout.BASE_POSE] = qdot_b
+        np.cross(k.hand_offsets(), forces).sum(1) + np.cross(r, gravity)
+        + f_imbd[:, 2:3] * _yaw_torque_axis(k.W)
+        - params.upper_mass * np.cross(k.ball_velocity, np.cross(k.omega, r)))
+    xdot[:, layout.BASE_POSE] = k.base_velocity
     xdot[:, layout.ARM_POSITIONS] = u[:, HybridInput.JOINT_VELOCITY]
     return xdot
 
@@ -265,7 +315,10 @@ def yaw_torque_axis(euler: np.ndarray) -> np.ndarray:
     own axes, so the torque reaching the body is orthogonal to both and has unit e_z component:
     e_z upright, tilted with the body when it leans (the paper's tau_yaw e_z is its upright limit).
     """
-    W = euler_rate_map(euler)
+    return _yaw_torque_axis(euler_rate_map(euler))
+
+
+def _yaw_torque_axis(W):
     normal = np.cross(W[:, :, 1], W[:, :, 2])
     return normal / normal[:, 2:3]
 
