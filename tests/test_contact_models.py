@@ -36,10 +36,12 @@ def _upright(q_j=NOMINAL_ARM_POSITIONS):
 
 def test_activation_shape_and_derivatives():
     f = lambda d: soft_contact.activation(d, PARAMS)  # noqa: E731
-    assert f(-0.1) > 0.999 * PARAMS.f_max
+    deep = -PARAMS.beta - 3.0 / PARAMS.alpha
+    assert f(deep) > 0.997 * PARAMS.f_max and f(deep - 0.5) > 0.9999 * PARAMS.f_max
     assert f(-PARAMS.beta) == pytest.approx(0.5 * PARAMS.f_max)
     beyond = np.linspace(PARAMS.beta, 1.0, 200)
-    assert np.all(f(beyond) < 0.02 * PARAMS.f_max)
+    assert np.all(f(beyond) < 0.03 * PARAMS.f_max)
+    assert np.all(f(beyond + 3.0 / PARAMS.alpha) < 1e-4 * PARAMS.f_max)
     d = np.linspace(-0.1, 0.1, 401)
     assert np.all(np.diff(f(d)) < 0)
     first, second = soft_contact.activation_derivatives(d, PARAMS)

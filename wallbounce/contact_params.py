@@ -11,10 +11,12 @@ class ContactParams:
 
     mu: float = 0.6
     f_max: float = 50.0
-    alpha: float = 100.0
-    beta: float = 0.01
+    # A soft contact that reaches about 10 cm beyond the wall: the CI-MPC needs that much gradient to
+    # discover a wall from hands at their nominal pose (7 N at contact, 0.4 N 5 cm away).
+    alpha: float = 30.0
+    beta: float = 0.03
     penetration_weight: float = 3.0e3  # cost 0.5 w d^2 per metre of penetration d
-    slip_weight: float = 0.3  # cost 0.5 w |lambda pdot|^2
+    slip_weight: float = 3.0  # cost 0.5 w |lambda pdot|^2: high enough that contacts stick, not bounce
     friction_weight: float = 30.0  # cost 0.5 w (|alpha| - mu)^2 beyond the pyramid
     min_normal_force: float = 0.0  # eq. 14's "> 0", as a closed bound
     max_normal_force: float = 60.0

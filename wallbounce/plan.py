@@ -36,6 +36,13 @@ class Plan:
         if k > 1 and not np.all(np.diff(self.times) > 0):
             raise ValueError("Plan.times must increase strictly")
 
+    @staticmethod
+    def empty() -> "Plan":
+        """A plan with no knots: what a planner outputs before its first solve."""
+        return Plan(times=np.zeros(0), states=np.zeros((0, 16)), inputs=np.zeros((0, 0)),
+                    contact_forces=np.zeros((0, 2, 3)), normal_forces=np.zeros((0, 2)),
+                    hand_positions=np.zeros((0, 2, 3)))
+
     @property
     def num_knots(self) -> int:
         return len(self.times)

@@ -141,6 +141,4 @@ class ContactScheduleExtractor(LeafSystem):
         output.set_value(extract_schedule(plan, self.params))
 
 
-_EMPTY_PLAN = Plan(times=np.zeros(0), states=np.zeros((0, 16)), inputs=np.zeros((0, 0)),
-                   contact_forces=np.zeros((0, 2, 3)), normal_forces=np.zeros((0, 2)),
-                   hand_positions=np.zeros((0, 2, 3)))
+_EMPTY_PLAN = Plan.empty()

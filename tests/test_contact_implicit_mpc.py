@@ -1,0 +1,236 @@
+"""The contact-implicit MPC: its plans (pushing walls), real-time vs exact path, and the LeafSystem."""
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.solvers import OsqpSolver
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource, LogVectorOutput
+
+from wallbounce import layout, mpc_common, srb
+from wallbounce.contact_implicit_mpc import ContactImplicitMpc, ContactImplicitProblem, make_ci_plan
+from wallbounce.contact_params import ContactParams
+from wallbounce.environment import BoxFootprint, Environment
+from wallbounce.model_plant import SoftContactModelPlant
+from wallbounce.mpc_common import MpcParams, reference_states, warm_start
+from wallbounce.reference import hold_position
+from wallbounce.robot import NOMINAL_ARM_POSITIONS
+from wallbounce.schedule import ScheduleParams, extract_schedule
+from wallbounce.trajectory_optimization import RealTimeSqp, SqpOptions, solve_exact
+
+CONTACT = ContactParams()
+
+
+@pytest.fixture(scope="module")
+def model():
+    return srb.SrbParameters.from_model()
+
+
+def wall_ahead(face_x):
+    return Environment([BoxFootprint.from_segment((face_x + 0.05, -1.5), (face_x + 0.05, 1.5), 0.1, 2.0)])
+
+
+def moving_state(model, velocity_x):
+    x = np.zeros(layout.STATE_SIZE)
+    x[layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
+    x[layout.BASE_MOMENTUM] = srb.momentum_matrix(model, x[None, layout.EULER])[0] @ [velocity_x, 0, 0, 0, 0]
+    return x
+
+
+def converged_plan(model, environment, x0, hold_at, params=None):
+    params = params or MpcParams()
+    problem = ContactImplicitProblem(model, environment, CONTACT, params)
+    times = params.dt * np.arange(params.num_intervals + 1)
+    problem.set_reference(reference_states(hold_position(hold_at), times, 0.0))
+    guess = warm_start(None, times, x0, problem.num_inputs, srb.base_velocity(model, x0[None])[0, :2])
+    x, u, info = RealTimeSqp(problem, params.sqp).solve_to_convergence(x0, *guess, tolerance=1e-5, max_iterations=300)
+    assert info.success and info.step < 1e-5, info
+    return problem, make_ci_plan(problem, times, x, u), (x, u, info, guess)
+
+
+def stopping_time(model, plan):
+    """First knot time at which the planned ball speed is below 0.1 m/s."""
+    speed = srb.base_velocity(model, plan.states)[:, 0]
+    return plan.times[np.argmax(speed < 0.1)]
+
+
+def test_stopping_near_a_wall_pushes_it(model):
+    """At 1 m/s towards a wall 0.7 m ahead, asked to stop: an arm pushes the wall (> 5 N for 0.5 s or
+    more), and the robot stops sooner than the same problem without the wall."""
+    x0 = moving_state(model, 1.0)
+    _, plan, _ = converged_plan(model, wall_ahead(0.7), x0, [0.2, 0.0])
+    schedule = extract_schedule(plan, ScheduleParams(force_threshold=5.0, min_duration=0.5))
+    longest = max(end - start for spans in schedule.intervals for start, end in spans)
+    assert longest >= 0.5, schedule
+    assert plan.normal_forces.max() < CONTACT.f_max
+    # The wall pushes the robot back: the force's x component is negative.
+    assert plan.contact_forces[..., 0].min() < -5.0
+    _, free_plan, _ = converged_plan(model, Environment([]), x0, [0.2, 0.0])
+    assert stopping_time(model, plan) < stopping_time(model, free_plan)
+
+
+@pytest.mark.parametrize("environment", [Environment([]), wall_ahead(3.0)], ids=["no wall", "wall 3 m away"])
+def test_no_contact_without_a_wall_in_reach(model, environment):
+    _, plan, _ = converged_plan(model, environment, moving_state(model, 0.5), [0.3, 0.0])
+    assert plan.normal_forces.max() < 1.0
+
+
+def test_shove_towards_a_wall_from_standstill(model):
+    """The paper's VII-C set-up: 0.5 m from a wall, shoved towards it (0.8 m/s), commanded to stay:
+    the plan touches the wall and pushes the robot back towards its start."""
+    _, plan, _ = converged_plan(model, wall_ahead(0.5), moving_state(model, 0.8), [0.0, 0.0])
+    assert plan.normal_forces.max() > 5.0
+    velocity = srb.base_velocity(model, plan.states)[:, 0]
+    assert velocity.min() < -0.05  # it is pushed back
+    positions = plan.states[:, layout.POSITION.start]
+    assert positions[-1] < positions.max() - 0.05
+    gaps = plan.hand_positions[..., 0]  # the hands reached the wall's face (less their radius)
+    assert gaps.max() > 0.5 - 0.03 - 0.02
+
+
+def test_real_time_path_converges_to_the_exact_optimum(model):
+    """The real-time path iterated to convergence reaches an optimum of the exact nonlinear program:
+    SNOPT started there stops there (cost within 1 %, the same contact intervals within one knot).
+
+    The problem is non-convex: from the cold start SNOPT itself may settle in another local optimum
+    (scripts/bench_ci_mpc.py reports both), so the test compares at the real-time solution."""
+    x0 = moving_state(model, 1.0)
+    problem, plan, (x, u, info, _) = converged_plan(model, wall_ahead(0.7), x0, [0.2, 0.0])
+    x_exact, u_exact, exact = solve_exact(problem, x0, x, u, solver="snopt")
+    assert exact.success or "info 41" in exact.status, exact  # 41: "current point cannot be improved"
+    assert info.cost == pytest.approx(exact.cost, rel=0.01)
+    assert exact.defect < 1e-6
+    exact_plan = make_ci_plan(problem, plan.times, x_exact, u_exact)
+    schedules = [extract_schedule(p, ScheduleParams()) for p in (plan, exact_plan)]
+    assert schedules[0].intervals[0], "the plan pushes the wall"
+    dt = problem.dt
+    for arm in range(layout.NUM_ARMS):
+        assert len(schedules[0].intervals[arm]) == len(schedules[1].intervals[arm])
+        for a, b in zip(schedules[0].intervals[arm], schedules[1].intervals[arm]):
+            assert abs(a[0] - b[0]) <= dt and abs(a[1] - b[1]) <= dt
+
+
+def _closed_loop(model, environment, x0, hold_at, params, duration, log_period=None):
+    builder = DiagramBuilder()
+    mpc = builder.AddSystem(ContactImplicitMpc(model, environment, CONTACT, params))
+    plant = builder.AddSystem(SoftContactModelPlant(model, environment, CONTACT, x0))
+    reference = builder.AddSystem(ConstantValueSource(AbstractValue.Make(hold_position(hold_at))))
+    builder.Connect(plant.get_output_port(), mpc.GetInputPort("x"))
+    builder.Connect(reference.get_output_port(), mpc.GetInputPort("reference"))
+    builder.Connect(mpc.GetOutputPort("draft_plan"), plant.GetInputPort("plan"))
+    logger = LogVectorOutput(mpc.GetOutputPort("statistics"), builder, publish_period=log_period or 1 / params.rate)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    return simulator, mpc, logger
+
+
+def test_one_step_per_tick_stays_near_the_exact_optimum(model):
+    """In closed loop with its own model, the real-time path's cost at each checked tick is within 10 %
+    of the exact optimum from the same state (SNOPT, warm-started from the real-time plan)."""
+    environment = wall_ahead(0.7)
+    params = MpcParams()
+    simulator, mpc, _ = _closed_loop(model, environment, moving_state(model, 1.0), [0.2, 0.0], params, 1.0)
+    context = simulator.get_mutable_context()
+    mpc_context = mpc.GetMyContextFromRoot(context)
+    simulator.Initialize()
+    checked = 0
+    for tick_time in (3 / 15, 6 / 15, 10 / 15):
+        simulator.AdvanceTo(tick_time + 1e-6)
+        memory = mpc.memory(mpc_context)
+        plan, x0 = memory.plan, memory.last_x0
+        problem = ContactImplicitProblem(model, environment, CONTACT, params)
+        problem.set_reference(reference_states(hold_position([0.2, 0.0]), plan.times, x0[layout.YAW]))
+        _, _, exact = solve_exact(problem, x0, plan.states, plan.inputs[:-1], solver="snopt")
+        assert exact.success or "info 41" in exact.status, exact
+        assert memory.last_info.cost <= 1.10 * exact.cost, (tick_time, memory.last_info.cost, exact.cost)
+        checked += 1
+    assert checked == 3
+
+
+def test_leaf_system_ticks_at_its_rate_with_continuous_plans(model):
+    environment = wall_ahead(0.7)
+    params = MpcParams()
+    simulator, mpc, _ = _closed_loop(model, environment, moving_state(model, 1.0), [0.2, 0.0], params, 1.0)
+    context = simulator.get_mutable_context()
+    mpc_context = mpc.GetMyContextFromRoot(context)
+    simulator.Initialize()
+    samples, statistics = [], []
+    period = 1.0 / params.rate
+    for t in np.arange(0.0, 1.0 + 1e-9, 0.005):
+        simulator.AdvanceTo(t)
+        samples.append(mpc.GetOutputPort("draft_plan").Eval(mpc_context).state_at(t))
+        if abs((t / period) % 1.0 - 0.5) < 0.04:  # mid-way between ticks
+            statistics.append(mpc.GetOutputPort("statistics").Eval(mpc_context).copy())
+    statistics = np.array(statistics).T
+    ticks = statistics[mpc_common.STAT_TICK]
+    # The initialization solve, then one tick every 1/15 s: one more tick per period, never two.
+    np.testing.assert_array_equal(ticks, 1 + np.arange(len(ticks)))
+    assert len(ticks) == 15
+    assert np.all(statistics[mpc_common.STAT_STATUS] == mpc_common.STATUS_SOLVED)
+    assert np.all(statistics[mpc_common.STAT_SOLVE_TIME] > 0)
+    # Between ticks the plan is a continuous trajectory (5 ms samples move it by speed x 5 ms); at a
+    # tick it moves by what the previous plan mispredicted over one period (Euler knots of 50 ms
+    # against the 1 ms model plant), a few centimetres.
+    times = np.arange(0.0, 1.0 + 1e-9, 0.005)
+    jumps = np.abs(np.diff(np.array(samples), axis=0))
+    crosses_tick = np.floor(times[1:] / period + 1e-9) != np.floor(times[:-1] / period + 1e-9)
+    assert jumps[~crosses_tick][:, layout.POSITION].max() < 0.015  # 3 m/s x 5 ms
+    assert jumps[~crosses_tick][:, layout.EULER].max() < 0.01
+    assert jumps[crosses_tick][:, layout.POSITION].max() < 0.05
+
+
+def test_leaf_system_ports(model):
+    mpc = ContactImplicitMpc(model, Environment([]))
+    assert [mpc.get_input_port(i).get_name() for i in range(mpc.num_input_ports())] == ["x", "reference"]
+    assert mpc.GetInputPort("x").size() == layout.STATE_SIZE
+    assert [mpc.get_output_port(i).get_name() for i in range(mpc.num_output_ports())] == \
+        ["draft_plan", "statistics"]
+    assert mpc.GetOutputPort("statistics").size() == mpc_common.STATISTICS_SIZE
+
+
+def _fixed_inputs(mpc, x):
+    context = mpc.CreateDefaultContext()
+    mpc.GetInputPort("x").FixValue(context, x)
+    mpc.GetInputPort("reference").FixValue(context, AbstractValue.Make(hold_position([0.0, 0.0])))
+    return context
+
+
+def test_nan_state_is_rejected_and_failures_are_counted(model):
+    mpc = ContactImplicitMpc(model, Environment([]), params=MpcParams(num_intervals=10))
+    x = moving_state(model, 0.2)
+    context = _fixed_inputs(mpc, x)
+    simulator = Simulator(mpc, context)
+    simulator.Initialize()  # the initialization solve
+    plan = mpc.memory(context).plan
+    assert plan.num_knots == 11
+    bad = x.copy()
+    bad[layout.PITCH] = np.nan
+    mpc.GetInputPort("x").FixValue(context, bad)
+    simulator.AdvanceTo(1 / 15 + 1e-9)
+    statistics = mpc.GetOutputPort("statistics").Eval(context)
+    assert statistics[mpc_common.STAT_STATUS] == mpc_common.STATUS_REJECTED
+    assert statistics[mpc_common.STAT_REJECTED] == 1
+    assert mpc.memory(context).plan == plan  # kept, never solved from the NaN
+    # A solver that fails (OSQP allowed a single iteration) keeps the plan and is counted.
+    mpc.GetInputPort("x").FixValue(context, moving_state(model, 0.6))
+    mpc._sqp._solver_options.SetOption(OsqpSolver.id(), "max_iter", 1)
+    simulator.AdvanceTo(2 / 15 + 1e-9)
+    statistics = mpc.GetOutputPort("statistics").Eval(context)
+    assert statistics[mpc_common.STAT_STATUS] == mpc_common.STATUS_FAILED
+    assert statistics[mpc_common.STAT_FAILURES] == 1
+    assert mpc.memory(context).plan == plan
+
+
+def test_clarabel_is_selectable(model):
+    x0 = moving_state(model, 0.5)
+    params = MpcParams(num_intervals=10, solver="clarabel")
+    mpc = ContactImplicitMpc(model, wall_ahead(0.7), params=params)
+    context = _fixed_inputs(mpc, x0)
+    Simulator(mpc, context).Initialize()
+    assert mpc.memory(context).last_info.success
+    assert mpc.memory(context).plan.num_knots == 11
+    with pytest.raises(ValueError, match="unknown MPC solver"):
+        ContactImplicitMpc(model, Environment([]), params=MpcParams(solver="gurobi"))
+    with pytest.raises(ValueError, match="unknown QP solver"):
+        RealTimeSqp(ContactImplicitProblem(model, Environment([]), CONTACT, MpcParams()), SqpOptions(solver="x"))

@@ -1,0 +1,205 @@
+"""What both MPCs share: horizon and tracking parameters, the tracking residuals, warm starts, and
+the MPC LeafSystem's tick (periodic unrestricted update, failure rules, statistics)."""
+
+import dataclasses
+import logging
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from wallbounce import layout, srb
+from wallbounce.plan import Plan
+from wallbounce.reference import Reference
+from wallbounce.trajectory_optimization import RealTimeSqp, SqpOptions, StepInfo, solve_exact
+
+_log = logging.getLogger("wallbounce.mpc")
+
+
+@dataclasses.dataclass
+class TrackingWeights:
+    """Quadratic tracking cost (VI-A.3) as tolerances: an error of one tolerance costs 0.5.
+    Units: kg m/s, kg m^2/s, m, rad, rad, rad; N, N m, rad/s, 1."""
+
+    momentum: float = 3.0
+    angular_momentum: float = 3.0
+    position: float = 0.1
+    yaw: float = 0.3
+    lean: float = 0.1
+    arm: float = 0.6
+    imbd_force: float = 60.0
+    yaw_torque: float = 5.0
+    joint_velocity: float = 3.0
+    alpha: float = 1.0  # contact-implicit MPC only
+    terminal_factor: float = 3.0  # terminal state weight relative to a stage
+
+    def state_weights(self) -> np.ndarray:
+        w = np.empty(layout.STATE_SIZE)
+        w[layout.MOMENTUM] = 1 / self.momentum
+        w[layout.ANGULAR_MOMENTUM] = 1 / self.angular_momentum
+        w[layout.POSITION] = 1 / self.position
+        w[layout.YAW] = 1 / self.yaw
+        w[layout.PITCH] = w[layout.ROLL] = 1 / self.lean
+        w[layout.ARM_POSITIONS] = 1 / self.arm
+        return w
+
+
+@dataclasses.dataclass
+class MpcParams:
+    """Horizon (s), intervals N, update rate (Hz), the solver ("osqp" or "clarabel": real-time SQP;
+    "ipopt" or "snopt": solved to convergence every tick), SQP settings and tracking weights."""
+
+    horizon: float = 1.0
+    num_intervals: int = 20
+    rate: float = 15.0
+    solver: str = "osqp"
+    initial_iterations: int = 50  # SQP steps of the first solve (initialization), which has no warm start
+    sqp: SqpOptions = dataclasses.field(default_factory=SqpOptions)
+    weights: TrackingWeights = dataclasses.field(default_factory=TrackingWeights)
+
+    @property
+    def dt(self) -> float:
+        return self.horizon / self.num_intervals
+
+
+def reference_states(reference: Reference, times: np.ndarray, current_yaw: float) -> np.ndarray:
+    """The reference at the knot times, its yaw unwrapped to within pi of the current yaw."""
+    states = reference.states_at(times)
+    turns = np.round((states[:, layout.YAW] - current_yaw) / (2 * np.pi))
+    states[:, layout.YAW] -= 2 * np.pi * turns
+    return states
+
+
+def warm_start(previous: Plan | None, times: np.ndarray, x0: np.ndarray, num_inputs: int,
+               velocity_xy: np.ndarray | None = None):
+    """(states (N+1, 16), inputs (N, nu)): the previous plan at the new knot times or, with none, x0
+    coasting at its ball velocity `velocity_xy` (m/s; a cold start that already sees where the robot
+    is heading, so a wall it is about to meet is in the linearisation), inputs zero."""
+    if previous is None or previous.num_knots == 0:
+        states = np.repeat(x0[None], len(times), axis=0)
+        if velocity_xy is not None:
+            states[:, layout.POSITION] += np.outer(times - times[0], velocity_xy)
+        return states, np.zeros((len(times) - 1, num_inputs))
+    states = np.array([previous.state_at(t) for t in times])
+    inputs = np.array([previous.input_at(t) for t in times[:-1]])
+    return states, inputs
+
+
+# Layout of the statistics output port.
+STATISTICS_SIZE = 8
+STAT_TICK, STAT_SOLVE_TIME, STAT_ITERATIONS, STAT_QP_ITERATIONS, STAT_STATUS, STAT_COST, STAT_FAILURES, \
+    STAT_REJECTED = range(STATISTICS_SIZE)
+STATUS_SOLVED, STATUS_FAILED, STATUS_REJECTED = 0, 1, 2
+
+
+@dataclasses.dataclass
+class MpcMemory:
+    """The MPC system's abstract state: the current plan and the counters."""
+
+    plan: Plan | None = None
+    statistics: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(STATISTICS_SIZE))
+    ticks: int = 0
+    failures: int = 0
+    rejected: int = 0
+    last_info: StepInfo | None = None
+    last_x0: np.ndarray | None = None  # the state the last solve started from
+
+
+class MpcSystem(LeafSystem):
+    """Base of both MPC LeafSystems: a periodic (and initialization) unrestricted update that solves the
+    problem from the current state and reference and stores the plan in abstract state.
+
+    Input ports: x (16, layout.STATE_SIZE); reference (abstract Reference); subclasses add more.
+    Output ports: `plan_port_name` (abstract Plan); statistics (8): [tick index, solve time (s),
+    SQP iterations, QP iterations, status (0 solved, 1 failed: previous plan kept, 2 input rejected),
+    cost, failures so far, rejected inputs so far].
+    A failed solve keeps the previous plan (plans are in absolute time, so it is shifted by being read
+    later) and is counted; a non-finite state is rejected the same way and never solved from.
+    """
+
+    def __init__(self, problem, params: MpcParams, plan_port_name: str):
+        super().__init__()
+        self.params = params
+        self.problem = problem
+        self._sqp = RealTimeSqp(problem, params.sqp) if params.solver in ("osqp", "clarabel") else None
+        if self._sqp is None and params.solver not in ("ipopt", "snopt"):
+            raise ValueError(f"unknown MPC solver '{params.solver}'")
+        if self._sqp is not None:
+            self._sqp.options.solver = params.solver
+        self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
+        self._reference = self.DeclareAbstractInputPort("reference", AbstractValue.Make(_NO_REFERENCE))
+        self._memory = self.DeclareAbstractState(AbstractValue.Make(MpcMemory()))
+        period = 1.0 / params.rate
+        # The first periodic tick one period after the initialization solve, not at the same instant.
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, period, self._tick)
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclareAbstractOutputPort(plan_port_name, lambda: AbstractValue.Make(_EMPTY_PLAN), self._output_plan)
+        self.DeclareVectorOutputPort("statistics", STATISTICS_SIZE, self._output_statistics,
+                                     prerequisites_of_calc={self.abstract_state_ticket(self._memory)})
+
+    def memory(self, context) -> MpcMemory:
+        return context.get_abstract_state(self._memory).get_value()
+
+    def _output_plan(self, context, output):
+        plan = self.memory(context).plan
+        output.set_value(plan if plan is not None else _EMPTY_PLAN)
+
+    def _output_statistics(self, context, output: BasicVector):
+        output.SetFromVector(self.memory(context).statistics)
+
+    def prepare(self, context, x0: np.ndarray, times: np.ndarray) -> None:
+        """Subclasses: read their extra inputs into the problem before a solve (e.g. the schedule)."""
+
+    def warm_start(self, context, previous: Plan | None, times, x0):
+        velocity = srb.base_velocity(self.problem.model, x0[None])[0, :2]
+        return warm_start(previous, times, x0, self.problem.num_inputs, velocity)
+
+    def make_plan(self, times, states, inputs) -> Plan:
+        raise NotImplementedError
+
+    def solve(self, x0, states, inputs, converge: bool = False):
+        if self._sqp is None:
+            return solve_exact(self.problem, x0, states, inputs, self.params.solver)
+        if converge:
+            return self._sqp.solve_to_convergence(x0, states, inputs, tolerance=1e-4,
+                                                  max_iterations=self.params.initial_iterations)
+        return self._sqp.step(x0, states, inputs)
+
+    def _initialize(self, context, state):
+        # No previous plan to start from: iterate to convergence once, then one step per tick.
+        self._tick(context, state, converge=True)
+
+    def _tick(self, context, state, converge: bool = False):
+        memory = dataclasses.replace(self.memory(context))
+        memory.ticks += 1
+        x0 = self._x.Eval(context)
+        time_now = context.get_time()
+        status, info = STATUS_SOLVED, None
+        if not np.all(np.isfinite(x0)) or not self._reference.HasValue(context):
+            memory.rejected += 1
+            status = STATUS_REJECTED
+            _log.error("%s: rejected tick at t = %.3f s (non-finite state or no reference); plan kept",
+                       self.get_name(), time_now)
+        else:
+            times = time_now + self.params.dt * np.arange(self.params.num_intervals + 1)
+            self.problem.set_reference(reference_states(self._reference.Eval(context), times, x0[layout.YAW]))
+            self.prepare(context, x0, times)
+            guess_x, guess_u = self.warm_start(context, memory.plan, times, x0)
+            x, u, info = self.solve(x0, guess_x, guess_u, converge)
+            if info.success and np.all(np.isfinite(x)) and np.all(np.isfinite(u)):
+                memory.plan = self.make_plan(times, x, u)
+            else:
+                memory.failures += 1
+                status = STATUS_FAILED
+                _log.warning("%s: solve failed at t = %.3f s (%s); previous plan kept",
+                             self.get_name(), time_now, info.status)
+        memory.last_info, memory.last_x0 = info, x0.copy()
+        memory.statistics = np.array([
+            memory.ticks, info.solve_time if info else 0.0, info.iterations if info else 0,
+            info.qp_iterations if info else 0, status, info.cost if info else np.nan, memory.failures,
+            memory.rejected])
+        state.get_mutable_abstract_state(self._memory).set_value(memory)
+
+
+_NO_REFERENCE = Reference(np.zeros(1), np.zeros((1, layout.STATE_SIZE)))
+_EMPTY_PLAN = Plan.empty()
