@@ -195,8 +195,13 @@ def test_hybrid_closed_contact_hand_solved(model):
     assert pulling[hybrid_contact.NORMAL] == pytest.approx(5.0)
     slipping = _violation(model, environment, x, _input(left_force=(-10.0, 8.0, 0)), closed=True)
     assert slipping[hybrid_contact.TANGENT_PYRAMID].max() == pytest.approx(2.0)
-    moving = _violation(model, environment, x, _input(left_force=(-10, 0, 0), v_j=[0, 0, 0.5, 0, 0, 0]), closed=True)
-    assert moving[hybrid_contact.VELOCITY].max() > 0.05
+    # A hand sliding along the wall (shoulder roll moves it sideways) slips: not closed.
+    sliding = _violation(model, environment, x, _input(left_force=(-10, 0, 0), v_j=[0, 0.5, 0, 0, 0, 0]), closed=True)
+    assert sliding[hybrid_contact.SLIP].max() > 0.05
+    values = hybrid_contact.constraint_values(model, PARAMS, environment, x[None],
+                                              _input(v_j=[0, 0.5, 0, 0, 0, 0])[None])[0, 0]
+    velocity = srb.hand_velocities(model, x[None], np.array([[0, 0.5, 0, 0, 0, 0]]))[0, 0]
+    np.testing.assert_allclose(values[hybrid_contact.VELOCITY], [-velocity[0], velocity[1], velocity[2]], atol=1e-12)
 
 
 def test_hybrid_open_contact_hand_solved(model):

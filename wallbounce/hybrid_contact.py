@@ -5,12 +5,16 @@ Every knot and arm carries the same CONSTRAINT_ROWS rows; the mode only changes 
 bounds, never by adding or removing constraints (OCS2 gates its mode constraints the same way).
 
 Rows, for hand i with contact frame (e_n, e_t, e_z) at its centre and force f = f_c,i:
-  0-2  pdot_i (m/s)                closed: = 0 (eq. 14)            open: free
+  0    pdot_i . e_n (m/s)          free in both modes (see below)
+  1-2  pdot_i . e_t, pdot_i . e_z  closed: = 0 (eq. 14, no slip)   open: free
   3    gap_i (m)                   closed: = 0 (eq. 14)            open: >= 0 (eq. 15)
   4    f . e_n (N)                 closed: [min_normal, max_normal] open: free (f = 0 below)
   5-6  +-f . e_t - mu f . e_n      closed: <= 0 (friction pyramid)  open: free
   7-8  +-f . e_z - mu f . e_n      closed: <= 0                     open: free
   9-11 f (N, world)                closed: free                     open: = 0 (eq. 15)
+Eq. 14's pdot = 0 is imposed as no slip plus gap = 0 at every closed knot: on consecutive closed knots
+the gap rows already hold the hand on the wall, and a normal-velocity row as well would repeat them in
+a form the discretisation makes inconsistent (the linearised QP then has no solution).
 Functions are batched over knots and complex-step safe.
 """
 
@@ -23,8 +27,8 @@ from wallbounce.layout import HybridInput
 from wallbounce.soft_contact import hand_gaps
 
 CONSTRAINT_ROWS = 12
-VELOCITY, GAP, NORMAL, TANGENT_PYRAMID, VERTICAL_PYRAMID, FORCE = (
-    slice(0, 3), 3, 4, slice(5, 7), slice(7, 9), slice(9, 12))
+VELOCITY, NORMAL_VELOCITY, SLIP, GAP, NORMAL, TANGENT_PYRAMID, VERTICAL_PYRAMID, FORCE = (
+    slice(0, 3), 0, slice(1, 3), 3, 4, slice(5, 7), slice(7, 9), slice(9, 12))
 
 
 def constraint_values(model: srb.SrbParameters, params: ContactParams, environment: Environment,
@@ -33,6 +37,7 @@ def constraint_values(model: srb.SrbParameters, params: ContactParams, environme
     kinematics = srb.Kinematics(model, x)
     gap, e_n, e_t, _ = hand_gaps(model, environment, x, kinematics)
     velocity = kinematics.hand_velocities(u[:, HybridInput.JOINT_VELOCITY])
+    velocity_frame = np.stack([np.sum(velocity * e_n, -1), np.sum(velocity * e_t, -1), velocity @ E_Z], -1)
     force = u[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)
     normal = np.sum(force * e_n, axis=-1)
     tangent = np.sum(force * e_t, axis=-1)
@@ -41,7 +46,7 @@ def constraint_values(model: srb.SrbParameters, params: ContactParams, environme
     # Far from any wall the gap is inf: it only ever meets ">= 0", so a large finite value is exact.
     finite_gap = np.where(np.isinf(gap.real), 1e3, gap)
     return np.concatenate([
-        velocity,
+        velocity_frame,
         finite_gap[..., None],
         normal[..., None],
         np.stack([tangent - mu_normal, -tangent - mu_normal], -1),
@@ -55,7 +60,7 @@ def bounds(closed: bool, params: ContactParams) -> tuple[np.ndarray, np.ndarray]
     lower = np.full(CONSTRAINT_ROWS, -np.inf)
     upper = np.full(CONSTRAINT_ROWS, np.inf)
     if closed:
-        lower[VELOCITY] = upper[VELOCITY] = 0.0
+        lower[SLIP] = upper[SLIP] = 0.0
         lower[GAP] = upper[GAP] = 0.0
         lower[NORMAL], upper[NORMAL] = params.min_normal_force, params.max_normal_force
         upper[TANGENT_PYRAMID] = upper[VERTICAL_PYRAMID] = 0.0

@@ -103,6 +103,7 @@ class MpcMemory:
     rejected: int = 0
     last_info: StepInfo | None = None
     last_x0: np.ndarray | None = None  # the state the last solve started from
+    schedule: object = None  # the hybrid MPC: the contact schedule of the last solve
 
 
 class MpcSystem(LeafSystem):
@@ -150,9 +151,11 @@ class MpcSystem(LeafSystem):
     def prepare(self, context, x0: np.ndarray, times: np.ndarray) -> None:
         """Subclasses: read their extra inputs into the problem before a solve (e.g. the schedule)."""
 
-    def warm_start(self, context, previous: Plan | None, times, x0):
+    def warm_start(self, context, memory: MpcMemory, times, x0):
+        """(states, inputs) to start this tick's solve from; may note what it used in `memory` (this
+        tick's copy). Default: the previous plan at the new knots, or x0 coasting."""
         velocity = srb.base_velocity(self.problem.model, x0[None])[0, :2]
-        return warm_start(previous, times, x0, self.problem.num_inputs, velocity)
+        return warm_start(memory.plan, times, x0, self.problem.num_inputs, velocity)
 
     def make_plan(self, times, states, inputs) -> Plan:
         raise NotImplementedError
@@ -184,7 +187,7 @@ class MpcSystem(LeafSystem):
             times = time_now + self.params.dt * np.arange(self.params.num_intervals + 1)
             self.problem.set_reference(reference_states(self._reference.Eval(context), times, x0[layout.YAW]))
             self.prepare(context, x0, times)
-            guess_x, guess_u = self.warm_start(context, memory.plan, times, x0)
+            guess_x, guess_u = self.warm_start(context, memory, times, x0)
             x, u, info = self.solve(x0, guess_x, guess_u, converge)
             if info.success and np.all(np.isfinite(x)) and np.all(np.isfinite(u)):
                 memory.plan = self.make_plan(times, x, u)
