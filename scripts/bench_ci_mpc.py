@@ -28,7 +28,7 @@ from wallbounce import layout, srb  # noqa: E402
 from wallbounce.contact_implicit_mpc import ContactImplicitMpc, ContactImplicitProblem  # noqa: E402
 from wallbounce.contact_params import ContactParams  # noqa: E402
 from wallbounce.environment import BoxFootprint, Environment  # noqa: E402
-from wallbounce.model_plant import SoftContactModelPlant  # noqa: E402
+from wallbounce.model_plant import soft_contact_model_plant  # noqa: E402
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start  # noqa: E402
 from wallbounce.reference import hold_position  # noqa: E402
 from wallbounce.robot import NOMINAL_ARM_POSITIONS  # noqa: E402
@@ -43,7 +43,7 @@ def closed_loop(model, environment, contact, params, ticks):
     x0[layout.BASE_MOMENTUM] = srb.momentum_matrix(model, x0[None, layout.EULER])[0] @ [1.0, 0, 0, 0, 0]
     builder = DiagramBuilder()
     mpc = builder.AddSystem(ContactImplicitMpc(model, environment, contact, params))
-    plant = builder.AddSystem(SoftContactModelPlant(model, environment, contact, x0))
+    plant = builder.AddSystem(soft_contact_model_plant(model, environment, contact, x0))
     reference = builder.AddSystem(ConstantValueSource(AbstractValue.Make(REFERENCE)))
     push = PiecewisePolynomial.ZeroOrderHold([0, 3.0, 3.2, 5.0, 5.2, 1e3],
                                              np.array([[0, 0], [60, 0], [0, 0], [60, 0], [0, 0], [0, 0]]).T)
@@ -108,7 +108,7 @@ def main():
             x0, plan, _ = records[0]
             problem = ContactImplicitProblem(model, environment, contact, params)
             problem.set_reference(reference_states(REFERENCE, plan.times, x0[layout.YAW]))
-            guess = warm_start(None, plan.times, x0, problem.num_inputs, srb.base_velocity(model, x0[None])[0, :2])
+            guess = warm_start(None, plan.times, x0, problem.num_inputs, problem)
             _, _, converged = RealTimeSqp(problem, params.sqp).solve_to_convergence(x0, *guess, tolerance=1e-5)
             cold = {"real_time_converged": {"seconds": converged.solve_time, "cost": converged.cost,
                                             "iterations": converged.iterations}}

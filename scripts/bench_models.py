@@ -96,7 +96,7 @@ def main():
             "ci_penalties": (lambda xx, uu: soft_contact.penalty_residuals(model, params, environment, xx, uu),
                              (x, u_ci)),
             "hybrid_constraints": (
-                lambda xx, uu: hybrid_contact.constraint_values(model, params, environment, xx, uu), (x, u)),
+                lambda xx, uu: hybrid_contact.constraint_values(model, params, environment, xx, uu, 0.05), (x, u)),
         }
         row = {}
         for name, (function, arguments) in functions.items():

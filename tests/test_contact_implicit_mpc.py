@@ -12,7 +12,7 @@ from wallbounce import layout, mpc_common, srb
 from wallbounce.contact_implicit_mpc import ContactImplicitMpc, ContactImplicitProblem, make_ci_plan
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import BoxFootprint, Environment
-from wallbounce.model_plant import SoftContactModelPlant
+from wallbounce.model_plant import soft_contact_model_plant
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start
 from wallbounce.reference import hold_position
 from wallbounce.robot import NOMINAL_ARM_POSITIONS
@@ -43,7 +43,7 @@ def converged_plan(model, environment, x0, hold_at, params=None):
     problem = ContactImplicitProblem(model, environment, CONTACT, params)
     times = params.dt * np.arange(params.num_intervals + 1)
     problem.set_reference(reference_states(hold_position(hold_at), times, 0.0))
-    guess = warm_start(None, times, x0, problem.num_inputs, srb.base_velocity(model, x0[None])[0, :2])
+    guess = warm_start(None, times, x0, problem.num_inputs, problem)
     x, u, info = RealTimeSqp(problem, params.sqp).solve_to_convergence(x0, *guess, tolerance=1e-5, max_iterations=300)
     assert info.success and info.step < 1e-5, info
     return problem, make_ci_plan(problem, times, x, u), (x, u, info, guess)
@@ -84,7 +84,9 @@ def test_shove_towards_a_wall_from_standstill(model):
     velocity = srb.base_velocity(model, plan.states)[:, 0]
     assert velocity.min() < -0.05  # it is pushed back
     positions = plan.states[:, layout.POSITION.start]
-    assert positions[-1] < positions.max() - 0.05
+    peak = int(np.argmax(positions))
+    assert positions[peak] < 0.5 - 0.1  # stopped well short of the wall (hands reach ~0.39 m ahead)
+    assert positions[peak:].min() < positions[peak] - 0.02  # and moved back towards the start
     gaps = plan.hand_positions[..., 0]  # the hands reached the wall's face (less their radius)
     assert gaps.max() > 0.5 - 0.03 - 0.02
 
@@ -114,7 +116,7 @@ def test_real_time_path_converges_to_the_exact_optimum(model):
 def _closed_loop(model, environment, x0, hold_at, params, duration, log_period=None):
     builder = DiagramBuilder()
     mpc = builder.AddSystem(ContactImplicitMpc(model, environment, CONTACT, params))
-    plant = builder.AddSystem(SoftContactModelPlant(model, environment, CONTACT, x0))
+    plant = builder.AddSystem(soft_contact_model_plant(model, environment, CONTACT, x0))
     reference = builder.AddSystem(ConstantValueSource(AbstractValue.Make(hold_position(hold_at))))
     builder.Connect(plant.get_output_port(), mpc.GetInputPort("x"))
     builder.Connect(reference.get_output_port(), mpc.GetInputPort("reference"))
@@ -236,4 +238,4 @@ def test_clarabel_is_selectable(model):
     with pytest.raises(ValueError, match="unknown MPC solver"):
         ContactImplicitMpc(model, Environment([]), params=MpcParams(solver="gurobi"))
     with pytest.raises(ValueError, match="unknown QP solver"):
-        RealTimeSqp(ContactImplicitProblem(model, Environment([]), CONTACT, MpcParams()), SqpOptions(solver="x"))
+        RealTimeSqp(ContactImplicitProblem(model, Environment([]), CONTACT, MpcParams()), SqpOptions(), "x")

@@ -15,6 +15,7 @@ from wallbounce.layout import ContactImplicitInput, HybridInput
 from wallbounce.robot import NOMINAL_ARM_POSITIONS
 
 PARAMS = ContactParams()
+DT = 0.05  # the transcription's interval
 
 
 @pytest.fixture(scope="module")
@@ -178,7 +179,7 @@ def _input(left_force=(0, 0, 0), v_j=np.zeros(6)):
 
 
 def _violation(model, environment, x, u, closed):
-    values = hybrid_contact.constraint_values(model, PARAMS, environment, x[None], u[None])[0, 0]
+    values = hybrid_contact.constraint_values(model, PARAMS, environment, x[None], u[None], DT)[0, 0]
     return hybrid_contact.violation(values, *hybrid_contact.bounds(closed, PARAMS))
 
 
@@ -186,7 +187,7 @@ def test_hybrid_closed_contact_hand_solved(model):
     x, environment = _touching(model)
     good = _input(left_force=(-20.0, 5.0, 3.0))  # pushes the robot back, inside mu = 0.6
     assert _violation(model, environment, x, good, closed=True).max() < 1e-12
-    values = hybrid_contact.constraint_values(model, PARAMS, environment, x[None], good[None])[0, 0]
+    values = hybrid_contact.constraint_values(model, PARAMS, environment, x[None], good[None], DT)[0, 0]
     assert values[hybrid_contact.NORMAL] == pytest.approx(20.0)
     np.testing.assert_allclose(values[hybrid_contact.TANGENT_PYRAMID], [5 - 12, -5 - 12])
     # The same force is not allowed open; a pulling force, a slipping force or a moving hand not closed.
@@ -196,11 +197,13 @@ def test_hybrid_closed_contact_hand_solved(model):
     slipping = _violation(model, environment, x, _input(left_force=(-10.0, 8.0, 0)), closed=True)
     assert slipping[hybrid_contact.TANGENT_PYRAMID].max() == pytest.approx(2.0)
     # A hand sliding along the wall (shoulder roll moves it sideways) slips: not closed.
-    sliding = _violation(model, environment, x, _input(left_force=(-10, 0, 0), v_j=[0, 0.5, 0, 0, 0, 0]), closed=True)
-    assert sliding[hybrid_contact.SLIP].max() > 0.05
-    values = hybrid_contact.constraint_values(model, PARAMS, environment, x[None],
-                                              _input(v_j=[0, 0.5, 0, 0, 0, 0])[None])[0, 0]
-    velocity = srb.hand_velocities(model, x[None], np.array([[0, 0.5, 0, 0, 0, 0]]))[0, 0]
+    sliding_input = _input(left_force=(-10, 0, 0), v_j=[0, 0.5, 0, 0, 0, 0])
+    sliding = _violation(model, environment, x, sliding_input, closed=True)
+    assert sliding[hybrid_contact.VELOCITY].max() > 0.05
+    # The velocity rows are the hand's motion over the interval, in the contact frame (-x, y, z).
+    values = hybrid_contact.constraint_values(model, PARAMS, environment, x[None], sliding_input[None], DT)[0, 0]
+    x_next = x + DT * srb.dynamics(model, x[None], sliding_input[None])[0]
+    velocity = (srb.hand_positions(model, x_next[None]) - srb.hand_positions(model, x[None]))[0, 0] / DT
     np.testing.assert_allclose(values[hybrid_contact.VELOCITY], [-velocity[0], velocity[1], velocity[2]], atol=1e-12)
 
 
@@ -234,7 +237,10 @@ def test_hybrid_derivatives_match_finite_differences(model):
     x, environment = _states_near_a_wall(model, rng, 20)
     u = rng.uniform(-20, 20, (20, HybridInput.SIZE))
     assert_matches_finite_differences(
-        lambda xx, uu: hybrid_contact.constraint_values(model, PARAMS, environment, xx, uu), [x, u])
-    # And the derivatives are not trivially zero where they matter: the gap moves with the ball.
-    J = central_differences(lambda xx: hybrid_contact.constraint_values(model, PARAMS, environment, xx, u), [x], 0)
+        lambda xx, uu: hybrid_contact.constraint_values(model, PARAMS, environment, xx, uu, DT), [x, u])
+    # And the derivatives are not trivially zero where they matter: at rest, the gap moves with the ball.
+    at_rest = x.copy()
+    at_rest[:, layout.BASE_MOMENTUM] = 0.0
+    J = central_differences(lambda xx: hybrid_contact.constraint_values(
+        model, PARAMS, environment, xx, np.zeros_like(u), DT), [at_rest], 0)
     np.testing.assert_allclose(J[:, 0, hybrid_contact.GAP, layout.POSITION.start], -1.0, atol=1e-6)

@@ -74,18 +74,19 @@ class ContactImplicitProblem(TrajectoryProblem):
         value, (Jx, Ju) = complex_step_jacobian(self._model, x, u)
         return value, Jx, Ju
 
-    def dynamics(self, x, u):
+    def dynamics(self, x, u, stages=None):
         value, Jx, Ju = self._linearize(x, u)
         nx = self.num_states
         return x + self.dt * value[:, :nx], np.eye(nx) + self.dt * Jx[:, :nx], self.dt * Ju[:, :nx]
 
-    def stage_residuals(self, x, u):
+    def stage_residuals(self, x, u, stages=None):
         value, Jx, Ju = self._linearize(x, u)
-        return self._stage(x, u, value, Jx, Ju)
+        return self._stage(x, u, value, Jx, Ju, stages)
 
-    def _stage(self, x, u, value, Jx, Ju):
+    def _stage(self, x, u, value, Jx, Ju, stages):
         n, nx, nu = x.shape[0], self.num_states, self.num_inputs
-        r = np.concatenate([(x - self._reference[:n]) * self._state_weights, u * self._input_weights,
+        reference = self._reference[self.stage_rows(stages, n)]
+        r = np.concatenate([(x - reference) * self._state_weights, u * self._input_weights,
                             value[:, nx:]], axis=1)
         rx = np.concatenate([np.broadcast_to(np.diag(self._state_weights), (n, nx, nx)),
                              np.zeros((n, nu, nx)), Jx[:, nx:]], axis=1)
@@ -93,17 +94,18 @@ class ContactImplicitProblem(TrajectoryProblem):
                              Ju[:, nx:]], axis=1)
         return r, rx, ru
 
-    def linearize(self, x, u):
+    def linearize(self, x, u, stages=None):
         """Dynamics and stage residuals with their Jacobians from one complex-step batch."""
         value, Jx, Ju = self._linearize(x, u)
         nx = self.num_states
         dynamics = (x + self.dt * value[:, :nx], np.eye(nx) + self.dt * Jx[:, :nx], self.dt * Ju[:, :nx])
-        return dynamics, self._stage(x, u, value, Jx, Ju)
+        return dynamics, self._stage(x, u, value, Jx, Ju, stages)
 
-    def evaluate(self, x, u):
+    def evaluate(self, x, u, stages=None):
         value = self._model(x, u)
         nx, n = self.num_states, x.shape[0]
-        r = np.concatenate([(x - self._reference[:n]) * self._state_weights, u * self._input_weights,
+        reference = self._reference[self.stage_rows(stages, n)]
+        r = np.concatenate([(x - reference) * self._state_weights, u * self._input_weights,
                             value[:, nx:]], axis=1)
         return x + self.dt * value[:, :nx], r
 

@@ -5,16 +5,17 @@ Every knot and arm carries the same CONSTRAINT_ROWS rows; the mode only changes 
 bounds, never by adding or removing constraints (OCS2 gates its mode constraints the same way).
 
 Rows, for hand i with contact frame (e_n, e_t, e_z) at its centre and force f = f_c,i:
-  0    pdot_i . e_n (m/s)          free in both modes (see below)
-  1-2  pdot_i . e_t, pdot_i . e_z  closed: = 0 (eq. 14, no slip)   open: free
-  3    gap_i (m)                   closed: = 0 (eq. 14)            open: >= 0 (eq. 15)
+  0-2  v_i in (e_n, e_t, e_z) (m/s) closed: = 0 (eq. 14)           open: free
+  3    gap_i at the next knot (m)  closed: = 0 (eq. 14)            open: >= 0 (eq. 15)
   4    f . e_n (N)                 closed: [min_normal, max_normal] open: free (f = 0 below)
   5-6  +-f . e_t - mu f . e_n      closed: <= 0 (friction pyramid)  open: free
   7-8  +-f . e_z - mu f . e_n      closed: <= 0                     open: free
   9-11 f (N, world)                closed: free                     open: = 0 (eq. 15)
-Eq. 14's pdot = 0 is imposed as no slip plus gap = 0 at every closed knot: on consecutive closed knots
-the gap rows already hold the hand on the wall, and a normal-velocity row as well would repeat them in
-a form the discretisation makes inconsistent (the linearised QP then has no solution).
+Both are taken where the transcription moves the hand, p+ = FK(x_k + dt f(x_k, u_k)):
+v_i = (p+ - FK(x_k)) / dt, and the gap of p+. Rows of one stage then depend on that stage alone, so
+"still" and "on the wall" are linearised at one point; with the instantaneous pdot and the gap at the
+knot itself they disagree by the discretisation's curvature term, and the linearised QP of a long
+closed interval has no solution.
 Functions are batched over knots and complex-step safe.
 """
 
@@ -27,16 +28,19 @@ from wallbounce.layout import HybridInput
 from wallbounce.soft_contact import hand_gaps
 
 CONSTRAINT_ROWS = 12
-VELOCITY, NORMAL_VELOCITY, SLIP, GAP, NORMAL, TANGENT_PYRAMID, VERTICAL_PYRAMID, FORCE = (
-    slice(0, 3), 0, slice(1, 3), 3, 4, slice(5, 7), slice(7, 9), slice(9, 12))
+VELOCITY, GAP, NORMAL, TANGENT_PYRAMID, VERTICAL_PYRAMID, FORCE = (
+    slice(0, 3), 3, 4, slice(5, 7), slice(7, 9), slice(9, 12))
 
 
 def constraint_values(model: srb.SrbParameters, params: ContactParams, environment: Environment,
-                      x: np.ndarray, u: np.ndarray) -> np.ndarray:
-    """The rows above for both arms: (n, 2, CONSTRAINT_ROWS), for states x (n, 16), inputs u (n, 15)."""
+                      x: np.ndarray, u: np.ndarray, dt: float) -> np.ndarray:
+    """The rows above for both arms: (n, 2, CONSTRAINT_ROWS), for states x (n, 16), inputs u (n, 15)
+    and the transcription's interval dt (s; a number, or (n, 1) per stage)."""
     kinematics = srb.Kinematics(model, x)
-    gap, e_n, e_t, _ = hand_gaps(model, environment, x, kinematics)
-    velocity = kinematics.hand_velocities(u[:, HybridInput.JOINT_VELOCITY])
+    _, e_n, e_t, hands = hand_gaps(model, environment, x, kinematics)
+    x_next = x + dt * srb.dynamics(model, x, u, kinematics)
+    gap, _, _, hands_next = hand_gaps(model, environment, x_next)
+    velocity = (hands_next - hands) / np.reshape(dt, (-1, 1, 1)) if np.ndim(dt) else (hands_next - hands) / dt
     velocity_frame = np.stack([np.sum(velocity * e_n, -1), np.sum(velocity * e_t, -1), velocity @ E_Z], -1)
     force = u[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)
     normal = np.sum(force * e_n, axis=-1)
@@ -60,7 +64,7 @@ def bounds(closed: bool, params: ContactParams) -> tuple[np.ndarray, np.ndarray]
     lower = np.full(CONSTRAINT_ROWS, -np.inf)
     upper = np.full(CONSTRAINT_ROWS, np.inf)
     if closed:
-        lower[SLIP] = upper[SLIP] = 0.0
+        lower[VELOCITY] = upper[VELOCITY] = 0.0
         lower[GAP] = upper[GAP] = 0.0
         lower[NORMAL], upper[NORMAL] = params.min_normal_force, params.max_normal_force
         upper[TANGENT_PYRAMID] = upper[VERTICAL_PYRAMID] = 0.0

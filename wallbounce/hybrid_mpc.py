@@ -1,16 +1,19 @@
 """The hybrid MPC (paper VI-A): with the contact schedule fixed, refines the draft into a plan that
 satisfies hard contact constraints.
 
-Over N intervals of dt = horizon / N:
+Over N intervals of about horizon / N, with the schedule's event times inserted into the grid (as
+OCS2 does: a contact then begins and ends on a knot, and its timing does not jitter by a knot as the
+horizon slides), dt_k = t_{k+1} - t_k:
     min  sum_k 0.5 |W_x (x_k - x_ref,k)|^2 + 0.5 |W_u u_k|^2 + 0.5 |c W_x (x_N - x_ref,N)|^2
-    s.t. x_0 = x(t), x_{k+1} = x_k + dt f(x_k, u_k)               (SRB dynamics, eq. 17)
+    s.t. x_0 = x(t), x_{k+1} = x_k + dt_k f(x_k, u_k)             (SRB dynamics, eq. 17)
          for each arm and knot k < N, the rows of hybrid_contact in the knot's mode:
-           closed (eq. 14): hand still and on the wall, pushing, inside the friction pyramid;
+           closed (eq. 14): hand still and on the wall, pushing, inside the friction pyramid (the
+             gap row at the touch-down stage only: held still from there, the hand stays on the wall);
            open (eq. 15): no force, not inside the wall;
          input limits, arm joint limits.
-At knot 0 the state is the measurement, so its hand-gap and hand-velocity rows are left free (a
-contact the schedule opens now cannot be asked to have begun already). A schedule change only
-rewrites bounds: the program is never rebuilt.
+Knot 0 is the measurement, so its hand-velocity rows are left free (a contact the schedule closes now
+cannot be asked to have begun already; the gap row of stage 0 is already that of knot 1). A schedule
+change only rewrites bounds: the program is never rebuilt.
 """
 
 import numpy as np
@@ -29,6 +32,8 @@ from wallbounce.trajectory_optimization import TrajectoryProblem
 STATE_SCALE = np.array([10, 10, 3, 3, 3, 0.5, 0.5, 0.5, 0.1, 0.1, *[0.5] * 6], float)
 INPUT_SCALE = np.array([50, 50, 3, *[20.0] * 6, *[2.0] * 6], float)
 ROWS = hybrid_contact.CONSTRAINT_ROWS
+# Typical magnitudes of the contact rows: hand velocity (m/s), gap (m), force combinations (N).
+ROW_SCALE = np.array([0.1, 0.1, 0.1, 0.01, 20, 20, 20, 20, 20, 20, 20, 20], float)
 
 
 class HybridProblem(TrajectoryProblem):
@@ -41,6 +46,7 @@ class HybridProblem(TrajectoryProblem):
     num_path_constraints = layout.NUM_ARMS * ROWS
     state_scale = STATE_SCALE
     input_scale = INPUT_SCALE
+    path_scale = np.tile(ROW_SCALE, layout.NUM_ARMS)
 
     def __init__(self, model: srb.SrbParameters, environment: Environment, contact: ContactParams,
                  params: MpcParams):
@@ -62,6 +68,7 @@ class HybridProblem(TrajectoryProblem):
         self._state_bounds = (lower_x, upper_x)
         self._mode_bounds = {closed: hybrid_contact.bounds(closed, contact) for closed in (False, True)}
         self.modes = np.zeros((N, layout.NUM_ARMS), bool)
+        self._dts = np.full((N, 1), self.dt)
         # Constant Jacobians of the (linear) tracking residuals.
         nx, nu = self.num_states, self.num_inputs
         self._rx = np.concatenate([np.diag(self._state_weights), np.zeros((nu, nx))])
@@ -71,33 +78,42 @@ class HybridProblem(TrajectoryProblem):
         self._reference = np.asarray(states, float)
 
     def set_schedule(self, schedule: ContactSchedule, knot_times: np.ndarray) -> None:
-        """Modes of the N stage knots from the schedule (closed where an interval covers the knot)."""
-        self.modes = schedule.modes_at(knot_times[:-1])
+        """The stages' durations and modes: a stage is closed when the schedule holds it closed at its
+        midpoint (with event times on knots, a stage lies wholly inside or outside a contact)."""
+        self._dts = np.diff(knot_times)[:, None]
+        self.modes = schedule.modes_at(0.5 * (knot_times[:-1] + knot_times[1:]))
 
-    def dynamics(self, x, u):
+    def dynamics(self, x, u, stages=None):
         f, (A, B) = complex_step_jacobian(lambda xx, uu: srb.dynamics(self.model, xx, uu), x, u)
-        return x + self.dt * f, np.eye(self.num_states) + self.dt * A, self.dt * B
+        dt = self._dts[self.stage_rows(stages, x.shape[0])]
+        return x + dt * f, np.eye(self.num_states) + dt[..., None] * A, dt[..., None] * B
 
-    def stage_residuals(self, x, u):
-        n = x.shape[0]
-        r = np.concatenate([(x - self._reference[:n]) * self._state_weights, u * self._input_weights], axis=1)
-        return r, np.broadcast_to(self._rx, (n, *self._rx.shape)), np.broadcast_to(self._ru, (n, *self._ru.shape))
+    def _tracking(self, x, u, stages):
+        reference = self._reference[self.stage_rows(stages, x.shape[0])]
+        return np.concatenate([(x - reference) * self._state_weights, u * self._input_weights], axis=1)
 
-    def evaluate(self, x, u):
+    def stage_residuals(self, x, u, stages=None):
         n = x.shape[0]
-        r = np.concatenate([(x - self._reference[:n]) * self._state_weights, u * self._input_weights], axis=1)
-        return x + self.dt * srb.dynamics(self.model, x, u), r
+        return (self._tracking(x, u, stages), np.broadcast_to(self._rx, (n, *self._rx.shape)),
+                np.broadcast_to(self._ru, (n, *self._ru.shape)))
+
+    def evaluate(self, x, u, stages=None):
+        dt = self._dts[self.stage_rows(stages, x.shape[0])]
+        return x + dt * srb.dynamics(self.model, x, u), self._tracking(x, u, stages)
 
     def terminal_residuals(self, x):
         weights = self.params.weights.terminal_factor * self._state_weights
         return (x - self._reference[-1]) * weights, np.diag(weights)
 
-    def _rows(self, x, u):
-        return hybrid_contact.constraint_values(self.model, self.contact, self.environment, x, u).reshape(
+    def _rows(self, x, u, dt):
+        return hybrid_contact.constraint_values(self.model, self.contact, self.environment, x, u, dt).reshape(
             x.shape[0], -1)
 
-    def path_constraints(self, x, u):
-        g, (Gx, Gu) = complex_step_jacobian(self._rows, x, u)
+    def path_constraints(self, x, u, stages=None):
+        dt = self._dts[self.stage_rows(stages, x.shape[0])]
+        # The complex-step batch holds each stage once per perturbation, stage-major.
+        repeats = 1 + x.shape[1] + u.shape[1]
+        g, (Gx, Gu) = complex_step_jacobian(lambda xx, uu: self._rows(xx, uu, np.repeat(dt, repeats, axis=0)), x, u)
         return g, Gx, Gu
 
     def path_bounds(self):
@@ -108,9 +124,16 @@ class HybridProblem(TrajectoryProblem):
             for closed in (False, True):
                 knots = self.modes[:, arm] == closed
                 lower[knots, columns], upper[knots, columns] = self._mode_bounds[closed]
-        # Knot 0 is the measured state: its hands are where they are.
         for arm in range(layout.NUM_ARMS):
-            for row in (*range(hybrid_contact.VELOCITY.start, hybrid_contact.VELOCITY.stop), hybrid_contact.GAP):
+            # Held still (velocity rows) from touch-down on, the hand stays where it touched: the gap
+            # row is needed at the touch-down stage only, and repeating it would make the equality
+            # constraints rank-deficient (the QP solvers then stall).
+            closed = self.modes[:, arm]
+            held = closed & np.concatenate([[False], closed[:-1]])
+            gap = arm * ROWS + hybrid_contact.GAP
+            lower[held, gap], upper[held, gap] = -np.inf, np.inf
+            # Knot 0 is the measured state: its hands are where they are and may still be arriving.
+            for row in range(hybrid_contact.VELOCITY.start, hybrid_contact.VELOCITY.stop):
                 lower[0, arm * ROWS + row], upper[0, arm * ROWS + row] = -np.inf, np.inf
         return lower, upper
 
@@ -123,12 +146,12 @@ class HybridProblem(TrajectoryProblem):
     def violations(self, x, u) -> np.ndarray:
         """How far each knot's contact rows are outside their bounds, (N, 2, ROWS)."""
         lower, upper = self.path_bounds()
-        return hybrid_contact.violation(self._rows(x[:-1], u), lower, upper).reshape(-1, layout.NUM_ARMS, ROWS)
+        return hybrid_contact.violation(self._rows(x[:-1], u, self._dts), lower, upper).reshape(
+            -1, layout.NUM_ARMS, ROWS)
 
 
 class HybridMpc(MpcSystem):
-    """The hybrid MPC as a LeafSystem, updated at `params.rate` (200 Hz by default in the bi-level
-    controller; MpcParams' own default rate is the contact-implicit one, so pass rate=200).
+    """The hybrid MPC as a LeafSystem, updated at `params.rate` (default: 200 Hz, Clarabel).
 
     Input ports:
       x (16): the MPC state (wallbounce.layout).
@@ -144,29 +167,86 @@ class HybridMpc(MpcSystem):
 
     def __init__(self, model: srb.SrbParameters, environment: Environment, contact: ContactParams | None = None,
                  params: MpcParams | None = None):
-        params = params or MpcParams(rate=200.0)
+        # Clarabel, not OSQP: on the hybrid QP's equality-heavy contact rows OSQP needed hundreds of
+        # iterations or hit its limit, Clarabel converged in about a dozen (scripts/bench_hybrid_mpc.py).
+        params = params or MpcParams(rate=200.0, solver="clarabel")
         self.contact = contact or ContactParams()
         super().__init__(HybridProblem(model, environment, self.contact, params), params, "plan")
         self.set_name("hybrid_mpc")
         self._schedule = self.DeclareAbstractInputPort("contact_schedule", AbstractValue.Make(ContactSchedule()))
         self._draft = self.DeclareAbstractInputPort("draft_plan", AbstractValue.Make(Plan.empty()))
 
+    def _schedule_value(self, context) -> ContactSchedule:
+        return self._schedule.Eval(context) if self._schedule.HasValue(context) else ContactSchedule()
+
+    def knot_times(self, context, time_now):
+        return knots_with_events(super().knot_times(context, time_now), self._schedule_value(context).event_times())
+
     def prepare(self, context, x0, times):
-        schedule = self._schedule.Eval(context) if self._schedule.HasValue(context) else ContactSchedule()
-        self.problem.set_schedule(schedule, times)
+        self.problem.set_schedule(self._schedule_value(context), times)
 
     def warm_start(self, context, memory, times, x0):
         """The draft plan when the schedule changed (or at the first solve), else the previous plan."""
-        schedule = self._schedule.Eval(context) if self._schedule.HasValue(context) else ContactSchedule()
+        schedule = self._schedule_value(context)
         changed = memory.schedule is None or schedule != memory.schedule
         memory.schedule = schedule
         draft = self._draft.Eval(context) if self._draft.HasValue(context) else None
+        fallback = super().warm_start(context, memory, times, x0)
         if changed and draft is not None and draft.num_knots:
+            memory.fallback_guess = fallback
             return draft_as_hybrid_guess(draft, times)
-        return super().warm_start(context, memory, times, x0)
+        return fallback
+
+    def solve(self, x0, states, inputs, memory, converge=False):
+        """One SQP step per tick; one more on a tick whose stages changed mode (a contact beginning or
+        ending at the horizon's start), where a single step left the hand millimetres off the wall.
+        A failed solve from the draft is retried from the fallback guess."""
+        changed = memory.modes is not None and not np.array_equal(memory.modes, self.problem.modes)
+        memory.modes = self.problem.modes.copy()
+        fallback, memory.fallback_guess = memory.fallback_guess, None
+        iterations = self._sqp.options.iterations if self._sqp is not None else 0
+        if changed and self._sqp is not None:
+            self._sqp.options.iterations = iterations + 1
+        try:
+            x, u, info = super().solve(x0, states, inputs, memory, converge)
+            if not info.success and fallback is not None:
+                # The draft, interpolated onto this grid, can be too inconsistent for a feasible first
+                # linearisation; the shifted previous plan (or the cold start) then serves.
+                x, u, info = super().solve(x0, *fallback, memory, converge)
+            return x, u, info
+        finally:
+            if self._sqp is not None:
+                self._sqp.options.iterations = iterations
 
     def make_plan(self, times, states, inputs) -> Plan:
         return make_hybrid_plan(self.problem, times, states, inputs)
+
+
+def knots_with_events(times: np.ndarray, events) -> np.ndarray:
+    """Uniform knot `times` warped so that each event inside the horizon falls on a knot.
+
+    Event i goes to knot j_i = round((e_i - t_0) / dt) (kept interior and increasing; an event that
+    would share a knot with an earlier one is left off the grid), and the knots between are spread
+    evenly, so stage lengths change smoothly as the horizon slides past an event.
+    """
+    times = np.asarray(times, float)
+    n = len(times) - 1
+    dt = (times[-1] - times[0]) / n
+    anchors_index, anchors_time = [0], [times[0]]
+    for event in sorted(events):
+        if not times[0] < event < times[-1]:
+            continue
+        j = int(np.clip(round((event - times[0]) / dt), 1, n - 1))
+        if j <= anchors_index[-1]:
+            continue
+        anchors_index.append(j)
+        anchors_time.append(event)
+    if anchors_index[-1] >= n:
+        anchors_index.pop()
+        anchors_time.pop()
+    anchors_index.append(n)
+    anchors_time.append(times[-1])
+    return np.interp(np.arange(n + 1), anchors_index, anchors_time)
 
 
 def draft_as_hybrid_guess(draft: Plan, times: np.ndarray):

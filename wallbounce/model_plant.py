@@ -1,31 +1,30 @@
-"""The contact-implicit MPC's own model as a plant: model-in-the-loop runs of an MPC without the
-MultibodyPlant (for tests and analysis; the real plant is wallbounce.builder)."""
+"""An MPC's own model as a plant: model-in-the-loop runs of an MPC without the MultibodyPlant (for
+tests, benchmarks and analysis; the real plant is wallbounce.builder)."""
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from wallbounce import layout, soft_contact
+from wallbounce import layout, soft_contact, srb
+from wallbounce.layout import ContactImplicitInput, HybridInput
 from wallbounce.plan import Plan
 
 
-class SoftContactModelPlant(LeafSystem):
-    """Integrates xdot = f~(x, u~) (soft_contact.dynamics) with explicit Euler steps of `time_step`,
-    applying the input u~ (13) that its `plan` input holds at the current time, plus an optional
-    horizontal push.
+class ModelPlant(LeafSystem):
+    """Integrates xdot = dynamics(x, u) with explicit Euler steps of `time_step`, applying the input u
+    that its `plan` input holds at the current time, plus an optional horizontal push.
 
     Input ports:
-      plan (abstract Plan): a contact-implicit plan (inputs u~); before its first knot, zero input.
+      plan (abstract Plan): a plan whose inputs are this model's; before its first knot, zero input.
       push (2): extra horizontal force on the robot, world, N (unconnected: none).
     Output port:
       x (16): the state (wallbounce.layout).
     Discrete state: x (16), initial value `x0`.
     """
 
-    def __init__(self, model, environment, contact, x0, time_step: float = 1e-3):
+    def __init__(self, dynamics, num_inputs: int, x0, time_step: float = 1e-3):
         super().__init__()
-        self._args = (model, contact, environment)
-        self._dt = time_step
+        self._dynamics, self._num_inputs, self._dt = dynamics, num_inputs, time_step
         self._plan = self.DeclareAbstractInputPort("plan", AbstractValue.Make(Plan.empty()))
         self._push = self.DeclareVectorInputPort("push", 2)
         self._x = self.DeclareDiscreteState(np.asarray(x0, float))
@@ -35,10 +34,19 @@ class SoftContactModelPlant(LeafSystem):
     def _step(self, context, discrete_state):
         x = context.get_discrete_state(self._x).get_value()
         plan = self._plan.Eval(context) if self._plan.HasValue(context) else Plan.empty()
-        u = plan.input_at(context.get_time()) if plan.num_knots else np.zeros(13)
-        xdot = soft_contact.dynamics(*self._args, x[None], u[None])[0]
+        u = plan.input_at(context.get_time()) if plan.num_knots else np.zeros(self._num_inputs)
+        xdot = self._dynamics(x[None], u[None])[0]
         if self._push.HasValue(context):
             xdot[layout.MOMENTUM] += self._push.Eval(context)
         discrete_state.set_value(self._x, x + self._dt * xdot)
 
 
+def soft_contact_model_plant(model, environment, contact, x0, time_step: float = 1e-3) -> ModelPlant:
+    """The contact-implicit model: inputs u~ (13), the walls answering with the soft forces."""
+    return ModelPlant(lambda x, u: soft_contact.dynamics(model, contact, environment, x, u),
+                      ContactImplicitInput.SIZE, x0, time_step)
+
+
+def srb_model_plant(model, x0, time_step: float = 1e-3) -> ModelPlant:
+    """The hybrid model: inputs u (15), the walls delivering the planned hand forces."""
+    return ModelPlant(lambda x, u: srb.dynamics(model, x, u), HybridInput.SIZE, x0, time_step)

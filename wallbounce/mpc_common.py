@@ -8,7 +8,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from wallbounce import layout, srb
+from wallbounce import layout, soft_contact, srb
 from wallbounce.plan import Plan
 from wallbounce.reference import Reference
 from wallbounce.trajectory_optimization import RealTimeSqp, SqpOptions, StepInfo, solve_exact
@@ -71,18 +71,29 @@ def reference_states(reference: Reference, times: np.ndarray, current_yaw: float
 
 
 def warm_start(previous: Plan | None, times: np.ndarray, x0: np.ndarray, num_inputs: int,
-               velocity_xy: np.ndarray | None = None):
-    """(states (N+1, 16), inputs (N, nu)): the previous plan at the new knot times or, with none, x0
-    coasting at its ball velocity `velocity_xy` (m/s; a cold start that already sees where the robot
-    is heading, so a wall it is about to meet is in the linearisation), inputs zero."""
-    if previous is None or previous.num_knots == 0:
-        states = np.repeat(x0[None], len(times), axis=0)
-        if velocity_xy is not None:
-            states[:, layout.POSITION] += np.outer(times - times[0], velocity_xy)
-        return states, np.zeros((len(times) - 1, num_inputs))
-    states = np.array([previous.state_at(t) for t in times])
-    inputs = np.array([previous.input_at(t) for t in times[:-1]])
-    return states, inputs
+               problem=None):
+    """(states (N+1, 16), inputs (N, nu)): the previous plan at the new knot times or, with none, a
+    cold start from x0: given the `problem` (its model and environment), x0 coasting at its ball
+    velocity until a hand would meet a wall (a cold start that already sees where the robot is heading,
+    without passing through anything), else x0 held; inputs zero."""
+    if previous is not None and previous.num_knots:
+        states = np.array([previous.state_at(t) for t in times])
+        # Inputs interpolated linearly, not held: on a shifted grid a held input applies one stage's
+        # joint rates over another stage's body motion, and a hand held on a wall would slip.
+        clamped = np.clip(times[:-1], previous.start_time, previous.end_time)
+        inputs = np.column_stack([np.interp(clamped, previous.times, previous.inputs[:, i])
+                                  for i in range(previous.inputs.shape[1])])
+        return states, inputs
+    states = np.repeat(x0[None], len(times), axis=0)
+    if problem is not None:
+        velocity = srb.base_velocity(problem.model, x0[None])[0, :2]
+        coasting = states.copy()
+        coasting[:, layout.POSITION] += np.outer(times - times[0], velocity)
+        gaps, *_ = soft_contact.hand_gaps(problem.model, problem.environment, coasting)
+        clear = np.all(gaps > 0.0, axis=1)
+        last_clear = len(times) - 1 if clear.all() else max(int(np.argmin(clear)) - 1, 0)
+        states[:, layout.POSITION] = coasting[np.minimum(np.arange(len(times)), last_clear), layout.POSITION]
+    return states, np.zeros((len(times) - 1, num_inputs))
 
 
 # Layout of the statistics output port.
@@ -104,6 +115,8 @@ class MpcMemory:
     last_info: StepInfo | None = None
     last_x0: np.ndarray | None = None  # the state the last solve started from
     schedule: object = None  # the hybrid MPC: the contact schedule of the last solve
+    modes: np.ndarray | None = None  # the hybrid MPC: the stages' contact modes of the last solve
+    fallback_guess: tuple | None = None  # the hybrid MPC: the guess to retry from within a tick
 
 
 class MpcSystem(LeafSystem):
@@ -122,11 +135,10 @@ class MpcSystem(LeafSystem):
         super().__init__()
         self.params = params
         self.problem = problem
-        self._sqp = RealTimeSqp(problem, params.sqp) if params.solver in ("osqp", "clarabel") else None
-        if self._sqp is None and params.solver not in ("ipopt", "snopt"):
+        if params.solver not in ("osqp", "clarabel", "ipopt", "snopt"):
             raise ValueError(f"unknown MPC solver '{params.solver}'")
-        if self._sqp is not None:
-            self._sqp.options.solver = params.solver
+        self._sqp = RealTimeSqp(problem, params.sqp, params.solver) if params.solver in ("osqp", "clarabel") \
+            else None
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
         self._reference = self.DeclareAbstractInputPort("reference", AbstractValue.Make(_NO_REFERENCE))
         self._memory = self.DeclareAbstractState(AbstractValue.Make(MpcMemory()))
@@ -148,19 +160,22 @@ class MpcSystem(LeafSystem):
     def _output_statistics(self, context, output: BasicVector):
         output.SetFromVector(self.memory(context).statistics)
 
+    def knot_times(self, context, time_now: float) -> np.ndarray:
+        """The N+1 knot times of this tick's solve: uniform over the horizon by default."""
+        return time_now + self.params.dt * np.arange(self.params.num_intervals + 1)
+
     def prepare(self, context, x0: np.ndarray, times: np.ndarray) -> None:
         """Subclasses: read their extra inputs into the problem before a solve (e.g. the schedule)."""
 
     def warm_start(self, context, memory: MpcMemory, times, x0):
         """(states, inputs) to start this tick's solve from; may note what it used in `memory` (this
         tick's copy). Default: the previous plan at the new knots, or x0 coasting."""
-        velocity = srb.base_velocity(self.problem.model, x0[None])[0, :2]
-        return warm_start(memory.plan, times, x0, self.problem.num_inputs, velocity)
+        return warm_start(memory.plan, times, x0, self.problem.num_inputs, self.problem)
 
     def make_plan(self, times, states, inputs) -> Plan:
         raise NotImplementedError
 
-    def solve(self, x0, states, inputs, converge: bool = False):
+    def solve(self, x0, states, inputs, memory: MpcMemory, converge: bool = False):
         if self._sqp is None:
             return solve_exact(self.problem, x0, states, inputs, self.params.solver)
         if converge:
@@ -184,11 +199,11 @@ class MpcSystem(LeafSystem):
             _log.error("%s: rejected tick at t = %.3f s (non-finite state or no reference); plan kept",
                        self.get_name(), time_now)
         else:
-            times = time_now + self.params.dt * np.arange(self.params.num_intervals + 1)
+            times = self.knot_times(context, time_now)
             self.problem.set_reference(reference_states(self._reference.Eval(context), times, x0[layout.YAW]))
             self.prepare(context, x0, times)
             guess_x, guess_u = self.warm_start(context, memory, times, x0)
-            x, u, info = self.solve(x0, guess_x, guess_u, converge)
+            x, u, info = self.solve(x0, guess_x, guess_u, memory, converge)
             if info.success and np.all(np.isfinite(x)) and np.all(np.isfinite(u)):
                 memory.plan = self.make_plan(times, x, u)
             else:

@@ -29,6 +29,8 @@ class TrajectoryProblem:
     Attributes: num_intervals (N), num_states (nx), num_inputs (nu), num_stage_residuals,
     num_terminal_residuals, num_path_constraints, state_scale (nx,), input_scale (nu,) (typical
     magnitudes; the QP's variables are x / state_scale, u / input_scale).
+    Stage functions take the states and inputs of `stages` (indices into 0..N-1; None: all N, in
+    order), since stages differ (reference, duration, contact mode).
     """
 
     num_intervals: int
@@ -39,12 +41,13 @@ class TrajectoryProblem:
     num_path_constraints: int = 0
     state_scale: np.ndarray
     input_scale: np.ndarray
+    path_scale: np.ndarray | None = None  # (ng,) typical magnitude of each path-constraint row
 
-    def dynamics(self, x, u):
+    def dynamics(self, x, u, stages=None):
         """(F (N, nx), dF/dx (N, nx, nx), dF/du (N, nx, nu))."""
         raise NotImplementedError
 
-    def stage_residuals(self, x, u):
+    def stage_residuals(self, x, u, stages=None):
         """(r (N, nr), dr/dx (N, nr, nx), dr/du (N, nr, nu)) for stages 0..N-1."""
         raise NotImplementedError
 
@@ -52,7 +55,7 @@ class TrajectoryProblem:
         """(r (nrT,), dr/dx (nrT, nx)) at x_N."""
         raise NotImplementedError
 
-    def path_constraints(self, x, u):
+    def path_constraints(self, x, u, stages=None):
         """(g (N, ng), dg/dx, dg/du); only called when num_path_constraints > 0."""
         raise NotImplementedError
 
@@ -68,13 +71,13 @@ class TrajectoryProblem:
         """(lower (nx,), upper (nx,)), applied to x_1..x_N."""
         raise NotImplementedError
 
-    def linearize(self, x, u):
+    def linearize(self, x, u, stages=None):
         """(dynamics(x, u), stage_residuals(x, u)); override to share work between the two."""
-        return self.dynamics(x, u), self.stage_residuals(x, u)
+        return self.dynamics(x, u, stages), self.stage_residuals(x, u, stages)
 
-    def evaluate(self, x, u):
+    def evaluate(self, x, u, stages=None):
         """(F (N, nx), r (N, nr)) without derivatives; override with a cheaper value-only path."""
-        return self.dynamics(x, u)[0], self.stage_residuals(x, u)[0]
+        return self.dynamics(x, u, stages)[0], self.stage_residuals(x, u, stages)[0]
 
     def cost_and_defect(self, x, u) -> tuple[float, float]:
         """The cost 0.5 (sum_k |r_k|^2 + |r_N|^2) and the max dynamics defect |x_{k+1} - F(x_k, u_k)|
@@ -84,13 +87,17 @@ class TrajectoryProblem:
         cost = 0.5 * (float(np.sum(r * r)) + float(r_terminal @ r_terminal))
         return cost, float(np.abs(x[1:] - F).max())
 
+    @staticmethod
+    def stage_rows(stages, n: int):
+        """Index of `stages` into per-stage arrays (all of the first n when None)."""
+        return slice(0, n) if stages is None else np.asarray(stages)
+
 
 @dataclasses.dataclass
 class SqpOptions:
-    """Real-time path settings. `solver`: "osqp" or "clarabel"; `proximal_weight`: weight of |dz|^2 in
-    scaled units; `iterations`: SQP steps per call; OSQP tolerances and iteration cap."""
+    """Real-time path settings. `proximal_weight`: weight of |dz|^2 in scaled units; `iterations`: SQP
+    steps per call; OSQP tolerances and iteration cap."""
 
-    solver: str = "osqp"
     iterations: int = 1
     proximal_weight: float = 1e-2
     osqp_rho: float = 0.01
@@ -119,14 +126,16 @@ QP_SOLVERS = {"osqp": OsqpSolver, "clarabel": ClarabelSolver}
 class RealTimeSqp:
     """Gauss-Newton SQP on a TrajectoryProblem with one QP program, built once and updated in place."""
 
-    def __init__(self, problem: TrajectoryProblem, options: SqpOptions | None = None):
+    def __init__(self, problem: TrajectoryProblem, options: SqpOptions | None = None, solver: str = "osqp"):
+        """`solver`: the QP solver, "osqp" or "clarabel"."""
         self.problem = p = problem
         self.options = o = options or SqpOptions()
-        if o.solver not in QP_SOLVERS:
-            raise ValueError(f"unknown QP solver '{o.solver}' (known: {sorted(QP_SOLVERS)})")
-        self._solver = QP_SOLVERS[o.solver]()
+        if solver not in QP_SOLVERS:
+            raise ValueError(f"unknown QP solver '{solver}' (known: {sorted(QP_SOLVERS)})")
+        self.solver_name = solver
+        self._solver = QP_SOLVERS[solver]()
         self._solver_options = SolverOptions()
-        if o.solver == "osqp":
+        if solver == "osqp":
             for name, value in (("rho", o.osqp_rho), ("max_iter", o.osqp_max_iter), ("polishing", 0)):
                 self._solver_options.SetOption(OsqpSolver.id(), name, value)
         self._set_qp_tolerance(o.osqp_eps)
@@ -216,7 +225,7 @@ class RealTimeSqp:
     DEFECT_PENALTY = 1e2
 
     def _set_qp_tolerance(self, eps: float) -> None:
-        if self.options.solver == "osqp":
+        if self.solver_name == "osqp":
             for name in ("eps_abs", "eps_rel"):
                 self._solver_options.SetOption(OsqpSolver.id(), name, eps)
 
@@ -240,16 +249,19 @@ class RealTimeSqp:
         J_terminal = J_terminal * sx
         self._terminal_cost.evaluator().UpdateCoefficients(J_terminal.T @ J_terminal + rho * np.eye(nx),
                                                            J_terminal.T @ r_terminal)
-        # x_{k+1} + S dx_{k+1} = F + A S dx_k + B S du_k
+        # x_{k+1} + S dx_{k+1} = F + A S dx_k + B S du_k, each row divided by its state's scale so
+        # that every constraint row is of order one (OSQP converges in far fewer iterations).
+        row = 1.0 / sx[:, None]
         for k in range(N):
             self._dynamics[k].evaluator().UpdateCoefficients(
-                np.hstack([A[k] * sx, B[k] * su, -np.diag(sx)]), x[k + 1] - F[k])
+                np.hstack([A[k] * sx * row, B[k] * su * row, -np.eye(nx)]), (x[k + 1] - F[k]) / sx)
         if self._path:
             G, Gx, Gu = p.path_constraints(x[:-1], u)
             lower, upper = p.path_bounds()
-            Gs = np.concatenate([Gx * sx, Gu * su], axis=2)
+            w = 1.0 / (p.path_scale if p.path_scale is not None else np.ones(p.num_path_constraints))
+            Gs = np.concatenate([Gx * sx, Gu * su], axis=2) * w[:, None]
             for k in range(N):
-                self._path[k].evaluator().UpdateCoefficients(Gs[k], lower[k] - G[k], upper[k] - G[k])
+                self._path[k].evaluator().UpdateCoefficients(Gs[k], (lower[k] - G[k]) * w, (upper[k] - G[k]) * w)
         initial = (x0 - x[0]) / sx
         self._initial.evaluator().set_bounds(initial, initial)
         u_lower, u_upper = p.input_bounds()
@@ -313,18 +325,23 @@ def solve_exact(problem: TrajectoryProblem, x0, x_guess, u_guess, solver: str = 
     def one_stage(z):
         return z[:nx][None], z[nx:nx + nu][None]
 
-    def defect(z):
-        xk, uk = one_stage(z)
-        F, A, B = p.dynamics(xk, uk)
-        return z[nx + nu:] - F[0], np.hstack([-A[0], -B[0], np.eye(nx)])
+    def defect(k):
+        def evaluate(z):
+            F, A, B = p.dynamics(*one_stage(z), stages=[k])
+            return z[nx + nu:] - F[0], np.hstack([-A[0], -B[0], np.eye(nx)])
+        return evaluate
 
-    def stage_cost(z):
-        r, Jx, Ju = p.stage_residuals(*one_stage(z))
-        return 0.5 * float(r[0] @ r[0]), r[0] @ np.hstack([Jx[0], Ju[0]])
+    def stage_cost(k):
+        def evaluate(z):
+            r, Jx, Ju = p.stage_residuals(*one_stage(z), stages=[k])
+            return 0.5 * float(r[0] @ r[0]), r[0] @ np.hstack([Jx[0], Ju[0]])
+        return evaluate
 
-    def path(z):
-        G, Gx, Gu = p.path_constraints(*one_stage(z))
-        return G[0], np.hstack([Gx[0], Gu[0]])
+    def path(k):
+        def evaluate(z):
+            G, Gx, Gu = p.path_constraints(*one_stage(z), stages=[k])
+            return G[0], np.hstack([Gx[0], Gu[0]])
+        return evaluate
 
     def terminal_cost(z):
         r, J = p.terminal_residuals(z)
@@ -332,10 +349,10 @@ def solve_exact(problem: TrajectoryProblem, x0, x_guess, u_guess, solver: str = 
 
     for k in range(N):
         stage = np.concatenate([x[k], u[k]])
-        prog.AddConstraint(_with_autodiff(defect), np.zeros(nx), np.zeros(nx), np.concatenate([stage, x[k + 1]]))
-        prog.AddCost(_with_autodiff(stage_cost, scalar=True), stage)
+        prog.AddConstraint(_with_autodiff(defect(k)), np.zeros(nx), np.zeros(nx), np.concatenate([stage, x[k + 1]]))
+        prog.AddCost(_with_autodiff(stage_cost(k), scalar=True), stage)
         if p.num_path_constraints:
-            prog.AddConstraint(_with_autodiff(path), path_lower[k], path_upper[k], stage)
+            prog.AddConstraint(_with_autodiff(path(k)), path_lower[k], path_upper[k], stage)
     prog.AddCost(_with_autodiff(terminal_cost, scalar=True), x[N])
     prog.SetInitialGuess(x, x_guess)
     prog.SetInitialGuess(u, u_guess)

@@ -1,0 +1,159 @@
+"""The hybrid MPC: hard contact constraints on a fixed schedule, real-time vs exact, the LeafSystem."""
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
+
+from wallbounce import hybrid_contact, layout, mpc_common, srb
+from wallbounce.contact_params import ContactParams
+from wallbounce.environment import BoxFootprint, Environment
+from wallbounce.hybrid_mpc import HybridMpc, HybridProblem, make_hybrid_plan
+from wallbounce.model_plant import srb_model_plant
+from wallbounce.mpc_common import MpcParams, reference_states, warm_start
+from wallbounce.reference import hold_position
+from wallbounce.robot import NOMINAL_ARM_POSITIONS
+from wallbounce.schedule import ContactSchedule
+from wallbounce.trajectory_optimization import RealTimeSqp, solve_exact
+
+CONTACT = ContactParams()
+FIG6_SCHEDULE = ContactSchedule((((0.35, 1.7),), ()))  # the paper's Fig. 6: left arm closed 0.35-1.7 s
+WALL = Environment([BoxFootprint.from_segment((0.75, -1.5), (0.75, 1.5), 0.1, 2.0)])  # face at x = 0.7
+REFERENCE = hold_position([0.2, 0.0])
+
+
+@pytest.fixture(scope="module")
+def model():
+    return srb.SrbParameters.from_model()
+
+
+def moving_state(model, velocity_x=1.0):
+    x = np.zeros(layout.STATE_SIZE)
+    x[layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
+    x[layout.BASE_MOMENTUM] = srb.momentum_matrix(model, x[None, layout.EULER])[0] @ [velocity_x, 0, 0, 0, 0]
+    return x
+
+
+def fig6_problem(model, params=None):
+    params = params or MpcParams(rate=200.0, solver="clarabel")
+    problem = HybridProblem(model, WALL, CONTACT, params)
+    times = params.dt * np.arange(params.num_intervals + 1)
+    problem.set_reference(reference_states(REFERENCE, times, 0.0))
+    problem.set_schedule(FIG6_SCHEDULE, times)
+    return problem, times, params
+
+
+@pytest.fixture(scope="module")
+def fig6(model):
+    problem, times, params = fig6_problem(model)
+    x0 = moving_state(model)
+    guess = warm_start(None, times, x0, problem.num_inputs, problem)
+    x, u, info = RealTimeSqp(problem, params.sqp, params.solver).solve_to_convergence(x0, *guess, tolerance=1e-5,
+                                                                      max_iterations=400)
+    return problem, times, x0, x, u, info
+
+
+def test_fig6_schedule_gives_modes(fig6):
+    problem, times, *_ = fig6
+    closed = problem.modes[:, 0]
+    np.testing.assert_array_equal(closed, (times[:-1] >= 0.35) & (times[:-1] <= 1.7))
+    assert not problem.modes[:, 1].any()
+
+
+def test_refined_plan_satisfies_the_hard_contact_constraints(model, fig6):
+    """Closed knots: |D| < 1 mm, hand speed < 1 cm/s, forces in the pyramid; open knots: no force, D >= 0."""
+    problem, times, x0, x, u, info = fig6
+    assert info.success and info.step < 1e-4, info
+    closed = problem.modes
+    rows = hybrid_contact.constraint_values(model, CONTACT, WALL, x[:-1], u, problem.dt)
+    gaps = rows[..., hybrid_contact.GAP]
+    stage = np.arange(problem.num_intervals)
+    later = stage >= 1  # knot 0 is the measured state
+    assert np.abs(gaps[closed[:, 0] & later, 0]).max() < 1e-3
+    # The plan's hand moves between knots as FK of its knot states: its speed over each interval.
+    hands = srb.hand_positions(model, x)
+    speeds = np.linalg.norm(np.diff(hands, axis=0), axis=-1) / problem.dt
+    assert speeds[closed[:, 0] & later, 0].max() < 0.01
+    forces = u[:, 3:9].reshape(-1, 2, 3)
+    normal = rows[..., hybrid_contact.NORMAL]
+    tangent = rows[..., hybrid_contact.TANGENT_PYRAMID]
+    vertical = rows[..., hybrid_contact.VERTICAL_PYRAMID]
+    assert np.all(normal[closed] >= -1e-6)
+    assert np.all(tangent[closed] <= 1e-6) and np.all(vertical[closed] <= 1e-6)
+    assert np.abs(forces[~closed]).max() < 1e-6
+    assert gaps[~closed].min() >= -1e-6
+    assert normal[closed].max() > 5.0  # the closed arm does push
+    assert problem.violations(x, u).max() < 1e-6
+
+
+def test_real_time_converged_matches_exact(model, fig6):
+    """SNOPT started at the converged real-time plan stays there: cost within 1 %."""
+    problem, times, x0, x, u, info = fig6
+    _, _, exact = solve_exact(problem, x0, x, u, solver="snopt", max_iterations=300)
+    assert exact.success or "info 41" in exact.status, exact
+    assert info.cost == pytest.approx(exact.cost, rel=0.01)
+
+
+def test_mode_switch_rewrites_bounds_only(model):
+    problem, times, params = fig6_problem(model)
+    sqp = RealTimeSqp(problem, params.sqp, params.solver)
+    constraints_before = len(sqp.program.GetAllConstraints())
+    x0 = moving_state(model)
+    guess = warm_start(None, times, x0, problem.num_inputs, problem)
+    sqp.step(x0, *guess)
+    problem.set_schedule(ContactSchedule(((), ((0.5, 0.8),))), times)
+    lower, upper = problem.path_bounds()
+    right_gap = hybrid_contact.CONSTRAINT_ROWS + hybrid_contact.GAP
+    assert lower[10, right_gap] == upper[10, right_gap] == 0.0  # the right arm touches down at 0.5 s
+    assert lower[12, hybrid_contact.CONSTRAINT_ROWS] == upper[12, hybrid_contact.CONSTRAINT_ROWS] == 0.0  # held
+    assert lower[9, right_gap] == 0.0 and upper[9, right_gap] == np.inf  # open before
+    sqp.step(x0, *guess)
+    assert len(sqp.program.GetAllConstraints()) == constraints_before
+
+
+def _closed_loop(model, params, schedule, duration):
+    builder = DiagramBuilder()
+    mpc = builder.AddSystem(HybridMpc(model, WALL, CONTACT, params))
+    plant = builder.AddSystem(srb_model_plant(model, moving_state(model)))
+    reference = builder.AddSystem(ConstantValueSource(AbstractValue.Make(REFERENCE)))
+    schedule_source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(schedule)))
+    builder.Connect(plant.get_output_port(), mpc.GetInputPort("x"))
+    builder.Connect(reference.get_output_port(), mpc.GetInputPort("reference"))
+    builder.Connect(schedule_source.get_output_port(), mpc.GetInputPort("contact_schedule"))
+    builder.Connect(mpc.GetOutputPort("plan"), plant.GetInputPort("plan"))
+    simulator = Simulator(builder.Build())
+    return simulator, mpc
+
+
+def test_one_step_per_tick_keeps_contact_constraints_in_closed_loop(model):
+    """Along a closed-loop run through the contact switch, every tick's plan violates the contact rows
+    by less than 2 mm and 2 cm/s. A tick takes one SQP step, two where the stages' modes changed; the
+    test checks that those are the exception."""
+    params = MpcParams(rate=200.0, solver="clarabel")
+    simulator, mpc = _closed_loop(model, params, FIG6_SCHEDULE, 1.0)
+    context = mpc.GetMyContextFromRoot(simulator.get_mutable_context())
+    simulator.Initialize()
+    worst_gap = worst_speed = 0.0
+    double_steps = 0
+    for k in range(1, 121):  # 0.6 s: the contact closes at 0.35 s
+        simulator.AdvanceTo((k + 0.5) / params.rate)
+        memory = mpc.memory(context)
+        assert memory.last_info.iterations in (1, 2)
+        double_steps += memory.last_info.iterations == 2
+        assert memory.statistics[mpc_common.STAT_STATUS] == mpc_common.STATUS_SOLVED
+        plan = memory.plan
+        violation = mpc.problem.violations(plan.states, plan.inputs[:-1])
+        worst_gap = max(worst_gap, violation[..., hybrid_contact.GAP].max())
+        worst_speed = max(worst_speed, violation[..., hybrid_contact.VELOCITY].max())
+    assert worst_gap < 2e-3 and worst_speed < 2e-2, (worst_gap, worst_speed)
+    assert 1 <= double_steps <= 12, double_steps
+
+
+def test_leaf_system_ports_and_draft_warm_start(model):
+    mpc = HybridMpc(model, WALL)
+    assert [mpc.get_input_port(i).get_name() for i in range(mpc.num_input_ports())] == \
+        ["x", "reference", "contact_schedule", "draft_plan"]
+    assert [mpc.get_output_port(i).get_name() for i in range(mpc.num_output_ports())] == ["plan", "statistics"]
+    assert mpc.params.rate == 200.0
