@@ -1,0 +1,117 @@
+"""Hybrid MPC timing: the real-time path per tick in closed loop with contact switches, and the exact path.
+
+A closed-loop run with the SRB model as the plant (the walls deliver the planned hand forces): the
+robot heads for a wall 0.7 m ahead at 1 m/s, asked to hold 0.2 m from its start, on the schedule
+"left arm closed from 0.35 s to 0.9 s" (a touch-down and a lift-off). For N = 10, 20 and 50 it records
+per tick the wall time, SQP and QP iterations, success and the plan's worst contact-row violation, over
+at least 200 ticks at 200 Hz. On a few recorded states it then solves the same problem with SNOPT and
+Ipopt (warm-started from the real-time plan). Prints medians, writes docs/benchmarks/bench_hybrid_mpc.json.
+Usage: python3 scripts/bench_hybrid_mpc.py [--ticks 200] [--exact-states 3] [--solver clarabel] [--output FILE]
+"""
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantValueSource
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import summarize, write_results  # noqa: E402
+
+from wallbounce import hybrid_contact, layout, srb  # noqa: E402
+from wallbounce.contact_params import ContactParams  # noqa: E402
+from wallbounce.environment import BoxFootprint, Environment  # noqa: E402
+from wallbounce.hybrid_mpc import HybridMpc, HybridProblem  # noqa: E402
+from wallbounce.model_plant import srb_model_plant  # noqa: E402
+from wallbounce.mpc_common import MpcParams, reference_states  # noqa: E402
+from wallbounce.reference import hold_position  # noqa: E402
+from wallbounce.robot import NOMINAL_ARM_POSITIONS  # noqa: E402
+from wallbounce.schedule import ContactSchedule  # noqa: E402
+from wallbounce.trajectory_optimization import solve_exact  # noqa: E402
+
+REFERENCE = hold_position([0.2, 0.0])
+SCHEDULE = ContactSchedule((((0.35, 0.9),), ()))
+
+
+def closed_loop(model, environment, contact, params, ticks):
+    x0 = np.zeros(layout.STATE_SIZE)
+    x0[layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
+    x0[layout.BASE_MOMENTUM] = srb.momentum_matrix(model, x0[None, layout.EULER])[0] @ [1.0, 0, 0, 0, 0]
+    builder = DiagramBuilder()
+    mpc = builder.AddSystem(HybridMpc(model, environment, contact, params))
+    plant = builder.AddSystem(srb_model_plant(model, x0))
+    reference = builder.AddSystem(ConstantValueSource(AbstractValue.Make(REFERENCE)))
+    schedule = builder.AddSystem(ConstantValueSource(AbstractValue.Make(SCHEDULE)))
+    builder.Connect(plant.get_output_port(), mpc.GetInputPort("x"))
+    builder.Connect(reference.get_output_port(), mpc.GetInputPort("reference"))
+    builder.Connect(schedule.get_output_port(), mpc.GetInputPort("contact_schedule"))
+    builder.Connect(mpc.GetOutputPort("plan"), plant.GetInputPort("plan"))
+    simulator = Simulator(builder.Build())
+    context = mpc.GetMyContextFromRoot(simulator.get_mutable_context())
+    simulator.Initialize()
+    records = []
+    for k in range(1, ticks + 1):
+        simulator.AdvanceTo((k + 0.5) / params.rate)
+        memory = mpc.memory(context)
+        violation = mpc.problem.violations(memory.plan.states, memory.plan.inputs[:-1])
+        records.append((memory.last_x0.copy(), memory.plan, memory.last_info, violation))
+    return records
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--ticks", type=int, default=200)
+    parser.add_argument("--exact-states", type=int, default=3)
+    parser.add_argument("--solver", default="clarabel", choices=["clarabel", "osqp"])
+    parser.add_argument("--output", type=Path)
+    args = parser.parse_args()
+    model = srb.SrbParameters.from_model()
+    environment = Environment([BoxFootprint.from_segment((0.75, -1.5), (0.75, 1.5), 0.1, 2.0)])
+    contact = ContactParams()
+    results = {}
+    for n in (10, 20, 50):
+        params = MpcParams(num_intervals=n, rate=200.0, solver=args.solver)
+        records = closed_loop(model, environment, contact, params, args.ticks)
+        infos = [r[2] for r in records]
+        violations = np.array([r[3].max(axis=(0, 1)) for r in records])
+        row = {
+            "ticks": len(records),
+            "tick_ms": summarize([1e3 * i.solve_time for i in infos]),
+            "sqp_iterations": summarize([i.iterations for i in infos]),
+            "qp_iterations": summarize([i.qp_iterations for i in infos]),
+            "success_rate": float(np.mean([i.success for i in infos])),
+            "max_gap_violation_m": float(violations[:, hybrid_contact.GAP].max()),
+            "max_velocity_violation_m_s": float(violations[:, hybrid_contact.VELOCITY].max()),
+            "exact": {},
+        }
+        print(f"N = {n}: tick {row['tick_ms']['median']:.1f} ms median, p90 {row['tick_ms']['p90']:.1f}, "
+              f"p99 {row['tick_ms']['p99']:.1f}, max {row['tick_ms']['max']:.1f}; success {row['success_rate']:.2f}; "
+              f"worst gap {1e3 * row['max_gap_violation_m']:.2f} mm, "
+              f"velocity {1e2 * row['max_velocity_violation_m_s']:.2f} cm/s", flush=True)
+        if n == 20:
+            chosen = np.linspace(0, len(records) - 1, args.exact_states).astype(int)
+            for solver in ("snopt", "ipopt"):
+                entries = []
+                for k in chosen:
+                    x0, plan, info, _ = records[k]
+                    problem = HybridProblem(model, environment, contact, params)
+                    problem.set_reference(reference_states(REFERENCE, plan.times, x0[layout.YAW]))
+                    problem.set_schedule(SCHEDULE, plan.times)
+                    _, _, exact = solve_exact(problem, x0, plan.states, plan.inputs[:-1], solver, max_iterations=200)
+                    entries.append({"tick": int(k), "seconds": exact.solve_time, "status": exact.status,
+                                    "cost": exact.cost, "real_time_cost": info.cost})
+                    print(f"  {solver} at tick {k}: {exact.solve_time:.1f} s, {exact.status}, cost {exact.cost:.2f} "
+                          f"(real-time {info.cost:.2f})", flush=True)
+                row["exact"][solver] = {"warm_started": entries, "seconds": summarize([e["seconds"] for e in entries])}
+        results[f"N{n}"] = row
+    path = write_results("bench_hybrid_mpc", {"budget_ms": 5.0, "paper_ms": 1.98, "qp_solver": args.solver,
+                                              "results": results}, args.output)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
