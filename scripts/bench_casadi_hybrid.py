@@ -197,5 +197,3 @@ def main():
 
 if __name__ == "__main__":
     main()
-EOF
-cat /tmp/bench_hy.txt | tail -4
