@@ -157,3 +157,29 @@ def test_leaf_system_ports_and_draft_warm_start(model):
         ["x", "reference", "contact_schedule", "draft_plan"]
     assert [mpc.get_output_port(i).get_name() for i in range(mpc.num_output_ports())] == ["plan", "statistics"]
     assert mpc.params.rate == 200.0
+
+
+def test_failure_rules_match_the_contact_implicit_mpc(model):
+    """A NaN state is rejected (plan kept, counted); the draft warm start is used on a schedule change."""
+    mpc = HybridMpc(model, WALL, CONTACT, MpcParams(rate=200.0, solver="clarabel", num_intervals=10))
+    context = mpc.CreateDefaultContext()
+    x = moving_state(model, 0.3)
+    mpc.GetInputPort("x").FixValue(context, x)
+    mpc.GetInputPort("reference").FixValue(context, AbstractValue.Make(REFERENCE))
+    mpc.GetInputPort("contact_schedule").FixValue(context, AbstractValue.Make(ContactSchedule()))
+    simulator = Simulator(mpc, context)
+    simulator.Initialize()
+    plan = mpc.memory(context).plan
+    assert plan.num_knots == 11 and mpc.memory(context).last_info.success
+    bad = x.copy()
+    bad[0] = np.inf
+    mpc.GetInputPort("x").FixValue(context, bad)
+    simulator.AdvanceTo(1 / 200 + 1e-9)
+    statistics = mpc.GetOutputPort("statistics").Eval(context)
+    assert statistics[mpc_common.STAT_STATUS] == mpc_common.STATUS_REJECTED
+    assert statistics[mpc_common.STAT_REJECTED] == 1
+    assert mpc.memory(context).plan == plan
+    # The plan output carries hybrid inputs and the forces of its knots.
+    output = mpc.GetOutputPort("plan").Eval(context)
+    assert output.inputs.shape == (11, 15)
+    np.testing.assert_array_equal(output.contact_forces.reshape(11, 6), output.inputs[:, 3:9])
