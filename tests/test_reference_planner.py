@@ -1,0 +1,102 @@
+"""ReferencePlanner: straight runs at the commanded speed, detours around obstacles that appear."""
+
+import numpy as np
+import pytest
+from pydrake.systems.analysis import Simulator
+
+from wallbounce import layout, srb
+from wallbounce.environment import BoxFootprint
+from wallbounce.reference_planner import (PlannerParams, ReferencePlanner, _segment_hits_box, shortest_path,
+                                          time_parametrize)
+from wallbounce.robot import NOMINAL_ARM_POSITIONS
+
+
+@pytest.fixture(scope="module")
+def model():
+    return srb.SrbParameters.from_model()
+
+
+def at_rest(x=0.0, y=0.0):
+    state = np.zeros(layout.STATE_SIZE)
+    state[layout.POSITION] = x, y
+    state[layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
+    return state
+
+
+def test_straight_line_without_obstacles():
+    path = shortest_path([0, 0], [3, 0], [], 0.3)
+    np.testing.assert_allclose(path, [[0, 0], [3, 0]])
+
+
+def test_time_parametrization_hand_solved():
+    """3 m at 0.5 m/s with 1 m/s^2: 0.5 s up (0.125 m), 2.75 m cruising (5.5 s), 0.5 s down: 6.5 s."""
+    times, positions, velocities = time_parametrize(np.array([[0.0, 0], [3, 0]]), 0.5, 1.0, 0.0, 0.05)
+    assert times[-1] == pytest.approx(6.5, abs=0.06)
+    np.testing.assert_allclose(positions[-1], [3, 0], atol=1e-3)
+    assert np.abs(velocities[:, 0]).max() == pytest.approx(0.5, abs=1e-3)
+    assert velocities[-1, 0] == 0.0
+    middle = len(times) // 2
+    assert velocities[middle, 0] == pytest.approx(0.5, abs=1e-3)
+
+
+def test_detour_around_a_box_keeps_the_clearance():
+    box = BoxFootprint(center_xy=(1.5, 0.0), yaw=0.3, half_extents=(0.2, 0.3, 0.3))
+    path = shortest_path([0, 0], [3, 0], [box], 0.3)
+    assert len(path) > 2
+    for a, b in zip(path, path[1:]):
+        assert not _segment_hits_box(a, b, box, 0.3)
+    # and the straight line would have hit it
+    assert _segment_hits_box([0, 0], [3, 0], box, 0.3)
+
+
+def test_segment_box_test_hand_solved():
+    box = BoxFootprint(center_xy=(0.0, 0.0), yaw=0.0, half_extents=(1.0, 1.0, 1.0))
+    assert _segment_hits_box([-3, 0], [3, 0], box, 0.0)
+    assert not _segment_hits_box([-3, 1.5], [3, 1.5], box, 0.0)
+    assert _segment_hits_box([-3, 1.5], [3, 1.5], box, 0.6)
+    assert not _segment_hits_box([2, 2], [3, 3], box, 0.5)
+
+
+def test_planner_system_plans_and_replans_when_an_obstacle_appears(model):
+    box = BoxFootprint(center_xy=(1.5, 0.0), yaw=0.0, half_extents=(0.2, 0.4, 0.3))
+    planner = ReferencePlanner(model, [3.0, 0.0], 0.0, obstacles=[("box", box, 1.0)],
+                               params=PlannerParams(speed=0.5))
+    assert planner.get_input_port().get_name() == "x" and planner.get_output_port().get_name() == "reference"
+    context = planner.CreateDefaultContext()
+    planner.get_input_port().FixValue(context, at_rest())
+    with pytest.raises(RuntimeError, match="no reference yet"):
+        planner.get_output_port().Eval(context)
+    simulator = Simulator(planner, context)
+    simulator.Initialize()
+    first = planner.get_output_port().Eval(context)
+    np.testing.assert_allclose(first.states[:, layout.POSITION.start + 1], 0.0, atol=1e-9)  # straight
+    np.testing.assert_allclose(first.states[-1, layout.POSITION], [3, 0], atol=1e-3)
+    # Momentum of the upright robot at the planned speed.
+    v = np.diff(first.states[:, layout.POSITION.start]) / np.diff(first.times)
+    assert np.abs(v).max() == pytest.approx(0.5, abs=0.02)
+    np.testing.assert_allclose(first.states[:, layout.ARM_POSITIONS], np.tile(NOMINAL_ARM_POSITIONS, (len(first.times), 1)))
+    assert planner.plans_made(context) == 1
+    simulator.AdvanceTo(0.9)
+    assert planner.plans_made(context) == 1  # nothing new: no replanning
+    planner.get_input_port().FixValue(context, at_rest(0.5, 0.0))
+    simulator.AdvanceTo(1.1)
+    assert planner.plans_made(context) == 2
+    second = planner.get_output_port().Eval(context)
+    assert second.times[0] >= 1.0
+    xy = second.states[:, layout.POSITION]
+    np.testing.assert_allclose(xy[0], [0.5, 0.0])
+    inside = (np.abs(xy[:, 0] - 1.5) < 0.2 + 0.3 - 1e-6) & (np.abs(xy[:, 1]) < 0.4 + 0.3 - 1e-6)
+    assert not inside.any()  # clear of the box by the clearance
+    np.testing.assert_allclose(xy[-1], [3, 0], atol=1e-3)
+
+
+def test_planner_ignores_a_nan_state(model):
+    planner = ReferencePlanner(model, [1.0, 0.0], 0.0)
+    context = planner.CreateDefaultContext()
+    bad = at_rest()
+    bad[5] = np.nan
+    planner.get_input_port().FixValue(context, bad)
+    Simulator(planner, context).Initialize()
+    assert planner.plans_made(context) == 0
+    with pytest.raises(RuntimeError):
+        planner.get_output_port().Eval(context)
