@@ -64,11 +64,11 @@ def test_planner_system_plans_and_replans_when_an_obstacle_appears(model):
     assert planner.get_input_port().get_name() == "x" and planner.get_output_port().get_name() == "reference"
     context = planner.CreateDefaultContext()
     planner.get_input_port().FixValue(context, at_rest())
-    with pytest.raises(RuntimeError, match="no reference yet"):
-        planner.get_output_port().Eval(context)
+    before = planner.get_output_port().Eval(context)  # before the first update: planned on the fly
     simulator = Simulator(planner, context)
     simulator.Initialize()
     first = planner.get_output_port().Eval(context)
+    np.testing.assert_array_equal(first.states, before.states)
     np.testing.assert_allclose(first.states[:, layout.POSITION.start + 1], 0.0, atol=1e-9)  # straight
     np.testing.assert_allclose(first.states[-1, layout.POSITION], [3, 0], atol=1e-3)
     # Momentum of the upright robot at the planned speed.

@@ -98,7 +98,12 @@ def set_initial_state(plant: MultibodyPlant, plant_context: Context, instance: M
 
 @dataclasses.dataclass
 class BalanceDiagram:
-    """The built diagram and the named subsystems a caller (or a test) needs to reach."""
+    """The built diagram and the named subsystems a caller (or a test) needs to reach.
+
+    `controller` says which diagram it is: "balance" (desired values constant: stand at the goal) or
+    "bilevel" (the paper's Fig. 4: planner, contact-implicit MPC, schedule extractor, hybrid MPC, plan
+    follower); the MPC stack's systems are None in a balance diagram.
+    """
 
     diagram: Diagram
     world: World
@@ -107,15 +112,21 @@ class BalanceDiagram:
     arm_controller: ArmController
     drive: MouseBallDrive
     push: PushDisturbance
-    desired_state: ConstantVectorSource
+    desired_state: ConstantVectorSource | None
     visualizer: MeshcatVisualizer | None
+    controller: str = "balance"
+    planner: object = None
+    contact_implicit_mpc: object = None
+    schedule_extractor: object = None
+    hybrid_mpc: object = None
+    plan_follower: object = None
 
 
 def build_balance_diagram(scenario, meshcat: Meshcat | None = None) -> BalanceDiagram:
-    """Plant + estimator + BodyController + ArmController + drive + pushes (+ Meshcat when given).
-
-    The balance-only diagram: the body holds the goal position (or its start) at the goal yaw, the arms
-    hold their nominal pose. Exported input: none. Exported outputs: `plant_state`, `x` (MPC state).
+    """The scenario's diagram: plant + estimator + BodyController + ArmController + drive + pushes, with
+    the desired values from `scenario.controller`: "balance" holds the goal position (or the start) at
+    the goal yaw with the arms nominal; "bilevel" adds the MPC stack (`add_bilevel_controller`).
+    Meshcat drawing when given. Exported outputs: `plant_state`, `x` (MPC state).
     """
     builder = DiagramBuilder()
     world = add_world(builder, scenario)
@@ -127,8 +138,6 @@ def build_balance_diagram(scenario, meshcat: Meshcat | None = None) -> BalanceDi
     arms = builder.AddNamedSystem("arm_controller", ArmController(plant, instance, scenario.arm_controller))
     drive = builder.AddNamedSystem("mouse_ball_drive", MouseBallDrive(plant, instance))
     push = builder.AddNamedSystem("push_disturbance", PushDisturbance(plant, instance, scenario.pushes))
-    desired = builder.AddNamedSystem("desired_body_state", ConstantVectorSource(
-        standing_still(scenario.goal_position(), math.radians(scenario.goal.yaw_deg))))
 
     # The plant's actuation input is ordered [ball_x, ball_y, yaw, arm joints]; the mux relies on it.
     expected = [*idx.ball_actuators, idx.yaw_actuator, *idx.arm_actuators]
@@ -139,7 +148,6 @@ def build_balance_diagram(scenario, meshcat: Meshcat | None = None) -> BalanceDi
     state = plant.get_state_output_port()
     for system in (estimator, body, arms, drive):
         builder.Connect(state, system.GetInputPort("plant_state"))
-    builder.Connect(desired.get_output_port(), body.GetInputPort("desired_state"))
     builder.Connect(body.GetOutputPort("ball_torque"), drive.GetInputPort("ball_torque"))
     builder.Connect(drive.GetOutputPort("ball_actuation"), actuation.get_input_port(0))
     builder.Connect(body.GetOutputPort("yaw_torque"), actuation.get_input_port(1))
@@ -149,6 +157,14 @@ def build_balance_diagram(scenario, meshcat: Meshcat | None = None) -> BalanceDi
     builder.Connect(push.get_output_port(), plant.get_applied_spatial_force_input_port())
     builder.ExportOutput(state, "plant_state")
     builder.ExportOutput(estimator.GetOutputPort("x"), "x")
+
+    desired, stack = None, {}
+    if scenario.controller == "balance":
+        desired = builder.AddNamedSystem("desired_body_state", ConstantVectorSource(
+            standing_still(scenario.goal_position(), math.radians(scenario.goal.yaw_deg))))
+        builder.Connect(desired.get_output_port(), body.GetInputPort("desired_state"))
+    else:
+        stack = add_bilevel_controller(builder, world, scenario, estimator, body, arms)
 
     visualizer = None
     if meshcat is not None:
@@ -161,7 +177,54 @@ def build_balance_diagram(scenario, meshcat: Meshcat | None = None) -> BalanceDi
             ContactVisualizerParams(publish_period=period, newtons_per_meter=100.0))
     diagram = builder.Build()
     diagram.set_name(f"wallbounce_{scenario.name}")
-    return BalanceDiagram(diagram, world, estimator, body, arms, drive, push, desired, visualizer)
+    return BalanceDiagram(diagram, world, estimator, body, arms, drive, push, desired, visualizer,
+                          scenario.controller, **stack)
+
+
+def add_bilevel_controller(builder: DiagramBuilder, world: World, scenario, estimator, body, arms) -> dict:
+    """The paper's Fig. 4 between the estimator and the low-level controllers: ReferencePlanner ->
+    ContactImplicitMpc (15 Hz) -> ContactScheduleExtractor -> HybridMpc (200 Hz) -> PlanFollower, each
+    MPC's plan delayed by its measured solve time (PlanLatency). The MPCs' model comes from the plant,
+    their SDF from the scenario's walls. Returns the added systems by role."""
+    from wallbounce.contact_implicit_mpc import ContactImplicitMpc
+    from wallbounce.hybrid_mpc import HybridMpc
+    from wallbounce.plan_follower import PlanFollower, PlanLatency
+    from wallbounce.reference_planner import ReferencePlanner
+    from wallbounce.schedule import ContactScheduleExtractor
+    from wallbounce.srb import SrbParameters
+
+    model = SrbParameters.from_plant(world.plant, world.instance)
+    planner = builder.AddNamedSystem("reference_planner", ReferencePlanner(
+        model, scenario.goal_position(), math.radians(scenario.goal.yaw_deg),
+        walls=[w.footprint() for w in scenario.walls],
+        obstacles=[(o.name, o.footprint(), o.appear_time) for o in scenario.obstacles],
+        params=scenario.planner))
+    ci = builder.AddNamedSystem("contact_implicit_mpc", ContactImplicitMpc(
+        model, world.environment, scenario.contact, scenario.contact_implicit_mpc))
+    extractor = builder.AddNamedSystem("schedule_extractor", ContactScheduleExtractor(scenario.schedule))
+    hybrid = builder.AddNamedSystem("hybrid_mpc", HybridMpc(
+        model, world.environment, scenario.contact, scenario.hybrid_mpc))
+    ci_delay = builder.AddNamedSystem("draft_latency", PlanLatency())
+    hybrid_delay = builder.AddNamedSystem("plan_latency", PlanLatency())
+    follower = builder.AddNamedSystem("plan_follower", PlanFollower(model))
+    x = estimator.GetOutputPort("x")
+    for system in (planner, ci, hybrid, follower):
+        builder.Connect(x, system.GetInputPort("x"))
+    for mpc in (ci, hybrid):
+        builder.Connect(planner.GetOutputPort("reference"), mpc.GetInputPort("reference"))
+    builder.Connect(ci.GetOutputPort("draft_plan"), ci_delay.GetInputPort("plan"))
+    builder.Connect(ci.GetOutputPort("statistics"), ci_delay.GetInputPort("statistics"))
+    builder.Connect(ci_delay.GetOutputPort("delayed_plan"), extractor.GetInputPort("draft_plan"))
+    builder.Connect(ci_delay.GetOutputPort("delayed_plan"), hybrid.GetInputPort("draft_plan"))
+    builder.Connect(extractor.GetOutputPort("contact_schedule"), hybrid.GetInputPort("contact_schedule"))
+    builder.Connect(hybrid.GetOutputPort("plan"), hybrid_delay.GetInputPort("plan"))
+    builder.Connect(hybrid.GetOutputPort("statistics"), hybrid_delay.GetInputPort("statistics"))
+    builder.Connect(hybrid_delay.GetOutputPort("delayed_plan"), follower.GetInputPort("plan"))
+    builder.Connect(follower.GetOutputPort("desired_state"), body.GetInputPort("desired_state"))
+    builder.Connect(follower.GetOutputPort("desired_arm_positions"), arms.GetInputPort("desired_arm_positions"))
+    builder.Connect(follower.GetOutputPort("contact_force"), arms.GetInputPort("contact_force"))
+    return {"planner": planner, "contact_implicit_mpc": ci, "schedule_extractor": extractor,
+            "hybrid_mpc": hybrid, "plan_follower": follower}
 
 
 def hide_obstacles_until_they_appear(world: World, root_context: Context, scenario) -> dict[str, object]:

@@ -198,9 +198,15 @@ class ReferencePlanner(LeafSystem):
 
     def _output(self, context, output):
         planned = context.get_abstract_state(self._plan).get_value()
-        if planned.reference is None:
-            raise RuntimeError("ReferencePlanner: no reference yet (not initialized, or no finite state seen)")
-        output.set_value(planned.reference)
+        if planned.reference is not None:
+            output.set_value(planned.reference)
+            return
+        # Before the first stored plan (initialization events all see the state from before any of
+        # them), the plan the first update will store.
+        x = self._x.Eval(context)
+        if not np.all(np.isfinite(x)):
+            raise RuntimeError("ReferencePlanner: no reference yet and no finite state to plan from")
+        output.set_value(self.plan(x, context.get_time(), self.present_obstacles(context.get_time())))
 
 
 @dataclasses.dataclass(frozen=True)

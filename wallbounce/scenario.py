@@ -22,6 +22,8 @@ from wallbounce.arm_controller import ArmControllerParams
 from wallbounce.body_controller import BodyControllerParams
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import BoxFootprint
+from wallbounce.mpc_common import MpcParams
+from wallbounce.reference_planner import PlannerParams
 from wallbounce.schedule import ScheduleParams
 
 DIAGRAMS_DIR = Path(__file__).resolve().parent.parent / "diagrams"
@@ -136,6 +138,11 @@ class Scenario:
     arm_controller: ArmControllerParams = dataclasses.field(default_factory=ArmControllerParams)
     contact: ContactParams = dataclasses.field(default_factory=ContactParams)
     schedule: ScheduleParams = dataclasses.field(default_factory=ScheduleParams)
+    # "balance": stand at the goal with the low-level controllers only; "bilevel": the paper's Fig. 4.
+    controller: str = "balance"
+    planner: PlannerParams = dataclasses.field(default_factory=PlannerParams)
+    contact_implicit_mpc: MpcParams = dataclasses.field(default_factory=MpcParams)
+    hybrid_mpc: MpcParams = dataclasses.field(default_factory=lambda: MpcParams(rate=200.0, solver="clarabel"))
     visualization: Visualization = dataclasses.field(default_factory=Visualization)
 
     def goal_position(self) -> np.ndarray:
@@ -345,6 +352,18 @@ def _check_values(s: Scenario, source: str) -> None:
     finite("schedule.force_threshold", s.schedule.force_threshold)
     if s.schedule.force_threshold < 0 or s.schedule.min_duration < 0:
         fail("schedule", "force_threshold and min_duration must not be negative")
+    if s.controller not in ("balance", "bilevel"):
+        fail("controller", f"must be 'balance' or 'bilevel', got '{s.controller}'")
+    for key in ("contact_implicit_mpc", "hybrid_mpc"):
+        mpc = getattr(s, key)
+        positive(f"{key}.horizon", mpc.horizon)
+        positive(f"{key}.rate", mpc.rate)
+        if mpc.num_intervals < 2:
+            fail(f"{key}.num_intervals", f"needs at least 2, got {mpc.num_intervals}")
+        if mpc.solver not in ("osqp", "clarabel", "ipopt", "snopt"):
+            fail(f"{key}.solver", f"must be osqp, clarabel, ipopt or snopt, got '{mpc.solver}'")
+    positive("planner.speed", s.planner.speed)
+    positive("planner.acceleration", s.planner.acceleration)
     _check_initial_clearance(s, source)
 
 

@@ -1,0 +1,130 @@
+"""From the hybrid MPC's plan to the low-level controllers' desired values (paper Fig. 4), with the
+plan's solve latency modelled."""
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from wallbounce import layout, srb
+from wallbounce.body_controller import (D_LEAN, D_LEAN_RATE, D_POSITION, D_VELOCITY, D_YAW, D_YAW_RATE,
+                                        DESIRED_SIZE, standing_still)
+from wallbounce.layout import HybridInput
+from wallbounce.mpc_common import STAT_SOLVE_TIME
+from wallbounce.plan import Plan
+from wallbounce.robot import NOMINAL_ARM_POSITIONS
+
+
+def com_lean(euler: np.ndarray, com_B: np.ndarray) -> np.ndarray:
+    """The CoM's lean (forward, right) in the heading frame, rad, for ZYX angles (3,): BodyController's
+    lean, from a body orientation instead of a plant state."""
+    R = srb.rotation_zyx(euler[None])[0]
+    com = R @ com_B
+    c, s = np.cos(euler[0]), np.sin(euler[0])
+    forward, left = c * com[0] + s * com[1], -s * com[0] + c * com[1]
+    return np.array([np.arctan2(forward, com[2]), -np.arctan2(left, com[2])])
+
+
+class PlanFollower(LeafSystem):
+    """Reads the plan at the current time into desired values for BodyController and ArmController.
+
+    Input ports:
+      plan (abstract Plan): the hybrid MPC's plan (inputs u, layout.HybridInput).
+      x (16): the MPC state, for the fallback.
+    Output ports:
+      desired_state (10): BodyController's desired_state (position, velocity, CoM lean and its rate,
+        yaw, yaw rate) from the plan's state at t.
+      desired_arm_positions (6): the plan's q_j at t, rad.
+      contact_force (6): the plan's f_c at t (wall force on each hand, world, N).
+    With no plan covering t (none yet, or one that ended more than `stale_after` s ago), or a
+    non-finite one, the outputs are the safe fallback: stand where x is, arms nominal, no force.
+    """
+
+    def __init__(self, model: srb.SrbParameters, stale_after: float = 0.1):
+        super().__init__()
+        self._model = model
+        self._stale_after = stale_after
+        self._plan = self.DeclareAbstractInputPort("plan", AbstractValue.Make(Plan.empty()))
+        self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
+        self.DeclareVectorOutputPort("desired_state", DESIRED_SIZE, self._calc_desired_state)
+        self.DeclareVectorOutputPort("desired_arm_positions", 6, self._calc_arms)
+        self.DeclareVectorOutputPort("contact_force", 6, self._calc_force)
+
+    def _usable_plan(self, context) -> Plan | None:
+        plan = self._plan.Eval(context) if self._plan.HasValue(context) else None
+        t = context.get_time()
+        if plan is None or plan.num_knots == 0 or t > plan.end_time + self._stale_after:
+            return None
+        if not (np.all(np.isfinite(plan.states)) and np.all(np.isfinite(plan.inputs))):
+            return None
+        return plan
+
+    def _calc_desired_state(self, context, output: BasicVector):
+        plan = self._usable_plan(context)
+        if plan is None:
+            x = self._x.Eval(context)
+            position = x[layout.POSITION] if np.all(np.isfinite(x)) else np.zeros(2)
+            yaw = x[layout.YAW] if np.isfinite(x[layout.YAW]) else 0.0
+            output.SetFromVector(standing_still(position, yaw))
+            return
+        t = context.get_time()
+        x = plan.state_at(t)
+        qdot = srb.base_velocity(self._model, x[None])[0]
+        desired = np.zeros(DESIRED_SIZE)
+        desired[D_POSITION] = x[layout.POSITION]
+        desired[D_VELOCITY] = qdot[:2]
+        desired[D_LEAN] = com_lean(x[layout.EULER], self._model.com_B)
+        desired[D_LEAN_RATE] = qdot[3:5]
+        desired[D_YAW] = x[layout.YAW]
+        desired[D_YAW_RATE] = qdot[2]
+        output.SetFromVector(desired)
+
+    def _calc_arms(self, context, output: BasicVector):
+        plan = self._usable_plan(context)
+        output.SetFromVector(NOMINAL_ARM_POSITIONS if plan is None else
+                             plan.state_at(context.get_time())[layout.ARM_POSITIONS])
+
+    def _calc_force(self, context, output: BasicVector):
+        plan = self._usable_plan(context)
+        output.SetFromVector(np.zeros(6) if plan is None else
+                             plan.input_at(context.get_time())[HybridInput.CONTACT_FORCE])
+
+
+class PlanLatency(LeafSystem):
+    """Passes each new plan on only once its solve time has elapsed after the tick that made it, so a
+    simulation sees plans as late as the solver delivers them.
+
+    Input ports:
+      plan (abstract Plan): an MPC's plan output.
+      statistics (8): that MPC's statistics (the solve time, s, of its latest tick).
+    Output port:
+      delayed_plan (abstract Plan): the newest plan whose release time has passed.
+    Abstract state: (plans waiting with their release times, the plan released, the newest plan's start
+    time: a plan is new when it starts later). Checked every `period`.
+    `fixed_latency` (s), when set, replaces the measured solve time.
+    """
+
+    def __init__(self, period: float = 1e-3, fixed_latency: float | None = None):
+        super().__init__()
+        self._fixed = fixed_latency
+        self._plan = self.DeclareAbstractInputPort("plan", AbstractValue.Make(Plan.empty()))
+        self._statistics = self.DeclareVectorInputPort("statistics", 8)
+        self._state = self.DeclareAbstractState(AbstractValue.Make(((), Plan.empty(), -np.inf)))
+        self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
+        self.DeclareAbstractOutputPort("delayed_plan", lambda: AbstractValue.Make(Plan.empty()), self._output)
+
+    def _update(self, context, state):
+        waiting, released, newest = context.get_abstract_state(self._state).get_value()
+        plan = self._plan.Eval(context)
+        if plan.num_knots and plan.start_time > newest:
+            newest = plan.start_time
+            latency = self._fixed if self._fixed is not None else float(self._statistics.Eval(context)[STAT_SOLVE_TIME])
+            waiting = waiting + ((plan.start_time + latency, plan),)
+        now = context.get_time()
+        due = [p for release, p in waiting if release <= now + 1e-12]
+        if due:
+            released = due[-1]
+        waiting = tuple((release, p) for release, p in waiting if release > now + 1e-12)
+        state.get_mutable_abstract_state(self._state).set_value((waiting, released, newest))
+
+    def _output(self, context, output):
+        output.set_value(context.get_abstract_state(self._state).get_value()[1])
