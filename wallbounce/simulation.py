@@ -45,8 +45,9 @@ class RunSummary:
     final_yaw_deg: float
     final_lean_deg: float
     max_lean_deg: float
-    max_contact_force: float
+    max_contact_force: float  # the plant's largest contact force (impacts included), N
     max_contact_force_pair: list[str]
+    max_commanded_hand_force: float  # the largest hand force the controller asked of a wall, N
     min_wall_distance: dict[str, float]
     wall_time: float
     realtime_factor: float
@@ -85,6 +86,7 @@ class ScenarioRun:
         self.max_lean = 0.0
         self.max_force = 0.0
         self.max_force_pair: list[str] = []
+        self.max_commanded_force = 0.0
         self.min_distance = {name: math.inf for name in self._probe_names}
         self.samples: list[tuple] = []  # (t, q_base (5), push force (3))
 
@@ -106,6 +108,11 @@ class ScenarioRun:
                 self.max_force = force
                 self.max_force_pair = sorted(self._inspector.GetName(g) for g in
                                              (info.point_pair().id_A, info.point_pair().id_B))
+        follower = self.system.plan_follower
+        if follower is not None:
+            commanded = follower.GetOutputPort("contact_force").Eval(follower.GetMyContextFromRoot(self.context))
+            self.max_commanded_force = max(self.max_commanded_force,
+                                           float(np.linalg.norm(commanded.reshape(2, 3), axis=1).max()))
         env = self.system.world.environment
         if env.walls:
             for name, body in zip(self._probe_names, self._probes):
@@ -145,6 +152,7 @@ class ScenarioRun:
             final_lean_deg=math.degrees(lean_angle(q[3], q[4])),
             max_lean_deg=math.degrees(self.max_lean),
             max_contact_force=self.max_force, max_contact_force_pair=self.max_force_pair,
+            max_commanded_hand_force=self.max_commanded_force,
             min_wall_distance=self.min_distance,
             wall_time=wall_time, realtime_factor=s.duration / wall_time,
             fell=self.max_lean > FALL_LEAN)

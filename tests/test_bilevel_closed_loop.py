@@ -1,0 +1,54 @@
+"""The bi-level controller (paper Fig. 4) against the MultibodyPlant: the disturbance-rejection set-up."""
+
+import math
+
+import numpy as np
+import pytest
+
+from wallbounce import mpc_common
+from wallbounce.scenario import DIAGRAMS_DIR, load_scenario
+from wallbounce.simulation import ScenarioRun
+
+DURATION = 2.5
+
+
+@pytest.fixture(scope="module")
+def shoved():
+    scenario = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
+    scenario.duration = DURATION
+    scenario.visualization.meshcat = False
+    run = ScenarioRun(scenario)
+    summary = run.run()
+    return run, summary
+
+
+def test_pushes_off_the_wall_without_falling_or_penetrating(shoved):
+    run, summary = shoved
+    assert not summary.fell and summary.max_lean_deg < 20.0
+    assert "front_wall" in summary.max_contact_force_pair and any("end_effector" in n for n in summary.max_contact_force_pair)
+    # The force the arms are asked for peaks in the tens of newtons, as the paper saw (about 20 N); the
+    # plant's own contact force also holds the impact of the hand arriving, a brief spike.
+    assert 10.0 < summary.max_commanded_hand_force < 100.0
+    hand_radius = 0.03
+    for hand in ("left_end_effector", "right_end_effector"):
+        assert summary.min_wall_distance[hand] - hand_radius > -0.01  # never 1 cm into the wall
+    assert summary.min_wall_distance["ball"] > 0.076
+
+
+def test_returns_towards_its_start(shoved):
+    run, summary = shoved
+    positions = np.array([base[0] for _, base, _ in run.samples])
+    assert positions.max() > 0.15  # the shove moved it towards the wall
+    assert abs(summary.final_position[0]) < 0.1
+
+
+def test_both_mpcs_run_at_their_rates(shoved):
+    run, _ = shoved
+    system = run.system
+    for mpc, rate in ((system.contact_implicit_mpc, 15.0), (system.hybrid_mpc, 200.0)):
+        statistics = mpc.GetOutputPort("statistics").Eval(mpc.GetMyContextFromRoot(run.context))
+        ticks = statistics[mpc_common.STAT_TICK]
+        assert ticks == pytest.approx(1 + math.floor(DURATION * rate), abs=1)
+        # Failures are counted, and rare.
+        assert statistics[mpc_common.STAT_FAILURES] <= 0.05 * ticks
+        assert statistics[mpc_common.STAT_REJECTED] == 0

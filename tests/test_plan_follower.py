@@ -1,0 +1,112 @@
+"""PlanFollower and PlanLatency: plans into desired values, plans released after their solve time."""
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.systems.analysis import Simulator
+
+from wallbounce import layout, mpc_common, srb
+from wallbounce.body_controller import D_LEAN, D_POSITION, D_VELOCITY, D_YAW, DESIRED_SIZE, standing_still
+from wallbounce.plan import Plan
+from wallbounce.plan_follower import PlanFollower, PlanLatency, com_lean
+from wallbounce.robot import NOMINAL_ARM_POSITIONS
+
+
+@pytest.fixture(scope="module")
+def model():
+    return srb.SrbParameters.from_model()
+
+
+def moving_plan(model, start=0.0, velocity=0.5, force=(-10.0, 0.0, 0.0)):
+    times = start + np.linspace(0.0, 1.0, 11)
+    states = np.zeros((11, layout.STATE_SIZE))
+    states[:, layout.POSITION.start] = 1.0 + velocity * (times - start)
+    states[:, layout.POSITION.start + 1] = 2.0
+    states[:, layout.YAW] = 0.3
+    states[:, layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS + 0.1
+    A = srb.momentum_matrix(model, states[:, layout.EULER])
+    states[:, layout.BASE_MOMENTUM] = np.einsum("kij,j->ki", A, [velocity, 0, 0, 0, 0])
+    inputs = np.zeros((11, 15))
+    inputs[:, 3:6] = force
+    return Plan(times=times, states=states, inputs=inputs, contact_forces=inputs[:, 3:9].reshape(11, 2, 3),
+                normal_forces=np.zeros((11, 2)), hand_positions=np.zeros((11, 2, 3)))
+
+
+def _follower(model, plan, t, x=None):
+    follower = PlanFollower(model)
+    context = follower.CreateDefaultContext()
+    context.SetTime(t)
+    follower.GetInputPort("plan").FixValue(context, AbstractValue.Make(plan))
+    fallback = np.zeros(layout.STATE_SIZE) if x is None else x
+    follower.GetInputPort("x").FixValue(context, fallback)
+    return follower, context
+
+
+def test_ports(model):
+    follower = PlanFollower(model)
+    assert [follower.get_input_port(i).get_name() for i in range(2)] == ["plan", "x"]
+    sizes = {follower.get_output_port(i).get_name(): follower.get_output_port(i).size() for i in range(3)}
+    assert sizes == {"desired_state": DESIRED_SIZE, "desired_arm_positions": 6, "contact_force": 6}
+
+
+def test_desired_values_from_the_plan_hand_solved(model):
+    follower, context = _follower(model, moving_plan(model), 0.5)
+    desired = follower.GetOutputPort("desired_state").Eval(context)
+    np.testing.assert_allclose(desired[D_POSITION], [1.25, 2.0], atol=1e-12)
+    np.testing.assert_allclose(desired[D_VELOCITY], [0.5, 0.0], atol=1e-12)
+    assert desired[D_YAW] == pytest.approx(0.3)
+    # Upright: the CoM lean is the CoM's offset in the body frame (arms nominal, slightly forward).
+    np.testing.assert_allclose(desired[D_LEAN], [np.arctan2(model.com_B[0], model.com_B[2]), 0.0], atol=1e-12)
+    np.testing.assert_allclose(follower.GetOutputPort("desired_arm_positions").Eval(context), NOMINAL_ARM_POSITIONS + 0.1)
+    np.testing.assert_allclose(follower.GetOutputPort("contact_force").Eval(context), [-10, 0, 0, 0, 0, 0])
+
+
+def test_com_lean_of_a_pitched_body(model):
+    """Pitched by theta with the CoM on the body axis, the lean is theta forward."""
+    lean = com_lean(np.array([0.7, 0.1, 0.0]), np.array([0.0, 0.0, 0.45]))
+    np.testing.assert_allclose(lean, [0.1, 0.0], atol=1e-12)
+    lean = com_lean(np.array([0.0, 0.0, 0.05]), np.array([0.0, 0.0, 0.45]))
+    np.testing.assert_allclose(lean, [0.0, 0.05], atol=1e-12)  # roll leans right (positive)
+
+
+@pytest.mark.parametrize("case", ["stale", "empty", "nan"])
+def test_fallback_stands_still_with_arms_nominal(model, case):
+    x = np.zeros(layout.STATE_SIZE)
+    x[layout.POSITION] = [4.0, -1.0]
+    x[layout.YAW] = 0.2
+    plan = {"stale": moving_plan(model), "empty": Plan.empty()}.get(case)
+    t = 2.0 if case == "stale" else 0.5
+    if case == "nan":
+        plan = moving_plan(model)
+        plan.states[3, 0] = np.nan
+    follower, context = _follower(model, plan, t, x)
+    np.testing.assert_allclose(follower.GetOutputPort("desired_state").Eval(context), standing_still([4.0, -1.0], 0.2))
+    np.testing.assert_allclose(follower.GetOutputPort("desired_arm_positions").Eval(context), NOMINAL_ARM_POSITIONS)
+    np.testing.assert_array_equal(follower.GetOutputPort("contact_force").Eval(context), np.zeros(6))
+
+
+def test_latency_releases_each_plan_after_its_solve_time(model):
+    latency = PlanLatency(period=1e-3)
+    context = latency.CreateDefaultContext()
+    statistics = np.zeros(mpc_common.STATISTICS_SIZE)
+    statistics[mpc_common.STAT_SOLVE_TIME] = 0.02
+    latency.GetInputPort("statistics").FixValue(context, statistics)
+    first = moving_plan(model, start=0.0)
+    latency.GetInputPort("plan").FixValue(context, AbstractValue.Make(first))
+    simulator = Simulator(latency, context)
+    simulator.AdvanceTo(0.0195)
+    assert latency.get_output_port().Eval(context).num_knots == 0  # not yet
+    simulator.AdvanceTo(0.0205)
+    assert latency.get_output_port().Eval(context) == first
+    second = moving_plan(model, start=0.05, velocity=0.2)
+    latency.GetInputPort("plan").FixValue(context, AbstractValue.Make(second))
+    simulator.AdvanceTo(0.065)
+    assert latency.get_output_port().Eval(context) == first  # the second is still being "solved"
+    simulator.AdvanceTo(0.0705)
+    assert latency.get_output_port().Eval(context) == second
+    fixed = PlanLatency(fixed_latency=0.0)
+    fixed_context = fixed.CreateDefaultContext()
+    fixed.GetInputPort("statistics").FixValue(fixed_context, statistics)
+    fixed.GetInputPort("plan").FixValue(fixed_context, AbstractValue.Make(first))
+    Simulator(fixed, fixed_context).AdvanceTo(0.001)
+    assert fixed.get_output_port().Eval(fixed_context) == first
