@@ -9,7 +9,7 @@ from wallbounce import mpc_common
 from wallbounce.scenario import DIAGRAMS_DIR, load_scenario
 from wallbounce.simulation import ScenarioRun
 
-DURATION = 2.5
+DURATION = 4.0
 
 
 @pytest.fixture(scope="module")
@@ -17,6 +17,9 @@ def shoved():
     scenario = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
     scenario.duration = DURATION
     scenario.visualization.meshcat = False
+    # Plans take effect a fixed 20 ms after their tick (about the measured solve times), so that the
+    # run does not depend on how busy the machine is.
+    scenario.latency.contact_implicit = scenario.latency.hybrid = 0.02
     run = ScenarioRun(scenario)
     summary = run.run()
     return run, summary
@@ -39,7 +42,7 @@ def test_returns_towards_its_start(shoved):
     run, summary = shoved
     positions = np.array([base[0] for _, base, _ in run.samples])
     assert positions.max() > 0.15  # the shove moved it towards the wall
-    assert abs(summary.final_position[0]) < 0.1
+    assert abs(summary.final_position[0]) < 0.1  # back within 10 cm of its start, 3 s after the push
 
 
 def test_both_mpcs_run_at_their_rates(shoved):

@@ -204,8 +204,11 @@ def add_bilevel_controller(builder: DiagramBuilder, world: World, scenario, esti
     extractor = builder.AddNamedSystem("schedule_extractor", ContactScheduleExtractor(scenario.schedule))
     hybrid = builder.AddNamedSystem("hybrid_mpc", HybridMpc(
         model, world.environment, scenario.contact, scenario.hybrid_mpc))
-    ci_delay = builder.AddNamedSystem("draft_latency", PlanLatency())
-    hybrid_delay = builder.AddNamedSystem("plan_latency", PlanLatency())
+    def fixed(latency):
+        return None if latency < 0 else latency
+
+    ci_delay = builder.AddNamedSystem("draft_latency", PlanLatency(fixed_latency=fixed(scenario.latency.contact_implicit)))
+    hybrid_delay = builder.AddNamedSystem("plan_latency", PlanLatency(fixed_latency=fixed(scenario.latency.hybrid)))
     follower = builder.AddNamedSystem("plan_follower", PlanFollower(model))
     x = estimator.GetOutputPort("x")
     for system in (planner, ci, hybrid, follower):

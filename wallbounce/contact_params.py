@@ -19,4 +19,4 @@ class ContactParams:
     slip_weight: float = 3.0  # cost 0.5 w |lambda pdot|^2: high enough that contacts stick, not bounce
     friction_weight: float = 30.0  # cost 0.5 w (|alpha| - mu)^2 beyond the pyramid
     min_normal_force: float = 0.0  # eq. 14's "> 0", as a closed bound
-    max_normal_force: float = 60.0
+    max_normal_force: float = 30.0  # per hand; the paper saw about 20 N

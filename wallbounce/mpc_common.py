@@ -25,7 +25,7 @@ class TrackingWeights:
     angular_momentum: float = 3.0
     position: float = 0.1
     yaw: float = 0.3
-    lean: float = 0.1
+    lean: float = 0.05  # tight: with 0.1 the bi-level plans leaned the robot off balance after a push-off
     arm: float = 0.6
     imbd_force: float = 60.0
     yaw_torque: float = 5.0

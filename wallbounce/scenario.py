@@ -122,6 +122,15 @@ def _default_plant_config() -> MultibodyPlantConfig:
 
 
 @dataclasses.dataclass
+class Latency:
+    """When each MPC's plan takes effect after its tick (s): negative for the solve time measured on the
+    tick (realistic, but timing-dependent), else this fixed delay (reproducible)."""
+
+    contact_implicit: float = -1.0
+    hybrid: float = -1.0
+
+
+@dataclasses.dataclass
 class Scenario:
     """One experiment. Lengths in metres, times in seconds, angles in degrees where the key says so."""
 
@@ -143,6 +152,7 @@ class Scenario:
     planner: PlannerParams = dataclasses.field(default_factory=PlannerParams)
     contact_implicit_mpc: MpcParams = dataclasses.field(default_factory=MpcParams)
     hybrid_mpc: MpcParams = dataclasses.field(default_factory=lambda: MpcParams(rate=200.0, solver="clarabel"))
+    latency: Latency = dataclasses.field(default_factory=Latency)
     visualization: Visualization = dataclasses.field(default_factory=Visualization)
 
     def goal_position(self) -> np.ndarray:
