@@ -1,6 +1,6 @@
 """Real-time factor of the balance-only diagram (plant + estimator + controllers + drive).
 
-Simulates 10 s of the default scenario (a wall, a 40 N shove) with Meshcat off, several times, and
+Simulates 10 s of the default scenario (a wall, a shove) with the balance-only controller, Meshcat off, several times, and
 prints and writes the median real-time factor (simulated seconds per wall-clock second).
 Usage: python3 scripts/bench_sim.py [--runs 5] [--seconds 10] [--output FILE]
 """
@@ -26,6 +26,7 @@ def main():
     scenario = load_scenario(DEFAULT_SCENARIO)
     scenario.duration = args.seconds
     scenario.visualization.meshcat = False
+    scenario.controller = "balance"  # the low-level diagram: plant, estimator, controllers, drive
     factors, steps_per_second = [], []
     for run_index in range(args.runs):
         run = ScenarioRun(scenario)

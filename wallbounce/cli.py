@@ -37,7 +37,7 @@ def main(argv=None) -> int:
     commands = parser.add_subparsers(dest="command", required=True)
     run = commands.add_parser("run", help="simulate a scenario, show it in Meshcat and record it")
     run.add_argument("scenario", nargs="?", default=str(DEFAULT_SCENARIO),
-                     help="scenario YAML (default: the shipped diagrams/default.yaml)")
+                     help="scenario YAML (default: diagrams/disturbance_rejection.yaml, shoved towards a wall)")
     run.add_argument("--output", "-o", type=Path, help="output directory (default: a new folder under runs/)")
     run.add_argument("--no-meshcat", action="store_true", help="simulate without Meshcat or recording")
     run.set_defaults(func=_run)

@@ -27,7 +27,7 @@ from wallbounce.reference_planner import PlannerParams
 from wallbounce.schedule import ScheduleParams
 
 DIAGRAMS_DIR = Path(__file__).resolve().parent.parent / "diagrams"
-DEFAULT_SCENARIO = DIAGRAMS_DIR / "default.yaml"
+DEFAULT_SCENARIO = DIAGRAMS_DIR / "disturbance_rejection.yaml"
 
 
 class ScenarioError(ValueError):
