@@ -15,10 +15,7 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantValueSource, TrajectorySource
+from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -28,32 +25,21 @@ from wallbounce import layout, srb  # noqa: E402
 from wallbounce.contact_implicit_mpc import ContactImplicitMpc, ContactImplicitProblem  # noqa: E402
 from wallbounce.contact_params import ContactParams  # noqa: E402
 from wallbounce.environment import BoxFootprint, Environment  # noqa: E402
-from wallbounce.model_plant import soft_contact_model_plant  # noqa: E402
+from wallbounce.model_plant import model_in_the_loop, soft_contact_model_plant  # noqa: E402
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start  # noqa: E402
 from wallbounce.reference import hold_position  # noqa: E402
-from wallbounce.robot import NOMINAL_ARM_POSITIONS  # noqa: E402
 from wallbounce.trajectory_optimization import RealTimeSqp, solve_exact  # noqa: E402
 
 REFERENCE = hold_position([0.2, 0.0])
 
 
 def closed_loop(model, environment, contact, params, ticks):
-    x0 = np.zeros(layout.STATE_SIZE)
-    x0[layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
-    x0[layout.BASE_MOMENTUM] = srb.momentum_matrix(model, x0[None, layout.EULER])[0] @ [1.0, 0, 0, 0, 0]
-    builder = DiagramBuilder()
-    mpc = builder.AddSystem(ContactImplicitMpc(model, environment, contact, params))
-    plant = builder.AddSystem(soft_contact_model_plant(model, environment, contact, x0))
-    reference = builder.AddSystem(ConstantValueSource(AbstractValue.Make(REFERENCE)))
+    x0 = srb.upright_states(model, [0.0, 0.0], [1.0, 0.0])[0]
     push = PiecewisePolynomial.ZeroOrderHold([0, 3.0, 3.2, 5.0, 5.2, 1e3],
                                              np.array([[0, 0], [60, 0], [0, 0], [60, 0], [0, 0], [0, 0]]).T)
-    pusher = builder.AddSystem(TrajectorySource(push))
-    builder.Connect(plant.get_output_port(), mpc.GetInputPort("x"))
-    builder.Connect(reference.get_output_port(), mpc.GetInputPort("reference"))
-    builder.Connect(mpc.GetOutputPort("draft_plan"), plant.GetInputPort("plan"))
-    builder.Connect(pusher.get_output_port(), plant.GetInputPort("push"))
-    simulator = Simulator(builder.Build())
-    mpc_context = mpc.GetMyContextFromRoot(simulator.get_mutable_context())
+    mpc = ContactImplicitMpc(model, environment, contact, params)
+    simulator, mpc_context = model_in_the_loop(mpc, soft_contact_model_plant(model, environment, contact, x0),
+                                               REFERENCE, push=TrajectorySource(push))
     simulator.Initialize()
     records = []
     for k in range(1, ticks + 1):

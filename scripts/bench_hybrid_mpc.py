@@ -14,10 +14,6 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.value import AbstractValue
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantValueSource
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import summarize, write_results  # noqa: E402
@@ -26,10 +22,9 @@ from wallbounce import hybrid_contact, layout, srb  # noqa: E402
 from wallbounce.contact_params import ContactParams  # noqa: E402
 from wallbounce.environment import BoxFootprint, Environment  # noqa: E402
 from wallbounce.hybrid_mpc import HybridMpc, HybridProblem  # noqa: E402
-from wallbounce.model_plant import srb_model_plant  # noqa: E402
+from wallbounce.model_plant import model_in_the_loop, srb_model_plant  # noqa: E402
 from wallbounce.mpc_common import MpcParams, reference_states  # noqa: E402
 from wallbounce.reference import hold_position  # noqa: E402
-from wallbounce.robot import NOMINAL_ARM_POSITIONS  # noqa: E402
 from wallbounce.schedule import ContactSchedule  # noqa: E402
 from wallbounce.trajectory_optimization import solve_exact  # noqa: E402
 
@@ -38,20 +33,9 @@ SCHEDULE = ContactSchedule((((0.35, 0.9),), ()))
 
 
 def closed_loop(model, environment, contact, params, ticks):
-    x0 = np.zeros(layout.STATE_SIZE)
-    x0[layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
-    x0[layout.BASE_MOMENTUM] = srb.momentum_matrix(model, x0[None, layout.EULER])[0] @ [1.0, 0, 0, 0, 0]
-    builder = DiagramBuilder()
-    mpc = builder.AddSystem(HybridMpc(model, environment, contact, params))
-    plant = builder.AddSystem(srb_model_plant(model, x0))
-    reference = builder.AddSystem(ConstantValueSource(AbstractValue.Make(REFERENCE)))
-    schedule = builder.AddSystem(ConstantValueSource(AbstractValue.Make(SCHEDULE)))
-    builder.Connect(plant.get_output_port(), mpc.GetInputPort("x"))
-    builder.Connect(reference.get_output_port(), mpc.GetInputPort("reference"))
-    builder.Connect(schedule.get_output_port(), mpc.GetInputPort("contact_schedule"))
-    builder.Connect(mpc.GetOutputPort("plan"), plant.GetInputPort("plan"))
-    simulator = Simulator(builder.Build())
-    context = mpc.GetMyContextFromRoot(simulator.get_mutable_context())
+    x0 = srb.upright_states(model, [0.0, 0.0], [1.0, 0.0])[0]
+    mpc = HybridMpc(model, environment, contact, params)
+    simulator, context = model_in_the_loop(mpc, srb_model_plant(model, x0), REFERENCE, SCHEDULE)
     simulator.Initialize()
     records = []
     for k in range(1, ticks + 1):

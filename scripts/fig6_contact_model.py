@@ -21,14 +21,13 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
-from wallbounce import layout, soft_contact, srb  # noqa: E402
+from wallbounce import soft_contact, srb  # noqa: E402
 from wallbounce.contact_implicit_mpc import ContactImplicitProblem, make_ci_plan  # noqa: E402
 from wallbounce.contact_params import ContactParams  # noqa: E402
 from wallbounce.environment import BoxFootprint, Environment  # noqa: E402
 from wallbounce.hybrid_mpc import HybridProblem, draft_as_hybrid_guess, knots_with_events, make_hybrid_plan  # noqa: E402
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start  # noqa: E402
 from wallbounce.reference import hold_position  # noqa: E402
-from wallbounce.robot import NOMINAL_ARM_POSITIONS  # noqa: E402
 from wallbounce.schedule import ContactSchedule  # noqa: E402
 from wallbounce.trajectory_optimization import RealTimeSqp  # noqa: E402
 
@@ -52,9 +51,7 @@ def main():
     model = srb.SrbParameters.from_model()
     environment = Environment([BoxFootprint.from_segment((0.75, -1.5), (0.75, 1.5), 0.1, 2.0)])
     contact = ContactParams()
-    x0 = np.zeros(layout.STATE_SIZE)
-    x0[layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
-    x0[layout.BASE_MOMENTUM] = srb.momentum_matrix(model, x0[None, layout.EULER])[0] @ [1.0, 0, 0, 0, 0]
+    x0 = srb.upright_states(model, [0.0, 0.0], [1.0, 0.0])[0]
     reference = hold_position([0.2, 0.0])
 
     ci_params = MpcParams()

@@ -5,17 +5,14 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.solvers import OsqpSolver
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantValueSource, LogVectorOutput
 
 from wallbounce import layout, mpc_common, srb
 from wallbounce.contact_implicit_mpc import ContactImplicitMpc, ContactImplicitProblem, make_ci_plan
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import BoxFootprint, Environment
-from wallbounce.model_plant import soft_contact_model_plant
+from wallbounce.model_plant import model_in_the_loop, soft_contact_model_plant
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start
 from wallbounce.reference import hold_position
-from wallbounce.robot import NOMINAL_ARM_POSITIONS
 from wallbounce.schedule import ScheduleParams, extract_schedule
 from wallbounce.trajectory_optimization import RealTimeSqp, SqpOptions, solve_exact
 
@@ -32,10 +29,7 @@ def wall_ahead(face_x):
 
 
 def moving_state(model, velocity_x):
-    x = np.zeros(layout.STATE_SIZE)
-    x[layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
-    x[layout.BASE_MOMENTUM] = srb.momentum_matrix(model, x[None, layout.EULER])[0] @ [velocity_x, 0, 0, 0, 0]
-    return x
+    return srb.upright_states(model, [0.0, 0.0], [velocity_x, 0.0])[0]
 
 
 def converged_plan(model, environment, x0, hold_at, params=None):
@@ -113,18 +107,12 @@ def test_real_time_path_converges_to_the_exact_optimum(model):
             assert abs(a[0] - b[0]) <= dt and abs(a[1] - b[1]) <= dt
 
 
-def _closed_loop(model, environment, x0, hold_at, params, duration, log_period=None):
-    builder = DiagramBuilder()
-    mpc = builder.AddSystem(ContactImplicitMpc(model, environment, CONTACT, params))
-    plant = builder.AddSystem(soft_contact_model_plant(model, environment, CONTACT, x0))
-    reference = builder.AddSystem(ConstantValueSource(AbstractValue.Make(hold_position(hold_at))))
-    builder.Connect(plant.get_output_port(), mpc.GetInputPort("x"))
-    builder.Connect(reference.get_output_port(), mpc.GetInputPort("reference"))
-    builder.Connect(mpc.GetOutputPort("draft_plan"), plant.GetInputPort("plan"))
-    logger = LogVectorOutput(mpc.GetOutputPort("statistics"), builder, publish_period=log_period or 1 / params.rate)
-    diagram = builder.Build()
-    simulator = Simulator(diagram)
-    return simulator, mpc, logger
+def _closed_loop(model, environment, x0, hold_at, params):
+    """(simulator, mpc, mpc context): the MPC closing the loop through its own model."""
+    mpc = ContactImplicitMpc(model, environment, CONTACT, params)
+    simulator, context = model_in_the_loop(mpc, soft_contact_model_plant(model, environment, CONTACT, x0),
+                                           hold_position(hold_at))
+    return simulator, mpc, context
 
 
 def test_one_step_per_tick_stays_near_the_exact_optimum(model):
@@ -132,9 +120,7 @@ def test_one_step_per_tick_stays_near_the_exact_optimum(model):
     of the exact optimum from the same state (SNOPT, warm-started from the real-time plan)."""
     environment = wall_ahead(0.7)
     params = MpcParams()
-    simulator, mpc, _ = _closed_loop(model, environment, moving_state(model, 1.0), [0.2, 0.0], params, 1.0)
-    context = simulator.get_mutable_context()
-    mpc_context = mpc.GetMyContextFromRoot(context)
+    simulator, mpc, mpc_context = _closed_loop(model, environment, moving_state(model, 1.0), [0.2, 0.0], params)
     simulator.Initialize()
     checked = 0
     for tick_time in (3 / 15, 6 / 15, 10 / 15):
@@ -153,9 +139,7 @@ def test_one_step_per_tick_stays_near_the_exact_optimum(model):
 def test_leaf_system_ticks_at_its_rate_with_continuous_plans(model):
     environment = wall_ahead(0.7)
     params = MpcParams()
-    simulator, mpc, _ = _closed_loop(model, environment, moving_state(model, 1.0), [0.2, 0.0], params, 1.0)
-    context = simulator.get_mutable_context()
-    mpc_context = mpc.GetMyContextFromRoot(context)
+    simulator, mpc, mpc_context = _closed_loop(model, environment, moving_state(model, 1.0), [0.2, 0.0], params)
     simulator.Initialize()
     samples, statistics = [], []
     period = 1.0 / params.rate

@@ -4,17 +4,14 @@ import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantValueSource
 
-from wallbounce import hybrid_contact, layout, mpc_common, srb
+from wallbounce import hybrid_contact, mpc_common, srb
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import BoxFootprint, Environment
-from wallbounce.hybrid_mpc import HybridMpc, HybridProblem, make_hybrid_plan
-from wallbounce.model_plant import srb_model_plant
+from wallbounce.hybrid_mpc import HybridMpc, HybridProblem
+from wallbounce.model_plant import model_in_the_loop, srb_model_plant
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start
 from wallbounce.reference import hold_position
-from wallbounce.robot import NOMINAL_ARM_POSITIONS
 from wallbounce.schedule import ContactSchedule
 from wallbounce.trajectory_optimization import RealTimeSqp, solve_exact
 
@@ -30,10 +27,7 @@ def model():
 
 
 def moving_state(model, velocity_x=1.0):
-    x = np.zeros(layout.STATE_SIZE)
-    x[layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
-    x[layout.BASE_MOMENTUM] = srb.momentum_matrix(model, x[None, layout.EULER])[0] @ [velocity_x, 0, 0, 0, 0]
-    return x
+    return srb.upright_states(model, [0.0, 0.0], [velocity_x, 0.0])[0]
 
 
 def fig6_problem(model, params=None):
@@ -113,18 +107,11 @@ def test_mode_switch_rewrites_bounds_only(model):
     assert len(sqp.program.GetAllConstraints()) == constraints_before
 
 
-def _closed_loop(model, params, schedule, duration):
-    builder = DiagramBuilder()
-    mpc = builder.AddSystem(HybridMpc(model, WALL, CONTACT, params))
-    plant = builder.AddSystem(srb_model_plant(model, moving_state(model)))
-    reference = builder.AddSystem(ConstantValueSource(AbstractValue.Make(REFERENCE)))
-    schedule_source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(schedule)))
-    builder.Connect(plant.get_output_port(), mpc.GetInputPort("x"))
-    builder.Connect(reference.get_output_port(), mpc.GetInputPort("reference"))
-    builder.Connect(schedule_source.get_output_port(), mpc.GetInputPort("contact_schedule"))
-    builder.Connect(mpc.GetOutputPort("plan"), plant.GetInputPort("plan"))
-    simulator = Simulator(builder.Build())
-    return simulator, mpc
+def _closed_loop(model, params, schedule):
+    """(simulator, mpc, mpc context): the hybrid MPC closing the loop through the SRB model."""
+    mpc = HybridMpc(model, WALL, CONTACT, params)
+    simulator, context = model_in_the_loop(mpc, srb_model_plant(model, moving_state(model)), REFERENCE, schedule)
+    return simulator, mpc, context
 
 
 def test_one_step_per_tick_keeps_contact_constraints_in_closed_loop(model):
@@ -132,8 +119,7 @@ def test_one_step_per_tick_keeps_contact_constraints_in_closed_loop(model):
     by less than 2 mm and 2 cm/s. A tick takes one SQP step, two where the stages' modes changed; the
     test checks that those are the exception."""
     params = MpcParams(rate=200.0, solver="clarabel")
-    simulator, mpc = _closed_loop(model, params, FIG6_SCHEDULE, 1.0)
-    context = mpc.GetMyContextFromRoot(simulator.get_mutable_context())
+    simulator, mpc, context = _closed_loop(model, params, FIG6_SCHEDULE)
     simulator.Initialize()
     worst_gap = worst_speed = 0.0
     double_steps = 0

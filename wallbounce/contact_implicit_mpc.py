@@ -16,51 +16,33 @@ from wallbounce.contact_params import ContactParams
 from wallbounce.derivatives import complex_step_jacobian
 from wallbounce.environment import Environment
 from wallbounce.layout import ContactImplicitInput
-from wallbounce.mpc_common import MpcParams, MpcSystem
+from wallbounce.mpc_common import MpcParams, MpcSystem, TrackingProblem
 from wallbounce.plan import Plan
-from wallbounce.trajectory_optimization import TrajectoryProblem
 
 STATE_SCALE = np.array([10, 10, 3, 3, 3, 0.5, 0.5, 0.5, 0.1, 0.1, *[0.5] * 6], float)
 INPUT_SCALE = np.array([50, 50, 3, *[2.0] * 6, *[0.5] * 4], float)
 ALPHA_BOUND = 1.5  # |alpha| is penalised beyond mu; this bound only keeps the problem bounded
 
 
-class ContactImplicitProblem(TrajectoryProblem):
+class ContactImplicitProblem(TrackingProblem):
     """The contact-implicit MPC's optimal control problem (see the module docstring)."""
 
-    num_states = layout.STATE_SIZE
     num_inputs = ContactImplicitInput.SIZE
     num_stage_residuals = layout.STATE_SIZE + ContactImplicitInput.SIZE + soft_contact.PENALTY_SIZE
-    num_terminal_residuals = layout.STATE_SIZE
     state_scale = STATE_SCALE
     input_scale = INPUT_SCALE
 
     def __init__(self, model: srb.SrbParameters, environment: Environment, contact: ContactParams,
                  params: MpcParams):
-        self.model, self.environment, self.contact, self.params = model, environment, contact, params
-        self.num_intervals = params.num_intervals
-        self.dt = params.dt
+        super().__init__(model, environment, contact, params)
         w = params.weights
-        self._state_weights = w.state_weights()
-        self._input_weights = np.empty(self.num_inputs)
-        self._input_weights[0:2] = 1 / w.imbd_force
-        self._input_weights[2] = 1 / w.yaw_torque
         self._input_weights[ContactImplicitInput.JOINT_VELOCITY] = 1 / w.joint_velocity
         self._input_weights[ContactImplicitInput.ALPHA] = 1 / w.alpha
-        self._reference = np.zeros((self.num_intervals + 1, self.num_states))
         upper = np.empty(self.num_inputs)
         upper[ContactImplicitInput.IMBD] = model.imbd_limit
         upper[ContactImplicitInput.JOINT_VELOCITY] = model.arm_velocity_limit
         upper[ContactImplicitInput.ALPHA] = ALPHA_BOUND
         self._input_bounds = (-upper, upper)
-        lower_x = np.full(self.num_states, -np.inf)
-        upper_x = np.full(self.num_states, np.inf)
-        lower_x[layout.ARM_POSITIONS], upper_x[layout.ARM_POSITIONS] = model.arm_position_limits.T
-        self._state_bounds = (lower_x, upper_x)
-
-    def set_reference(self, states: np.ndarray) -> None:
-        """Reference states (N+1, 16) at the knots."""
-        self._reference = np.asarray(states, float)
 
     def _model(self, x, u):
         """Stacked [xdot (16), penalty residuals (12)] with one kinematics evaluation."""
@@ -109,15 +91,8 @@ class ContactImplicitProblem(TrajectoryProblem):
                             value[:, nx:]], axis=1)
         return x + self.dt * value[:, :nx], r
 
-    def terminal_residuals(self, x):
-        weights = self.params.weights.terminal_factor * self._state_weights
-        return (x - self._reference[-1]) * weights, np.diag(weights)
-
     def input_bounds(self):
         return self._input_bounds
-
-    def state_bounds(self):
-        return self._state_bounds
 
 
 class ContactImplicitMpc(MpcSystem):

@@ -24,10 +24,9 @@ from wallbounce.contact_params import ContactParams
 from wallbounce.derivatives import complex_step_jacobian
 from wallbounce.environment import Environment
 from wallbounce.layout import ContactImplicitInput, HybridInput
-from wallbounce.mpc_common import MpcParams, MpcSystem
+from wallbounce.mpc_common import MpcParams, MpcSystem, TrackingProblem
 from wallbounce.plan import Plan
 from wallbounce.schedule import ContactSchedule
-from wallbounce.trajectory_optimization import TrajectoryProblem
 
 STATE_SCALE = np.array([10, 10, 3, 3, 3, 0.5, 0.5, 0.5, 0.1, 0.1, *[0.5] * 6], float)
 INPUT_SCALE = np.array([50, 50, 3, *[20.0] * 6, *[2.0] * 6], float)
@@ -36,13 +35,11 @@ ROWS = hybrid_contact.CONSTRAINT_ROWS
 ROW_SCALE = np.array([0.1, 0.1, 0.1, 0.01, 20, 20, 20, 20, 20, 20, 20, 20], float)
 
 
-class HybridProblem(TrajectoryProblem):
+class HybridProblem(TrackingProblem):
     """The hybrid MPC's optimal control problem (see the module docstring)."""
 
-    num_states = layout.STATE_SIZE
     num_inputs = HybridInput.SIZE
     num_stage_residuals = layout.STATE_SIZE + HybridInput.SIZE
-    num_terminal_residuals = layout.STATE_SIZE
     num_path_constraints = layout.NUM_ARMS * ROWS
     state_scale = STATE_SCALE
     input_scale = INPUT_SCALE
@@ -50,22 +47,11 @@ class HybridProblem(TrajectoryProblem):
 
     def __init__(self, model: srb.SrbParameters, environment: Environment, contact: ContactParams,
                  params: MpcParams):
-        self.model, self.environment, self.contact, self.params = model, environment, contact, params
-        self.num_intervals = N = params.num_intervals
-        self.dt = params.dt
-        w = params.weights
-        self._state_weights = w.state_weights()
-        self._input_weights = np.empty(self.num_inputs)
-        self._input_weights[0:2] = 1 / w.imbd_force
-        self._input_weights[2] = 1 / w.yaw_torque
+        super().__init__(model, environment, contact, params)
+        N = self.num_intervals
         self._input_weights[HybridInput.CONTACT_FORCE] = 1 / contact.max_normal_force
-        self._input_weights[HybridInput.JOINT_VELOCITY] = 1 / w.joint_velocity
-        self._reference = np.zeros((N + 1, self.num_states))
+        self._input_weights[HybridInput.JOINT_VELOCITY] = 1 / params.weights.joint_velocity
         self._input_bounds = hybrid_contact.input_bounds(model)
-        lower_x = np.full(self.num_states, -np.inf)
-        upper_x = np.full(self.num_states, np.inf)
-        lower_x[layout.ARM_POSITIONS], upper_x[layout.ARM_POSITIONS] = model.arm_position_limits.T
-        self._state_bounds = (lower_x, upper_x)
         self._mode_bounds = {closed: hybrid_contact.bounds(closed, contact) for closed in (False, True)}
         self.modes = np.zeros((N, layout.NUM_ARMS), bool)
         self._dts = np.full((N, 1), self.dt)
@@ -73,9 +59,6 @@ class HybridProblem(TrajectoryProblem):
         nx, nu = self.num_states, self.num_inputs
         self._rx = np.concatenate([np.diag(self._state_weights), np.zeros((nu, nx))])
         self._ru = np.concatenate([np.zeros((nx, nu)), np.diag(self._input_weights)])
-
-    def set_reference(self, states: np.ndarray) -> None:
-        self._reference = np.asarray(states, float)
 
     def set_schedule(self, schedule: ContactSchedule, knot_times: np.ndarray) -> None:
         """The stages' durations and modes: a stage is closed when the schedule holds it closed at its
@@ -100,10 +83,6 @@ class HybridProblem(TrajectoryProblem):
     def evaluate(self, x, u, stages=None):
         dt = self._dts[self.stage_rows(stages, x.shape[0])]
         return x + dt * srb.dynamics(self.model, x, u), self._tracking(x, u, stages)
-
-    def terminal_residuals(self, x):
-        weights = self.params.weights.terminal_factor * self._state_weights
-        return (x - self._reference[-1]) * weights, np.diag(weights)
 
     def _rows(self, x, u, dt):
         return hybrid_contact.constraint_values(self.model, self.contact, self.environment, x, u, dt).reshape(
@@ -139,9 +118,6 @@ class HybridProblem(TrajectoryProblem):
 
     def input_bounds(self):
         return self._input_bounds
-
-    def state_bounds(self):
-        return self._state_bounds
 
     def violations(self, x, u) -> np.ndarray:
         """How far each knot's contact rows are outside their bounds, (N, 2, ROWS)."""

@@ -50,3 +50,29 @@ def soft_contact_model_plant(model, environment, contact, x0, time_step: float =
 def srb_model_plant(model, x0, time_step: float = 1e-3) -> ModelPlant:
     """The hybrid model: inputs u (15), the walls delivering the planned hand forces."""
     return ModelPlant(lambda x, u: srb.dynamics(model, x, u), HybridInput.SIZE, x0, time_step)
+
+
+def model_in_the_loop(mpc, plant: ModelPlant, reference, schedule=None, push=None):
+    """A Simulator of `mpc` (an MpcSystem) closing the loop through `plant`, with a constant `reference`
+    (Reference), optionally a constant contact `schedule` (for the hybrid MPC) and a `push` system (its
+    output: a 2-vector of force on the plant). Returns (simulator, mpc context)."""
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+    from pydrake.systems.primitives import ConstantValueSource
+
+    builder = DiagramBuilder()
+    builder.AddSystem(mpc)
+    builder.AddSystem(plant)
+    plan_port = mpc.get_output_port(0)
+    builder.Connect(plant.get_output_port(), mpc.GetInputPort("x"))
+    builder.Connect(plan_port, plant.GetInputPort("plan"))
+    source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(reference)))
+    builder.Connect(source.get_output_port(), mpc.GetInputPort("reference"))
+    if schedule is not None:
+        schedule_source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(schedule)))
+        builder.Connect(schedule_source.get_output_port(), mpc.GetInputPort("contact_schedule"))
+    if push is not None:
+        builder.AddSystem(push)
+        builder.Connect(push.get_output_port(), plant.GetInputPort("push"))
+    simulator = Simulator(builder.Build())
+    return simulator, mpc.GetMyContextFromRoot(simulator.get_mutable_context())

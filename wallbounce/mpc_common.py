@@ -11,7 +11,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from wallbounce import layout, soft_contact, srb
 from wallbounce.plan import Plan
 from wallbounce.reference import Reference
-from wallbounce.trajectory_optimization import RealTimeSqp, SqpOptions, StepInfo, solve_exact
+from wallbounce.trajectory_optimization import RealTimeSqp, SqpOptions, StepInfo, TrajectoryProblem, solve_exact
 
 _log = logging.getLogger("wallbounce.mpc")
 
@@ -60,6 +60,41 @@ class MpcParams:
     @property
     def dt(self) -> float:
         return self.horizon / self.num_intervals
+
+
+class TrackingProblem(TrajectoryProblem):
+    """What both MPCs' problems share: the SRB model, the walls, the contact parameters, N intervals of
+    about horizon / N, the full-state tracking cost (VI-A.3) and the arm joint limits as state bounds.
+    Subclasses set num_inputs and fill the input weights of their own input layout."""
+
+    num_states = layout.STATE_SIZE
+    num_terminal_residuals = layout.STATE_SIZE
+
+    def __init__(self, model, environment, contact, params: MpcParams):
+        self.model, self.environment, self.contact, self.params = model, environment, contact, params
+        self.num_intervals = params.num_intervals
+        self.dt = params.dt
+        w = params.weights
+        self._state_weights = w.state_weights()
+        self._input_weights = np.empty(self.num_inputs)
+        self._input_weights[0:2] = 1 / w.imbd_force  # both layouts start with f_IMBD
+        self._input_weights[2] = 1 / w.yaw_torque
+        self._reference = np.zeros((self.num_intervals + 1, self.num_states))
+        lower_x = np.full(self.num_states, -np.inf)
+        upper_x = np.full(self.num_states, np.inf)
+        lower_x[layout.ARM_POSITIONS], upper_x[layout.ARM_POSITIONS] = model.arm_position_limits.T
+        self._state_bounds = (lower_x, upper_x)
+
+    def set_reference(self, states: np.ndarray) -> None:
+        """Reference states (N+1, 16) at the knots."""
+        self._reference = np.asarray(states, float)
+
+    def terminal_residuals(self, x):
+        weights = self.params.weights.terminal_factor * self._state_weights
+        return (x - self._reference[-1]) * weights, np.diag(weights)
+
+    def state_bounds(self):
+        return self._state_bounds
 
 
 def reference_states(reference: Reference, times: np.ndarray, current_yaw: float) -> np.ndarray:

@@ -16,7 +16,6 @@ from pydrake.systems.framework import LeafSystem
 from wallbounce import layout, srb
 from wallbounce.environment import BoxFootprint
 from wallbounce.reference import Reference
-from wallbounce.robot import NOMINAL_ARM_POSITIONS
 
 
 @dataclasses.dataclass
@@ -167,16 +166,7 @@ class ReferencePlanner(LeafSystem):
         start_speed = float(max(velocity @ heading / heading_norm, 0.0)) if heading_norm > 1e-9 else 0.0
         times, positions, velocities = time_parametrize(waypoints, self.params.speed, self.params.acceleration,
                                                         start_speed, self.params.sample_period)
-        states = np.zeros((len(times), layout.STATE_SIZE))
-        states[:, layout.POSITION] = positions
-        states[:, layout.YAW] = self._yaw
-        states[:, layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
-        upright = np.zeros((len(times), 3))
-        upright[:, 0] = self._yaw
-        A = srb.momentum_matrix(self._model, upright)
-        qdot = np.zeros((len(times), 5))
-        qdot[:, :2] = velocities
-        states[:, layout.BASE_MOMENTUM] = np.einsum("kij,kj->ki", A, qdot)
+        states = srb.upright_states(self._model, positions, velocities, self._yaw)
         if len(times) == 1:
             return Reference(np.array([time]), states)
         return Reference(time + times, states)

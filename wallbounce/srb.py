@@ -340,3 +340,21 @@ def discrete_dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndar
     """(x_{k+1}, dx_{k+1}/dx_k, dx_{k+1}/du_k) of discrete_dynamics."""
     f, A, B = dynamics_jacobians(params, x, u)
     return x + dt * f, np.eye(x.shape[1]) + dt * A, dt * B
+
+
+def upright_states(params: SrbParameters, positions_xy, velocities_xy, yaw=0.0, arm_positions=None) -> np.ndarray:
+    """MPC states (n, 16) of the robot upright at `positions_xy` (n, 2), moving at `velocities_xy` (n, 2,
+    m/s) without turning, at `yaw` (rad), arms at `arm_positions` (default nominal): its momenta are
+    A_b(q_b) [v, 0, 0, 0]."""
+    from wallbounce.robot import NOMINAL_ARM_POSITIONS
+
+    positions_xy, velocities_xy = np.atleast_2d(positions_xy), np.atleast_2d(velocities_xy)
+    n = max(len(positions_xy), len(velocities_xy))
+    x = np.zeros((n, layout.STATE_SIZE))
+    x[:, layout.POSITION] = positions_xy
+    x[:, layout.YAW] = yaw
+    x[:, layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS if arm_positions is None else arm_positions
+    qdot = np.zeros((n, 5))
+    qdot[:, :2] = velocities_xy
+    x[:, layout.BASE_MOMENTUM] = np.einsum("kij,kj->ki", momentum_matrix(params, x[:, layout.EULER]), qdot)
+    return x

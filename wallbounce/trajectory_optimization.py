@@ -195,7 +195,7 @@ class RealTimeSqp:
         self.options.iterations = 1
         start = time.perf_counter()
         x, u = np.array(x_guess, float), np.array(u_guess, float)
-        qp_iterations, info, step = 0, None, np.inf
+        qp_iterations, info = 0, None
         try:
             for total in range(1, max_iterations + 1):
                 x_full, u_full, info = self.step(x0, x, u)
@@ -203,14 +203,14 @@ class RealTimeSqp:
                 if not info.success:
                     break
                 if total == 1:
-                    x, u, step = x_full, u_full, info.step
+                    x, u = x_full, u_full
                     continue
                 merit = self._merit(x, u)
                 for fraction in (1.0, 0.5, 0.25, 0.125, 0.0625):
                     x_try, u_try = x + fraction * (x_full - x), u + fraction * (u_full - u)
                     if self._merit(x_try, u_try) < merit:
                         break
-                x, u, step = x_try, u_try, fraction * info.step
+                x, u = x_try, u_try
                 if info.step < tolerance:
                     break
         finally:
