@@ -22,11 +22,11 @@ def summarize(samples: list[float]) -> dict:
 
 def write_results(name: str, results: dict, output: Path | None = None) -> Path:
     """Writes results plus the machine they were measured on to docs/benchmarks/NAME.json (or output)."""
-    import pydrake
+    from importlib.metadata import version
 
     path = Path(output) if output else RESULTS_DIR / f"{name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
     machine = {"cpus": os.cpu_count(), "python": platform.python_version(), "machine": platform.machine(),
-               "drake": getattr(pydrake, "__version__", "unknown")}
+               "drake": version("drake")}
     path.write_text(json.dumps({"benchmark": name, "machine": machine, **results}, indent=2))
     return path
