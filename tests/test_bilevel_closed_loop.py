@@ -12,17 +12,22 @@ from wallbounce.simulation import ScenarioRun
 DURATION = 4.0
 
 
-@pytest.fixture(scope="module")
-def shoved():
+def _shove(arm_contacts: bool):
     scenario = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
     scenario.duration = DURATION
     scenario.visualization.meshcat = False
+    scenario.arm_contacts = arm_contacts
     # Plans take effect a fixed 20 ms after their tick (about the measured solve times), so that the
     # run does not depend on how busy the machine is.
     scenario.latency.contact_implicit = scenario.latency.hybrid = 0.02
     run = ScenarioRun(scenario)
     summary = run.run()
     return run, summary
+
+
+@pytest.fixture(scope="module")
+def shoved():
+    return _shove(arm_contacts=True)
 
 
 def test_pushes_off_the_wall_without_falling_or_penetrating(shoved):
@@ -55,3 +60,15 @@ def test_both_mpcs_run_at_their_rates(shoved):
         # Failures are counted, and rare.
         assert statistics[mpc_common.STAT_FAILURES] <= 0.05 * ticks
         assert statistics[mpc_common.STAT_REJECTED] == 0
+
+
+def test_without_arm_contacts_the_same_shove_ends_against_the_wall(shoved):
+    """The baseline (the same controller planning without walls: ball drive only) meets the wall with
+    its body, or at least goes further, where the arms pushed off."""
+    _, with_arms = shoved
+    run, baseline = _shove(arm_contacts=False)
+    body_hit = "shmoobot::column_collision" in baseline.max_contact_force_pair
+    with_arms_peak = max(base[0] for _, base, _ in shoved[0].samples)
+    baseline_peak = max(base[0] for _, base, _ in run.samples)
+    assert body_hit or baseline_peak > with_arms_peak + 0.02, (baseline, baseline_peak, with_arms_peak)
+    assert baseline.max_commanded_hand_force < 1.0  # it never asked the arms for anything

@@ -185,7 +185,8 @@ def add_bilevel_controller(builder: DiagramBuilder, world: World, scenario, esti
     """The paper's Fig. 4 between the estimator and the low-level controllers: ReferencePlanner ->
     ContactImplicitMpc (15 Hz) -> ContactScheduleExtractor -> HybridMpc (200 Hz) -> PlanFollower, each
     MPC's plan delayed by its measured solve time (PlanLatency). The MPCs' model comes from the plant,
-    their SDF from the scenario's walls. Returns the added systems by role."""
+    their SDF from the scenario's walls (none with `arm_contacts` off: ball drive only). Returns the
+    added systems by role."""
     from wallbounce.contact_implicit_mpc import ContactImplicitMpc
     from wallbounce.hybrid_mpc import HybridMpc
     from wallbounce.plan_follower import PlanFollower, PlanLatency
@@ -194,16 +195,17 @@ def add_bilevel_controller(builder: DiagramBuilder, world: World, scenario, esti
     from wallbounce.srb import SrbParameters
 
     model = SrbParameters.from_plant(world.plant, world.instance)
+    environment = world.environment if scenario.arm_contacts else Environment([])
     planner = builder.AddNamedSystem("reference_planner", ReferencePlanner(
         model, scenario.goal_position(), math.radians(scenario.goal.yaw_deg),
         walls=[w.footprint() for w in scenario.walls],
         obstacles=[(o.name, o.footprint(), o.appear_time) for o in scenario.obstacles],
         params=scenario.planner))
     ci = builder.AddNamedSystem("contact_implicit_mpc", ContactImplicitMpc(
-        model, world.environment, scenario.contact, scenario.contact_implicit_mpc))
+        model, environment, scenario.contact, scenario.contact_implicit_mpc))
     extractor = builder.AddNamedSystem("schedule_extractor", ContactScheduleExtractor(scenario.schedule))
     hybrid = builder.AddNamedSystem("hybrid_mpc", HybridMpc(
-        model, world.environment, scenario.contact, scenario.hybrid_mpc))
+        model, environment, scenario.contact, scenario.hybrid_mpc))
     def fixed(latency):
         return None if latency < 0 else latency
 

@@ -149,6 +149,8 @@ class Scenario:
     schedule: ScheduleParams = dataclasses.field(default_factory=ScheduleParams)
     # "balance": stand at the goal with the low-level controllers only; "bilevel": the paper's Fig. 4.
     controller: str = "balance"
+    # False: the bi-level controller plans without walls (ball drive only): the paper's comparison.
+    arm_contacts: bool = True
     planner: PlannerParams = dataclasses.field(default_factory=PlannerParams)
     contact_implicit_mpc: MpcParams = dataclasses.field(default_factory=MpcParams)
     hybrid_mpc: MpcParams = dataclasses.field(default_factory=lambda: MpcParams(rate=200.0, solver="clarabel"))
