@@ -161,3 +161,13 @@ def test_obstacle_takes_part_in_contact_only_after_it_appears(appear_time, touch
         assert summary.max_contact_force > 1.0 and "box" in summary.max_contact_force_pair
     else:
         assert summary.max_contact_force == 0.0
+
+
+def test_a_fallen_robot_stops_the_run_cleanly():
+    """A robot tipped past recovery: the run stops once it lies down, and says so, instead of
+    integrating into the body's pitch singularity."""
+    run = ScenarioRun(parse_scenario(
+        "{duration: 5.0, pushes: [{start: 0.2, duration: 0.5, magnitude: 400.0, direction_deg: 0.0}]}"))
+    summary = run.run()
+    assert summary.fell and summary.stopped_at is not None and summary.stopped_at < 5.0
+    assert summary.max_lean_deg > 60.0

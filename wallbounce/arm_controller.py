@@ -37,8 +37,8 @@ class ArmController(LeafSystem):
       contact_force (6): desired wall force on the left then right hand, world frame, N.
         Unconnected: zero.
     Output port:
-      arm_torque (6): joint torques, N m, ARM_JOINTS order.
-    Non-finite inputs give zero torque (logged and counted in `guard.count`).
+      arm_torque (6): joint torques, N m, ARM_JOINTS order, within the actuators' effort limits.
+    Non-finite inputs (or a non-finite result) give zero torque (logged and counted in `guard.count`).
     """
 
     def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex,
@@ -52,6 +52,8 @@ class ArmController(LeafSystem):
         self._body_frame = plant.GetBodyByName("body", instance).body_frame()
         self._hand_frames = [plant.GetBodyByName(n, instance).body_frame() for n in END_EFFECTOR_BODIES]
         self.guard = NonFiniteGuard("ArmController")
+        self._effort_limits = np.array([plant.get_joint_actuator(i).effort_limit()
+                                        for i in plant.GetJointActuatorIndices(instance)])[self._indices.arm_actuators]
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._desired = self.DeclareVectorInputPort("desired_arm_positions", 6)
         self._force = self.DeclareVectorInputPort("contact_force", 6)
@@ -83,4 +85,7 @@ class ArmController(LeafSystem):
             torque += J_BH.T @ (f_imp - f_c)
         if self.params.compensate_gravity:
             torque -= plant.CalcGravityGeneralizedForces(self._context)
-        output.SetFromVector(torque[idx.arm_v])
+        arm_torque = np.clip(torque[idx.arm_v], -self._effort_limits, self._effort_limits)
+        if not self.guard.check(arm_torque=arm_torque):  # finite inputs can still overflow
+            arm_torque = np.zeros(6)
+        output.SetFromVector(arm_torque)

@@ -146,9 +146,11 @@ class BodyController(LeafSystem):
         # Inner PD: torque about +y_H rolls the ball forward, about +x_H rolls it to the right.
         tau_H = p.lean_gain * (lean - lean_command) + p.lean_rate_gain * lean_rate_error
         tau_H = np.array([tau_H[1], tau_H[0]])  # (about x_H from roll, about y_H from pitch)
-        command.ball_torque = np.clip(R_WH @ tau_H, -p.max_ball_torque, p.max_ball_torque)
+        ball_torque = np.clip(R_WH @ tau_H, -p.max_ball_torque, p.max_ball_torque)
         yaw = p.yaw_gain * yaw_error + p.yaw_integral_gain * integral[2] + p.yaw_rate_gain * yaw_rate_error
-        command.yaw_torque = np.clip([yaw], -p.max_yaw_torque, p.max_yaw_torque)
+        yaw_torque = np.clip([yaw], -p.max_yaw_torque, p.max_yaw_torque)
+        if self.guard.check(ball_torque=ball_torque, yaw_torque=yaw_torque):  # finite inputs can overflow
+            command.ball_torque, command.yaw_torque = ball_torque, yaw_torque
 
 
 class _Command:

@@ -52,6 +52,7 @@ class RunSummary:
     wall_time: float
     realtime_factor: float
     fell: bool
+    stopped_at: float | None = None  # simulated time at which a fallen robot's run was stopped, s
     html: str = ""
 
 
@@ -61,6 +62,9 @@ def lean_angle(pitch: float, roll: float) -> float:
 
 
 FALL_LEAN = math.radians(20.0)
+# A robot leaning this far is on the floor; going on would only reach the body's pitch singularity
+# (ZYX angles at 90 degrees) and blow the simulation up, so the run stops there.
+STOP_LEAN = math.radians(60.0)
 
 
 class ScenarioRun:
@@ -89,6 +93,7 @@ class ScenarioRun:
         self.max_commanded_force = 0.0
         self.min_distance = {name: math.inf for name in self._probe_names}
         self.samples: list[tuple] = []  # (t, q_base (5), push force (3))
+        self.stopped_at: float | None = None
 
     def _set_obstacle_visible(self, name: str, visible: bool, time_in_recording: float) -> None:
         if self.meshcat is not None:
@@ -138,6 +143,11 @@ class ScenarioRun:
                 _log.info("obstacle %s appears at t = %.3f s", name, appear_time)
             self.simulator.AdvanceTo(t)
             self._sample()
+            if self.max_lean > STOP_LEAN:
+                self.stopped_at = t
+                _log.warning("the robot fell (lean above %.0f deg) at t = %.3f s; run stopped",
+                             math.degrees(STOP_LEAN), t)
+                break
             now = time.perf_counter()
             if progress and now - last_report > 2.0:
                 last_report = now
@@ -154,8 +164,8 @@ class ScenarioRun:
             max_contact_force=self.max_force, max_contact_force_pair=self.max_force_pair,
             max_commanded_hand_force=self.max_commanded_force,
             min_wall_distance=self.min_distance,
-            wall_time=wall_time, realtime_factor=s.duration / wall_time,
-            fell=self.max_lean > FALL_LEAN)
+            wall_time=wall_time, realtime_factor=(self.stopped_at or s.duration) / wall_time,
+            fell=self.max_lean > FALL_LEAN, stopped_at=self.stopped_at)
 
 
 def run_scenario(scenario, output_dir: Path, meshcat: Meshcat | None = None,
