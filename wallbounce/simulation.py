@@ -93,6 +93,9 @@ class ScenarioRun:
         self.max_commanded_force = 0.0
         self.min_distance = {name: math.inf for name in self._probe_names}
         self.samples: list[tuple] = []  # (t, q_base (5), push force (3))
+        # Per sample: ball velocity (2, m/s); commanded hand forces (2 arms, N) and the contact modes
+        # (2 bools) of the schedule at t, for a bi-level controller (zeros otherwise).
+        self.signals: list[tuple] = []
         self.stopped_at: float | None = None
 
     def _set_obstacle_visible(self, name: str, visible: bool, time_in_recording: float) -> None:
@@ -114,10 +117,16 @@ class ScenarioRun:
                 self.max_force_pair = sorted(self._inspector.GetName(g) for g in
                                              (info.point_pair().id_A, info.point_pair().id_B))
         follower = self.system.plan_follower
+        hand_forces, modes = np.zeros(2), np.zeros(2, bool)
         if follower is not None:
             commanded = follower.GetOutputPort("contact_force").Eval(follower.GetMyContextFromRoot(self.context))
-            self.max_commanded_force = max(self.max_commanded_force,
-                                           float(np.linalg.norm(commanded.reshape(2, 3), axis=1).max()))
+            hand_forces = np.linalg.norm(commanded.reshape(2, 3), axis=1)
+            self.max_commanded_force = max(self.max_commanded_force, float(hand_forces.max()))
+            extractor = self.system.schedule_extractor
+            schedule = extractor.GetOutputPort("contact_schedule").Eval(extractor.GetMyContextFromRoot(self.context))
+            modes = schedule.modes_at([t])[0]
+        v = self.plant.GetVelocities(self.plant_context, self.instance)
+        self.signals.append((v[:2].copy(), hand_forces, modes))
         env = self.system.world.environment
         if env.walls:
             for name, body in zip(self._probe_names, self._probes):
