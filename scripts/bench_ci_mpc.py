@@ -19,7 +19,7 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import summarize, write_results  # noqa: E402
+from bench_common import exact_on_states, tick_line, tick_statistics, write_results  # noqa: E402
 
 from wallbounce import layout, srb  # noqa: E402
 from wallbounce.contact_implicit_mpc import ContactImplicitMpc, ContactImplicitProblem  # noqa: E402
@@ -62,34 +62,16 @@ def main():
     for n in (20, 50):
         params = MpcParams(num_intervals=n)
         records = closed_loop(model, environment, contact, params, args.ticks)
-        infos = [info for _, _, info in records]
-        row = {
-            "ticks": len(records),
-            "tick_ms": summarize([1e3 * i.solve_time for i in infos]),
-            "sqp_iterations": summarize([i.iterations for i in infos]),
-            "qp_iterations": summarize([i.qp_iterations for i in infos]),
-            "success_rate": float(np.mean([i.success for i in infos])),
-            "max_normal_force": float(max(p.normal_forces.max() for _, p, _ in records)),
-            "exact": {},
-        }
-        print(f"N = {n}: real-time tick {row['tick_ms']['median']:.1f} ms median, p90 {row['tick_ms']['p90']:.1f}, "
-              f"p99 {row['tick_ms']['p99']:.1f}, max {row['tick_ms']['max']:.1f}; success {row['success_rate']:.2f}; "
-              f"QP iterations {row['qp_iterations']['median']:.0f}", flush=True)
+        row = {**tick_statistics([info for _, _, info in records]),
+               "max_normal_force": float(max(p.normal_forces.max() for _, p, _ in records))}
+        print(tick_line(n, row), flush=True)
         if n == 20:
-            chosen = np.linspace(0, len(records) - 1, args.exact_states).astype(int)
-            for solver in ("snopt", "ipopt"):
-                entries = []
-                for k in chosen:
-                    x0, plan, info = records[k]
-                    problem = ContactImplicitProblem(model, environment, contact, params)
-                    problem.set_reference(reference_states(REFERENCE, plan.times, x0[layout.YAW]))
-                    _, _, exact = solve_exact(problem, x0, plan.states, plan.inputs[:-1], solver, max_iterations=300)
-                    entries.append({"tick": int(k), "seconds": exact.solve_time, "status": exact.status,
-                                    "cost": exact.cost, "real_time_cost": info.cost})
-                    print(f"  {solver} at tick {k}: {exact.solve_time:.1f} s, {exact.status}, cost {exact.cost:.2f} "
-                          f"(real-time {info.cost:.2f})", flush=True)
-                row["exact"][solver] = {"warm_started": entries,
-                                        "seconds": summarize([e["seconds"] for e in entries])}
+            def make_problem(x0, plan):
+                problem = ContactImplicitProblem(model, environment, contact, params)
+                problem.set_reference(reference_states(REFERENCE, plan.times, x0[layout.YAW]))
+                return problem
+
+            row["exact"] = exact_on_states(records, make_problem, args.exact_states, max_iterations=300)
             # Cold start at the first state: real-time path to convergence against both NLP solvers.
             x0, plan, _ = records[0]
             problem = ContactImplicitProblem(model, environment, contact, params)

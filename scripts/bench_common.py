@@ -30,3 +30,39 @@ def write_results(name: str, results: dict, output: Path | None = None) -> Path:
                "drake": version("drake")}
     path.write_text(json.dumps({"benchmark": name, "machine": machine, **results}, indent=2))
     return path
+
+
+def tick_statistics(infos) -> dict:
+    """Per-tick timing and iteration statistics of an MPC's StepInfos (times in ms)."""
+    return {"ticks": len(infos), "tick_ms": summarize([1e3 * i.solve_time for i in infos]),
+            "sqp_iterations": summarize([i.iterations for i in infos]),
+            "qp_iterations": summarize([i.qp_iterations for i in infos]),
+            "success_rate": sum(bool(i.success) for i in infos) / len(infos)}
+
+
+def tick_line(n: int, row: dict) -> str:
+    t = row["tick_ms"]
+    return (f"N = {n}: tick {t['median']:.1f} ms median, p90 {t['p90']:.1f}, p99 {t['p99']:.1f}, "
+            f"max {t['max']:.1f}; success {row['success_rate']:.2f}; QP iterations {row['qp_iterations']['median']:.0f}")
+
+
+def exact_on_states(records, make_problem, count: int, max_iterations: int) -> dict:
+    """SNOPT and Ipopt on `count` of the recorded ticks (x0, plan, info, ...), warm-started from the
+    real-time plan; `make_problem(x0, plan)` returns the problem set up for that tick."""
+    import numpy as np
+
+    from wallbounce.trajectory_optimization import solve_exact
+
+    results = {}
+    for solver in ("snopt", "ipopt"):
+        entries = []
+        for k in np.linspace(0, len(records) - 1, count).astype(int):
+            x0, plan, info = records[k][:3]
+            _, _, exact = solve_exact(make_problem(x0, plan), x0, plan.states, plan.inputs[:-1], solver,
+                                      max_iterations=max_iterations)
+            entries.append({"tick": int(k), "seconds": exact.solve_time, "status": exact.status,
+                            "cost": exact.cost, "real_time_cost": info.cost})
+            print(f"  {solver} at tick {k}: {exact.solve_time:.1f} s, {exact.status}, cost {exact.cost:.2f} "
+                  f"(real-time {info.cost:.2f})", flush=True)
+        results[solver] = {"warm_started": entries, "seconds": summarize([e["seconds"] for e in entries])}
+    return results

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import summarize, write_results  # noqa: E402
+from bench_common import exact_on_states, tick_line, tick_statistics, write_results  # noqa: E402
 
 from wallbounce import hybrid_contact, layout, srb  # noqa: E402
 from wallbounce.contact_params import ContactParams  # noqa: E402
@@ -26,7 +26,6 @@ from wallbounce.model_plant import model_in_the_loop, srb_model_plant  # noqa: E
 from wallbounce.mpc_common import MpcParams, reference_states  # noqa: E402
 from wallbounce.reference import hold_position  # noqa: E402
 from wallbounce.schedule import ContactSchedule  # noqa: E402
-from wallbounce.trajectory_optimization import solve_exact  # noqa: E402
 
 REFERENCE = hold_position([0.2, 0.0])
 SCHEDULE = ContactSchedule((((0.35, 0.9),), ()))
@@ -60,37 +59,20 @@ def main():
     for n in (10, 20, 50):
         params = MpcParams(num_intervals=n, rate=200.0, solver=args.solver)
         records = closed_loop(model, environment, contact, params, args.ticks)
-        infos = [r[2] for r in records]
         violations = np.array([r[3].max(axis=(0, 1)) for r in records])
-        row = {
-            "ticks": len(records),
-            "tick_ms": summarize([1e3 * i.solve_time for i in infos]),
-            "sqp_iterations": summarize([i.iterations for i in infos]),
-            "qp_iterations": summarize([i.qp_iterations for i in infos]),
-            "success_rate": float(np.mean([i.success for i in infos])),
-            "max_gap_violation_m": float(violations[:, hybrid_contact.GAP].max()),
-            "max_velocity_violation_m_s": float(violations[:, hybrid_contact.VELOCITY].max()),
-            "exact": {},
-        }
-        print(f"N = {n}: tick {row['tick_ms']['median']:.1f} ms median, p90 {row['tick_ms']['p90']:.1f}, "
-              f"p99 {row['tick_ms']['p99']:.1f}, max {row['tick_ms']['max']:.1f}; success {row['success_rate']:.2f}; "
-              f"worst gap {1e3 * row['max_gap_violation_m']:.2f} mm, "
+        row = {**tick_statistics([r[2] for r in records]),
+               "max_gap_violation_m": float(violations[:, hybrid_contact.GAP].max()),
+               "max_velocity_violation_m_s": float(violations[:, hybrid_contact.VELOCITY].max())}
+        print(f"{tick_line(n, row)}; worst gap {1e3 * row['max_gap_violation_m']:.2f} mm, "
               f"velocity {1e2 * row['max_velocity_violation_m_s']:.2f} cm/s", flush=True)
         if n == 20:
-            chosen = np.linspace(0, len(records) - 1, args.exact_states).astype(int)
-            for solver in ("snopt", "ipopt"):
-                entries = []
-                for k in chosen:
-                    x0, plan, info, _ = records[k]
-                    problem = HybridProblem(model, environment, contact, params)
-                    problem.set_reference(reference_states(REFERENCE, plan.times, x0[layout.YAW]))
-                    problem.set_schedule(SCHEDULE, plan.times)
-                    _, _, exact = solve_exact(problem, x0, plan.states, plan.inputs[:-1], solver, max_iterations=200)
-                    entries.append({"tick": int(k), "seconds": exact.solve_time, "status": exact.status,
-                                    "cost": exact.cost, "real_time_cost": info.cost})
-                    print(f"  {solver} at tick {k}: {exact.solve_time:.1f} s, {exact.status}, cost {exact.cost:.2f} "
-                          f"(real-time {info.cost:.2f})", flush=True)
-                row["exact"][solver] = {"warm_started": entries, "seconds": summarize([e["seconds"] for e in entries])}
+            def make_problem(x0, plan):
+                problem = HybridProblem(model, environment, contact, params)
+                problem.set_reference(reference_states(REFERENCE, plan.times, x0[layout.YAW]))
+                problem.set_schedule(SCHEDULE, plan.times)
+                return problem
+
+            row["exact"] = exact_on_states(records, make_problem, args.exact_states, max_iterations=200)
         results[f"N{n}"] = row
     path = write_results("bench_hybrid_mpc", {"budget_ms": 5.0, "paper_ms": 1.98, "qp_solver": args.solver,
                                               "results": results}, args.output)
