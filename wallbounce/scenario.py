@@ -10,6 +10,7 @@ durations, walls of positive size, a robot that does not start inside a wall). E
 
 import dataclasses
 import math
+import types
 import typing
 from pathlib import Path
 
@@ -202,7 +203,7 @@ def _fields(schema) -> dict[str, typing.Any]:
 def _check_schema(value, schema, key: str, source: str) -> None:
     """Recursively checks raw YAML `value` against type `schema`, naming `key` on failure."""
     origin = typing.get_origin(schema)
-    if origin is typing.Union or origin is getattr(__import__("types"), "UnionType", None):
+    if origin is typing.Union or origin is types.UnionType:
         options = [arg for arg in typing.get_args(schema) if arg is not type(None)]
         if value is None:
             return
