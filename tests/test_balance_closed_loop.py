@@ -12,7 +12,7 @@ from wallbounce.arm_controller import ArmController
 from wallbounce.body_controller import BodyController
 from wallbounce.drive import MouseBallDrive
 from wallbounce.estimator import SrbStateEstimator
-from wallbounce.robot import NOMINAL_ARM_POSITIONS
+from wallbounce.robot import NOMINAL_ARM_POSITIONS, RobotIndices
 from wallbounce.scenario import parse_scenario
 from wallbounce.simulation import ScenarioRun, lean_angle
 
@@ -171,3 +171,33 @@ def test_a_fallen_robot_stops_the_run_cleanly():
     summary = run.run()
     assert summary.fell and summary.stopped_at is not None and summary.stopped_at < 5.0
     assert summary.max_lean_deg > 60.0
+
+
+def test_controller_diagram_drives_a_users_own_plant():
+    """build_controller's Diagram connected to a plant the user built, in the documented three lines."""
+    from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
+
+    from wallbounce.builder import build_controller
+    from wallbounce.robot import add_shmoobot
+
+    builder = DiagramBuilder()
+    plant, _ = AddMultibodyPlantSceneGraph(builder, 0.001)
+    instance = add_shmoobot(plant)
+    plant.Finalize()
+    scenario = parse_scenario("{duration: 2.0}")
+    controller = builder.AddSystem(build_controller(plant, instance, scenario).diagram)
+    builder.Connect(plant.get_state_output_port(), controller.GetInputPort("plant_state"))
+    builder.Connect(controller.GetOutputPort("actuation"), plant.get_actuation_input_port())
+    builder.Connect(controller.GetOutputPort("generalized_force"), plant.get_applied_generalized_force_input_port())
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    idx = RobotIndices.from_plant(plant, instance)
+    q = plant.GetPositions(context).copy()
+    q[idx.base_q[3]] = math.radians(3.0)  # pitch
+    q[idx.arm_q] = NOMINAL_ARM_POSITIONS
+    plant.SetPositions(context, q)
+    simulator.AdvanceTo(2.0)
+    q = plant.GetPositions(context)
+    assert abs(q[idx.base_q[3]]) < math.radians(3.0) and np.hypot(*q[idx.base_q[:2]]) < 0.15
+    assert controller.GetOutputPort("x").size() == 16

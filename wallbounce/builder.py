@@ -122,49 +122,86 @@ class BalanceDiagram:
     plan_follower: object = None
 
 
-def build_balance_diagram(scenario, meshcat: Meshcat | None = None) -> BalanceDiagram:
-    """The scenario's diagram: plant + estimator + BodyController + ArmController + drive + pushes, with
-    the desired values from `scenario.controller`: "balance" holds the goal position (or the start) at
-    the goal yaw with the arms nominal; "bilevel" adds the MPC stack (`add_bilevel_controller`).
-    Meshcat drawing when given. Exported outputs: `plant_state`, `x` (MPC state).
+@dataclasses.dataclass
+class Controller:
+    """The controller Diagram of `build_controller` and the systems inside it, by role."""
+
+    diagram: Diagram
+    estimator: SrbStateEstimator
+    body_controller: BodyController
+    arm_controller: ArmController
+    drive: MouseBallDrive
+    desired_state: ConstantVectorSource | None
+    stack: dict
+
+
+def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenario) -> Controller:
+    """The shmoobot's whole controller as one Diagram, for this plant or any plant holding the model.
+
+    Input port: plant_state (nq + nv). Output ports: actuation (the plant's actuation input: ball_x,
+    ball_y, yaw, arm joints), generalized_force (nv: the drive's reaction on the body, for the plant's
+    applied-generalized-force input), x (16: the MPC state). `scenario.controller` picks the desired
+    values: "balance" stands at the goal; "bilevel" adds the MPC stack (`add_bilevel_controller`),
+    planning against `scenario.walls`. In a user's diagram:
+
+        controller = builder.AddSystem(build_controller(plant, instance, scenario).diagram)
+        builder.Connect(plant.get_state_output_port(), controller.GetInputPort("plant_state"))
+        builder.Connect(controller.GetOutputPort("actuation"), plant.get_actuation_input_port())
+        builder.Connect(controller.GetOutputPort("generalized_force"),
+                        plant.get_applied_generalized_force_input_port())
     """
-    builder = DiagramBuilder()
-    world = add_world(builder, scenario)
-    plant, instance = world.plant, world.instance
     idx = RobotIndices.from_plant(plant, instance)
+    builder = DiagramBuilder()
     estimator = builder.AddNamedSystem("estimator", SrbStateEstimator(plant, instance))
-    body = builder.AddNamedSystem("body_controller",
-                                  BodyController(plant, instance, scenario.body_controller))
+    body = builder.AddNamedSystem("body_controller", BodyController(plant, instance, scenario.body_controller))
     arms = builder.AddNamedSystem("arm_controller", ArmController(plant, instance, scenario.arm_controller))
     drive = builder.AddNamedSystem("mouse_ball_drive", MouseBallDrive(plant, instance))
-    push = builder.AddNamedSystem("push_disturbance", PushDisturbance(plant, instance, scenario.pushes))
-
     # The plant's actuation input is ordered [ball_x, ball_y, yaw, arm joints]; the mux relies on it.
     expected = [*idx.ball_actuators, idx.yaw_actuator, *idx.arm_actuators]
     if expected != list(range(plant.num_actuators())):
         raise RuntimeError(f"unexpected actuator order {expected} in the shmoobot model")
     actuation = builder.AddNamedSystem("actuation_mux", Multiplexer([2, 1, 6]))
-
-    state = plant.get_state_output_port()
-    for system in (estimator, body, arms, drive):
-        builder.Connect(state, system.GetInputPort("plant_state"))
+    plant_state = builder.ExportInput(estimator.GetInputPort("plant_state"), "plant_state")
+    for system in (body, arms, drive):
+        builder.ConnectInput(plant_state, system.GetInputPort("plant_state"))
     builder.Connect(body.GetOutputPort("ball_torque"), drive.GetInputPort("ball_torque"))
     builder.Connect(drive.GetOutputPort("ball_actuation"), actuation.get_input_port(0))
     builder.Connect(body.GetOutputPort("yaw_torque"), actuation.get_input_port(1))
     builder.Connect(arms.GetOutputPort("arm_torque"), actuation.get_input_port(2))
-    builder.Connect(actuation.get_output_port(), plant.get_actuation_input_port())
-    builder.Connect(drive.GetOutputPort("body_reaction"), plant.get_applied_generalized_force_input_port())
-    builder.Connect(push.get_output_port(), plant.get_applied_spatial_force_input_port())
-    builder.ExportOutput(state, "plant_state")
+    builder.ExportOutput(actuation.get_output_port(), "actuation")
+    builder.ExportOutput(drive.GetOutputPort("body_reaction"), "generalized_force")
     builder.ExportOutput(estimator.GetOutputPort("x"), "x")
-
     desired, stack = None, {}
     if scenario.controller == "balance":
         desired = builder.AddNamedSystem("desired_body_state", ConstantVectorSource(
             standing_still(scenario.goal_position(), math.radians(scenario.goal.yaw_deg))))
         builder.Connect(desired.get_output_port(), body.GetInputPort("desired_state"))
     else:
-        stack = add_bilevel_controller(builder, world, scenario, estimator, body, arms)
+        stack = add_bilevel_controller(builder, plant, instance, scenario, estimator, body, arms)
+    diagram = builder.Build()
+    diagram.set_name("shmoobot_controller")
+    return Controller(diagram, estimator, body, arms, drive, desired, stack)
+
+
+def build_balance_diagram(scenario, meshcat: Meshcat | None = None) -> BalanceDiagram:
+    """The scenario's diagram: the world (plant, walls, obstacles), pushes, and the controller of
+    `build_controller` (its desired values from `scenario.controller`). Meshcat drawing when given.
+    Exported outputs: `plant_state`, `x` (MPC state).
+    """
+    builder = DiagramBuilder()
+    world = add_world(builder, scenario)
+    plant, instance = world.plant, world.instance
+    controller = build_controller(plant, instance, scenario)
+    builder.AddNamedSystem("controller", controller.diagram)
+    push = builder.AddNamedSystem("push_disturbance", PushDisturbance(plant, instance, scenario.pushes))
+    state = plant.get_state_output_port()
+    builder.Connect(state, controller.diagram.GetInputPort("plant_state"))
+    builder.Connect(controller.diagram.GetOutputPort("actuation"), plant.get_actuation_input_port())
+    builder.Connect(controller.diagram.GetOutputPort("generalized_force"),
+                    plant.get_applied_generalized_force_input_port())
+    builder.Connect(push.get_output_port(), plant.get_applied_spatial_force_input_port())
+    builder.ExportOutput(state, "plant_state")
+    builder.ExportOutput(controller.diagram.GetOutputPort("x"), "x")
 
     visualizer = None
     if meshcat is not None:
@@ -177,11 +214,13 @@ def build_balance_diagram(scenario, meshcat: Meshcat | None = None) -> BalanceDi
             ContactVisualizerParams(publish_period=period, newtons_per_meter=100.0))
     diagram = builder.Build()
     diagram.set_name(f"wallbounce_{scenario.name}")
-    return BalanceDiagram(diagram, world, estimator, body, arms, drive, push, desired, visualizer,
-                          scenario.controller, **stack)
+    return BalanceDiagram(diagram, world, controller.estimator, controller.body_controller,
+                          controller.arm_controller, controller.drive, push, controller.desired_state,
+                          visualizer, scenario.controller, **controller.stack)
 
 
-def add_bilevel_controller(builder: DiagramBuilder, world: World, scenario, estimator, body, arms) -> dict:
+def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, instance: ModelInstanceIndex, scenario,
+                           estimator, body, arms) -> dict:
     """The paper's Fig. 4 between the estimator and the low-level controllers: ReferencePlanner ->
     ContactImplicitMpc (15 Hz) -> ContactScheduleExtractor -> HybridMpc (200 Hz) -> PlanFollower, each
     MPC's plan delayed by its measured solve time (PlanLatency). The MPCs' model comes from the plant,
@@ -194,8 +233,8 @@ def add_bilevel_controller(builder: DiagramBuilder, world: World, scenario, esti
     from wallbounce.schedule import ContactScheduleExtractor
     from wallbounce.srb import SrbParameters
 
-    model = SrbParameters.from_plant(world.plant, world.instance)
-    environment = world.environment if scenario.arm_contacts else Environment([])
+    model = SrbParameters.from_plant(plant, instance)
+    environment = Environment([w.footprint() for w in scenario.walls] if scenario.arm_contacts else [])
     planner = builder.AddNamedSystem("reference_planner", ReferencePlanner(
         model, scenario.goal_position(), math.radians(scenario.goal.yaw_deg),
         walls=[w.footprint() for w in scenario.walls],
