@@ -20,12 +20,11 @@ import casadi as ca
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import summarize, write_results  # noqa: E402
+from bench_common import summarize, wall_ahead_world, write_results  # noqa: E402
 from bench_hybrid_mpc import REFERENCE, SCHEDULE, closed_loop  # noqa: E402
 
 from wallbounce import hybrid_contact, layout, srb  # noqa: E402
 from wallbounce.contact_params import ContactParams  # noqa: E402
-from wallbounce.environment import BoxFootprint, Environment  # noqa: E402
 from wallbounce.hybrid_mpc import HybridProblem  # noqa: E402
 from wallbounce.mpc_common import MpcParams, reference_states  # noqa: E402
 
@@ -138,9 +137,7 @@ def main():
     parser.add_argument("--states", type=int, default=5)
     parser.add_argument("--output", type=Path)
     args = parser.parse_args()
-    model = srb.SrbParameters.from_model()
-    environment = Environment([BoxFootprint.from_segment((0.75, -1.5), (0.75, 1.5), 0.1, 2.0)])
-    contact = ContactParams()
+    model, environment, contact = wall_ahead_world()
     params = MpcParams(num_intervals=20, rate=200.0, solver="clarabel")
     records = closed_loop(model, environment, contact, params, args.ticks)
     cm = CasadiModel(model)

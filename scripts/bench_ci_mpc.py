@@ -19,12 +19,10 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import exact_on_states, tick_line, tick_statistics, write_results  # noqa: E402
+from bench_common import exact_on_states, tick_line, tick_statistics, wall_ahead_world, write_results  # noqa: E402
 
 from wallbounce import layout, srb  # noqa: E402
 from wallbounce.contact_implicit_mpc import ContactImplicitMpc, ContactImplicitProblem  # noqa: E402
-from wallbounce.contact_params import ContactParams  # noqa: E402
-from wallbounce.environment import BoxFootprint, Environment  # noqa: E402
 from wallbounce.model_plant import model_in_the_loop, soft_contact_model_plant  # noqa: E402
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start  # noqa: E402
 from wallbounce.reference import hold_position  # noqa: E402
@@ -55,9 +53,7 @@ def main():
     parser.add_argument("--exact-states", type=int, default=3)
     parser.add_argument("--output", type=Path)
     args = parser.parse_args()
-    model = srb.SrbParameters.from_model()
-    environment = Environment([BoxFootprint.from_segment((0.75, -1.5), (0.75, 1.5), 0.1, 2.0)])
-    contact = ContactParams()
+    model, environment, contact = wall_ahead_world()
     results = {}
     for n in (20, 50):
         params = MpcParams(num_intervals=n)

@@ -66,3 +66,14 @@ def exact_on_states(records, make_problem, count: int, max_iterations: int) -> d
                   f"(real-time {info.cost:.2f})", flush=True)
         results[solver] = {"warm_started": entries, "seconds": summarize([e["seconds"] for e in entries])}
     return results
+
+
+def wall_ahead_world():
+    """The benchmarks' set-up: the shmoobot's SRB model, a wall whose face is 0.7 m ahead of the ball
+    centre (x = 0.7, facing -x), default contact parameters. Returns (model, environment, contact)."""
+    from wallbounce import srb
+    from wallbounce.contact_params import ContactParams
+    from wallbounce.environment import BoxFootprint, Environment
+
+    environment = Environment([BoxFootprint.from_segment((0.75, -1.5), (0.75, 1.5), 0.1, 2.0)])
+    return srb.SrbParameters.from_model(), environment, ContactParams()

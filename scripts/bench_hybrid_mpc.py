@@ -16,11 +16,9 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import exact_on_states, tick_line, tick_statistics, write_results  # noqa: E402
+from bench_common import exact_on_states, tick_line, tick_statistics, wall_ahead_world, write_results  # noqa: E402
 
 from wallbounce import hybrid_contact, layout, srb  # noqa: E402
-from wallbounce.contact_params import ContactParams  # noqa: E402
-from wallbounce.environment import BoxFootprint, Environment  # noqa: E402
 from wallbounce.hybrid_mpc import HybridMpc, HybridProblem  # noqa: E402
 from wallbounce.model_plant import model_in_the_loop, srb_model_plant  # noqa: E402
 from wallbounce.mpc_common import MpcParams, reference_states  # noqa: E402
@@ -52,9 +50,7 @@ def main():
     parser.add_argument("--solver", default="clarabel", choices=["clarabel", "osqp"])
     parser.add_argument("--output", type=Path)
     args = parser.parse_args()
-    model = srb.SrbParameters.from_model()
-    environment = Environment([BoxFootprint.from_segment((0.75, -1.5), (0.75, 1.5), 0.1, 2.0)])
-    contact = ContactParams()
+    model, environment, contact = wall_ahead_world()
     results = {}
     for n in (10, 20, 50):
         params = MpcParams(num_intervals=n, rate=200.0, solver=args.solver)

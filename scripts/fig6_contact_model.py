@@ -21,10 +21,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import wall_ahead_world  # noqa: E402
+
 from wallbounce import soft_contact, srb  # noqa: E402
 from wallbounce.contact_implicit_mpc import ContactImplicitProblem, make_ci_plan  # noqa: E402
-from wallbounce.contact_params import ContactParams  # noqa: E402
-from wallbounce.environment import BoxFootprint, Environment  # noqa: E402
 from wallbounce.hybrid_mpc import HybridProblem, draft_as_hybrid_guess, knots_with_events, make_hybrid_plan  # noqa: E402
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start  # noqa: E402
 from wallbounce.reference import hold_position  # noqa: E402
@@ -48,9 +49,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--output-dir", type=Path, default=ROOT / "docs" / "figures")
     args = parser.parse_args()
-    model = srb.SrbParameters.from_model()
-    environment = Environment([BoxFootprint.from_segment((0.75, -1.5), (0.75, 1.5), 0.1, 2.0)])
-    contact = ContactParams()
+    model, environment, contact = wall_ahead_world()
     x0 = srb.upright_states(model, [0.0, 0.0], [1.0, 0.0])[0]
     reference = hold_position([0.2, 0.0])
 
