@@ -3,11 +3,12 @@ plan's solve latency modelled."""
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from wallbounce import layout, srb
 from wallbounce.body_controller import (D_LEAN, D_LEAN_RATE, D_POSITION, D_VELOCITY, D_YAW, D_YAW_RATE,
                                         DESIRED_SIZE, standing_still)
+from wallbounce.cache import declare_cached_vector_output, declare_object_cache
 from wallbounce.layout import HybridInput
 from wallbounce.mpc_common import STAT_SOLVE_TIME
 from wallbounce.plan import Plan
@@ -45,9 +46,12 @@ class PlanFollower(LeafSystem):
         self._stale_after = stale_after
         self._plan = self.DeclareAbstractInputPort("plan", AbstractValue.Make(Plan.empty()))
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
-        self.DeclareVectorOutputPort("desired_state", DESIRED_SIZE, self._calc_desired_state)
-        self.DeclareVectorOutputPort("desired_arm_positions", 6, self._calc_arms)
-        self.DeclareVectorOutputPort("contact_force", 6, self._calc_force)
+        # One evaluation of the plan per time step, shared by the three outputs.
+        self._values = declare_object_cache(self, "desired values", _Desired, self._calc_values,
+                                            {self.all_input_ports_ticket(), self.time_ticket()})
+        declare_cached_vector_output(self, "desired_state", DESIRED_SIZE, self._values, "state")
+        declare_cached_vector_output(self, "desired_arm_positions", 6, self._values, "arm_positions")
+        declare_cached_vector_output(self, "contact_force", 6, self._values, "contact_force")
 
     def _usable_plan(self, context) -> Plan | None:
         plan = self._plan.Eval(context) if self._plan.HasValue(context) else None
@@ -58,13 +62,15 @@ class PlanFollower(LeafSystem):
             return None
         return plan
 
-    def _calc_desired_state(self, context, output: BasicVector):
+    def _calc_values(self, context, values):
         plan = self._usable_plan(context)
         if plan is None:
             x = self._x.Eval(context)
             position = x[layout.POSITION] if np.all(np.isfinite(x)) else np.zeros(2)
             yaw = x[layout.YAW] if np.isfinite(x[layout.YAW]) else 0.0
-            output.SetFromVector(standing_still(position, yaw))
+            values.state = standing_still(position, yaw)
+            values.arm_positions = NOMINAL_ARM_POSITIONS.copy()
+            values.contact_force = np.zeros(6)
             return
         t = context.get_time()
         x = plan.state_at(t)
@@ -76,17 +82,18 @@ class PlanFollower(LeafSystem):
         desired[D_LEAN_RATE] = qdot[3:5]
         desired[D_YAW] = x[layout.YAW]
         desired[D_YAW_RATE] = qdot[2]
-        output.SetFromVector(desired)
+        values.state = desired
+        values.arm_positions = x[layout.ARM_POSITIONS]
+        values.contact_force = plan.input_at(t)[HybridInput.CONTACT_FORCE]
 
-    def _calc_arms(self, context, output: BasicVector):
-        plan = self._usable_plan(context)
-        output.SetFromVector(NOMINAL_ARM_POSITIONS if plan is None else
-                             plan.state_at(context.get_time())[layout.ARM_POSITIONS])
 
-    def _calc_force(self, context, output: BasicVector):
-        plan = self._usable_plan(context)
-        output.SetFromVector(np.zeros(6) if plan is None else
-                             plan.input_at(context.get_time())[HybridInput.CONTACT_FORCE])
+class _Desired:
+    """Cached outputs of one PlanFollower evaluation."""
+
+    def __init__(self):
+        self.state = np.zeros(DESIRED_SIZE)
+        self.arm_positions = NOMINAL_ARM_POSITIONS.copy()
+        self.contact_force = np.zeros(6)
 
 
 class PlanLatency(LeafSystem):
