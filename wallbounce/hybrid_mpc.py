@@ -173,26 +173,21 @@ class HybridMpc(MpcSystem):
             return draft_as_hybrid_guess(draft, times)
         return fallback
 
-    def solve(self, x0, states, inputs, memory, converge=False):
+    def solve(self, x0, states, inputs, memory, converge=False, iterations=None):
         """One SQP step per tick; one more on a tick whose stages changed mode (a contact beginning or
         ending at the horizon's start), where a single step left the hand millimetres off the wall.
         A failed solve from the draft is retried from the fallback guess."""
         changed = memory.modes is not None and not np.array_equal(memory.modes, self.problem.modes)
         memory.modes = self.problem.modes.copy()
         fallback, memory.fallback_guess = memory.fallback_guess, None
-        iterations = self._sqp.options.iterations if self._sqp is not None else 0
-        if changed and self._sqp is not None:
-            self._sqp.options.iterations = iterations + 1
-        try:
-            x, u, info = super().solve(x0, states, inputs, memory, converge)
-            if not info.success and fallback is not None:
-                # The draft, interpolated onto this grid, can be too inconsistent for a feasible first
-                # linearisation; the shifted previous plan (or the cold start) then serves.
-                x, u, info = super().solve(x0, *fallback, memory, converge)
-            return x, u, info
-        finally:
-            if self._sqp is not None:
-                self._sqp.options.iterations = iterations
+        if changed and self._sqp is not None and iterations is None:
+            iterations = self._sqp.options.iterations + 1
+        x, u, info = super().solve(x0, states, inputs, memory, converge, iterations)
+        if not info.success and fallback is not None:
+            # The draft, interpolated onto this grid, can be too inconsistent for a feasible first
+            # linearisation; the shifted previous plan (or the cold start) then serves.
+            x, u, info = super().solve(x0, *fallback, memory, converge, iterations)
+        return x, u, info
 
     def make_plan(self, times, states, inputs) -> Plan:
         return make_hybrid_plan(self.problem, times, states, inputs)

@@ -210,13 +210,16 @@ class MpcSystem(LeafSystem):
     def make_plan(self, times, states, inputs) -> Plan:
         raise NotImplementedError
 
-    def solve(self, x0, states, inputs, memory: MpcMemory, converge: bool = False):
+    def solve(self, x0, states, inputs, memory: MpcMemory, converge: bool = False,
+              iterations: int | None = None):
+        """This tick's solve: the exact path, or SQP steps (`iterations`, default the configured number;
+        to convergence with `converge`)."""
         if self._sqp is None:
             return solve_exact(self.problem, x0, states, inputs, self.params.solver)
         if converge:
             return self._sqp.solve_to_convergence(x0, states, inputs, tolerance=1e-4,
                                                   max_iterations=self.params.initial_iterations)
-        return self._sqp.step(x0, states, inputs)
+        return self._sqp.step(x0, states, inputs, iterations=iterations)
 
     def _initialize(self, context, state):
         # No previous plan to start from: iterate to convergence once, then one step per tick.

@@ -161,8 +161,10 @@ class RealTimeSqp:
         self._state_bounds = [prog.AddBoundingBoxConstraint(-np.inf * np.ones(nx), np.inf * np.ones(nx), self._dx[k])
                               for k in range(1, N + 1)]
 
-    def step(self, x0: np.ndarray, x_guess: np.ndarray, u_guess: np.ndarray, proximal_weight: float | None = None):
-        """Runs `options.iterations` SQP steps from the guess; returns (x (N+1, nx), u (N, nu), StepInfo).
+    def step(self, x0: np.ndarray, x_guess: np.ndarray, u_guess: np.ndarray, proximal_weight: float | None = None,
+             iterations: int | None = None):
+        """Runs `iterations` (default `options.iterations`) SQP steps from the guess; returns
+        (x (N+1, nx), u (N, nu), StepInfo).
 
         On a QP failure the last good iterate (possibly the guess itself) is returned with success False.
         """
@@ -170,9 +172,9 @@ class RealTimeSqp:
         rho = self.options.proximal_weight if proximal_weight is None else proximal_weight
         x, u = np.array(x_guess, float), np.array(u_guess, float)
         status, qp_iterations, step, success, done = "not run", 0, 0.0, True, 0
-        for _ in range(self.options.iterations):
-            dx, du, status, iterations = self._solve_qp(x0, x, u, rho)
-            qp_iterations += iterations
+        for _ in range(self.options.iterations if iterations is None else iterations):
+            dx, du, status, qp_count = self._solve_qp(x0, x, u, rho)
+            qp_iterations += qp_count
             done += 1
             if dx is None:
                 success = False
@@ -191,30 +193,26 @@ class RealTimeSqp:
         DEFECT_PENALTY * sum |defect / scale| (full Gauss-Newton steps cycle on the stiff soft contact).
         The first step is always taken in full: it moves x_0 to x0.
         """
-        iterations, total = self.options.iterations, 0
-        self.options.iterations = 1
+        total = 0
         start = time.perf_counter()
         x, u = np.array(x_guess, float), np.array(u_guess, float)
         qp_iterations, info = 0, None
-        try:
-            for total in range(1, max_iterations + 1):
-                x_full, u_full, info = self.step(x0, x, u)
-                qp_iterations += info.qp_iterations
-                if not info.success:
+        for total in range(1, max_iterations + 1):
+            x_full, u_full, info = self.step(x0, x, u, iterations=1)
+            qp_iterations += info.qp_iterations
+            if not info.success:
+                break
+            if total == 1:
+                x, u = x_full, u_full
+                continue
+            merit = self._merit(x, u)
+            for fraction in (1.0, 0.5, 0.25, 0.125, 0.0625):
+                x_try, u_try = x + fraction * (x_full - x), u + fraction * (u_full - u)
+                if self._merit(x_try, u_try) < merit:
                     break
-                if total == 1:
-                    x, u = x_full, u_full
-                    continue
-                merit = self._merit(x, u)
-                for fraction in (1.0, 0.5, 0.25, 0.125, 0.0625):
-                    x_try, u_try = x + fraction * (x_full - x), u + fraction * (u_full - u)
-                    if self._merit(x_try, u_try) < merit:
-                        break
-                x, u = x_try, u_try
-                if info.step < tolerance:
-                    break
-        finally:
-            self.options.iterations = iterations
+            x, u = x_try, u_try
+            if info.step < tolerance:
+                break
         cost, defect = self.problem.cost_and_defect(x, u)
         converged = info is not None and info.success and info.step < tolerance
         return x, u, StepInfo(success=info is not None and info.success, status=info.status if converged
