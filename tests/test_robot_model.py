@@ -5,7 +5,7 @@ import xml.etree.ElementTree as ET
 import numpy as np
 import pytest
 
-from wallbounce.robot import ARM_JOINTS, BASE_JOINTS, MODEL_PATH, NOMINAL_ARM_POSITIONS
+from wallbounce.robot import ARM_JOINTS, BASE_JOINTS, MODEL_PATH, NOMINAL_ARM_POSITIONS, collision_sphere_radius
 
 # The values the model's header comment states.
 STATED_TOTAL_MASS = 21.0  # kg: ball 1.2 + body 17.5 + arms 2 x 1.15
@@ -100,18 +100,7 @@ def test_ball_radius_and_body_com(shmoobot, chain):
     body_com = plant.GetBodyByName("body", instance).CalcCenterOfMassInBodyFrame(context)
     assert body_com == pytest.approx([0, 0, STATED_BODY_COM_HEIGHT])
     # The ball's collision sphere has the radius the joint offset says.
-    from pydrake.geometry import SceneGraph
-    from pydrake.multibody.plant import MultibodyPlant
-
-    from wallbounce.robot import add_shmoobot
-    scene_graph = SceneGraph()
-    with_geometry = MultibodyPlant(0.0)
-    with_geometry.RegisterAsSourceForSceneGraph(scene_graph)
-    inst = add_shmoobot(with_geometry)
-    with_geometry.Finalize()
-    inspector = scene_graph.model_inspector()
-    (ball_geometry,) = with_geometry.GetCollisionGeometriesForBody(with_geometry.GetBodyByName("ball", inst))
-    assert inspector.GetShape(ball_geometry).radius() == pytest.approx(indices.ball_radius)
+    assert collision_sphere_radius("ball") == pytest.approx(indices.ball_radius)
 
 
 def test_com_matches_independent_fk(shmoobot, chain):
