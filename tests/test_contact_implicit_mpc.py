@@ -203,7 +203,7 @@ def test_nan_state_is_rejected_and_failures_are_counted(model):
     assert mpc.memory(context).plan == plan  # kept, never solved from the NaN
     # A solver that fails (OSQP allowed a single iteration) keeps the plan and is counted.
     mpc.GetInputPort("x").FixValue(context, moving_state(model, 0.6))
-    mpc._sqp._solver_options.SetOption(OsqpSolver.id(), "max_iter", 1)
+    mpc._sqp.qp._solver_options.SetOption(OsqpSolver.id(), "max_iter", 1)
     simulator.AdvanceTo(2 / 15 + 1e-9)
     statistics = mpc.GetOutputPort("statistics").Eval(context)
     assert statistics[mpc_common.STAT_STATUS] == mpc_common.STATUS_FAILED
@@ -211,9 +211,10 @@ def test_nan_state_is_rejected_and_failures_are_counted(model):
     assert mpc.memory(context).plan == plan
 
 
-def test_clarabel_is_selectable(model):
+@pytest.mark.parametrize("solver", ["clarabel", "piqp"])
+def test_other_qp_solvers_are_selectable(model, solver):
     x0 = moving_state(model, 0.5)
-    params = MpcParams(num_intervals=10, solver="clarabel")
+    params = MpcParams(num_intervals=10, solver=solver)
     mpc = ContactImplicitMpc(model, wall_ahead(0.7), params=params)
     context = _fixed_inputs(mpc, x0)
     Simulator(mpc, context).Initialize()

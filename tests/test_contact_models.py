@@ -8,6 +8,7 @@ from derivative_checks import (
     random_states,
 )
 
+from wallbounce.derivatives import complex_step_jacobian
 from wallbounce import hybrid_contact, layout, soft_contact, srb
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import BoxFootprint, Environment
@@ -244,3 +245,27 @@ def test_hybrid_derivatives_match_finite_differences(model):
     J = central_differences(lambda xx: hybrid_contact.constraint_values(
         model, PARAMS, environment, xx, np.zeros_like(u), DT), [at_rest], 0)
     np.testing.assert_allclose(J[:, 0, hybrid_contact.GAP, layout.POSITION.start], -1.0, atol=1e-6)
+
+
+def test_hybrid_rows_chained_through_the_dynamics_match_the_direct_jacobian(model):
+    # HybridProblem perturbs only the configuration of both ends and the forces and chains through
+    # the dynamics' Jacobians; that must equal differentiating constraint_values as a whole.
+    from wallbounce.hybrid_mpc import HybridProblem
+    from wallbounce.mpc_common import MpcParams
+
+    rng = np.random.default_rng(15)
+    x, environment = _states_near_a_wall(model, rng, 20)
+    u = rng.uniform(-20, 20, (20, HybridInput.SIZE))
+    problem = HybridProblem(model, environment, PARAMS, MpcParams(rate=200.0))
+    g, Gx, Gu = problem.linearize_path(x, u, problem.dynamics(x, u))
+    dt = problem.dt
+    g_direct, (Gx_direct, Gu_direct) = complex_step_jacobian(
+        lambda xx, uu: hybrid_contact.constraint_values(model, PARAMS, environment, xx, uu, dt).reshape(len(xx), -1),
+        x, u)
+    np.testing.assert_allclose(g, g_direct, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(Gx, Gx_direct, rtol=0, atol=1e-9 * np.abs(Gx_direct).max())
+    np.testing.assert_allclose(Gu, Gu_direct, rtol=0, atol=1e-9 * np.abs(Gu_direct).max())
+    assert np.abs(Gx[:, :, layout.BASE_MOMENTUM]).max() > 0.1  # the momenta reach the rows via the dynamics
+    stage = [3]
+    g_stage, Gx_stage, _ = problem.path_constraints(x[stage], u[stage], stages=stage)
+    np.testing.assert_allclose(Gx_stage[0], Gx[3], rtol=0, atol=1e-12)

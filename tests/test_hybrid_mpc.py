@@ -8,7 +8,7 @@ from pydrake.systems.analysis import Simulator
 from wallbounce import hybrid_contact, mpc_common, srb
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import BoxFootprint, Environment
-from wallbounce.hybrid_mpc import HybridMpc, HybridProblem
+from wallbounce.hybrid_mpc import HybridMpc, HybridProblem, default_params
 from wallbounce.model_plant import model_in_the_loop, srb_model_plant
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start
 from wallbounce.reference import hold_position
@@ -31,7 +31,7 @@ def moving_state(model, velocity_x=1.0):
 
 
 def fig6_problem(model, params=None):
-    params = params or MpcParams(rate=200.0, solver="clarabel")
+    params = params or default_params()
     problem = HybridProblem(model, WALL, CONTACT, params)
     times = params.dt * np.arange(params.num_intervals + 1)
     problem.set_reference(reference_states(REFERENCE, times, 0.0))
@@ -90,21 +90,30 @@ def test_real_time_converged_matches_exact(model, fig6):
     assert info.cost == pytest.approx(exact.cost, rel=0.01)
 
 
-def test_mode_switch_rewrites_bounds_only(model):
+@pytest.mark.parametrize("solver", ["piqp", "clarabel"])
+def test_mode_switch_rewrites_bounds_only(model, solver):
     problem, times, params = fig6_problem(model)
-    sqp = RealTimeSqp(problem, params.sqp, params.solver)
-    constraints_before = len(sqp.program.GetAllConstraints())
+    sqp = RealTimeSqp(problem, params.sqp, solver)
+
+    def structure():
+        if solver == "clarabel":
+            return len(sqp.qp.program.GetAllConstraints())
+        return [(m.indptr.tobytes(), m.indices.tobytes()) for m, _ in (sqp.qp._P, sqp.qp._A, sqp.qp._G)], \
+            sqp.qp._solver
+
     x0 = moving_state(model)
     guess = warm_start(None, times, x0, problem.num_inputs, problem)
     sqp.step(x0, *guess)
+    before = structure()
     problem.set_schedule(ContactSchedule(((), ((0.5, 0.8),))), times)
     lower, upper = problem.path_bounds()
     right_gap = hybrid_contact.CONSTRAINT_ROWS + hybrid_contact.GAP
     assert lower[10, right_gap] == upper[10, right_gap] == 0.0  # the right arm touches down at 0.5 s
     assert lower[12, hybrid_contact.CONSTRAINT_ROWS] == upper[12, hybrid_contact.CONSTRAINT_ROWS] == 0.0  # held
     assert lower[9, right_gap] == 0.0 and upper[9, right_gap] == np.inf  # open before
-    sqp.step(x0, *guess)
-    assert len(sqp.program.GetAllConstraints()) == constraints_before
+    _, _, info = sqp.step(x0, *guess)
+    assert info.success
+    assert structure() == before
 
 
 def _closed_loop(model, params, schedule):
@@ -118,7 +127,7 @@ def test_one_step_per_tick_keeps_contact_constraints_in_closed_loop(model):
     """Along a closed-loop run through the contact switch, every tick's plan violates the contact rows
     by less than 2 mm and 2 cm/s. A tick takes one SQP step, two where the stages' modes changed; the
     test checks that those are the exception."""
-    params = MpcParams(rate=200.0, solver="clarabel")
+    params = default_params()
     simulator, mpc, context = _closed_loop(model, params, FIG6_SCHEDULE)
     simulator.Initialize()
     worst_gap = worst_speed = 0.0
@@ -147,7 +156,7 @@ def test_leaf_system_ports_and_draft_warm_start(model):
 
 def test_failure_rules_match_the_contact_implicit_mpc(model):
     """A NaN state is rejected (plan kept, counted); the draft warm start is used on a schedule change."""
-    mpc = HybridMpc(model, WALL, CONTACT, MpcParams(rate=200.0, solver="clarabel", num_intervals=10))
+    mpc = HybridMpc(model, WALL, CONTACT, MpcParams(rate=200.0, solver="piqp", num_intervals=10))
     context = mpc.CreateDefaultContext()
     x = moving_state(model, 0.3)
     mpc.GetInputPort("x").FixValue(context, x)

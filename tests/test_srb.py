@@ -9,6 +9,7 @@ from derivative_checks import (
 )
 from pydrake.multibody.tree import JacobianWrtVariable
 
+from wallbounce.derivatives import complex_step_jacobian
 from wallbounce import layout, srb
 from wallbounce.layout import HybridInput
 from wallbounce.robot import END_EFFECTOR_BODIES, NOMINAL_ARM_POSITIONS
@@ -189,6 +190,22 @@ def test_dynamics_derivatives_match_finite_differences(model):
     assert np.abs(A - J_x).max() <= 1e-6 * np.abs(A).max()
     J_u = central_differences(lambda xx, uu: srb.discrete_dynamics(model, xx, uu, dt), [x, u], 1)
     assert np.abs(B - J_u).max() <= 1e-6 * max(1.0, np.abs(B).max())
+
+
+def test_dynamics_jacobians_use_the_structure_exactly(model):
+    # Affine in u (input_matrix) and independent of the ball position: the structured Jacobians equal
+    # the full complex step over every column, and the finite differences.
+    rng = np.random.default_rng(14)
+    x, u = random_states(rng, 20), rng.uniform(-20, 20, (20, HybridInput.SIZE))
+    f, A, B = srb.dynamics_jacobians(model, x, u)
+    f_full, (A_full, B_full) = complex_step_jacobian(lambda xx, uu: srb.dynamics(model, xx, uu), x, u)
+    np.testing.assert_allclose(f, f_full, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(A, A_full, rtol=0, atol=1e-10)
+    np.testing.assert_allclose(B, B_full, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(B, central_differences(lambda xx, uu: srb.dynamics(model, xx, uu), [x, u], 1),
+                               rtol=0, atol=1e-6)
+    assert np.abs(A_full[:, :, layout.POSITION]).max() == 0.0
+    assert np.abs(B).max() > 0.1
 
 
 def test_kinematics_derivatives_match_finite_differences(model):

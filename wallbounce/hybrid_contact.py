@@ -25,7 +25,7 @@ from wallbounce import layout, srb
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import E_Z, Environment
 from wallbounce.layout import HybridInput
-from wallbounce.soft_contact import hand_gaps
+from wallbounce.soft_contact import gaps_at
 
 CONSTRAINT_ROWS = 12
 VELOCITY, GAP, NORMAL, TANGENT_PYRAMID, VERTICAL_PYRAMID, FORCE = (
@@ -37,12 +37,27 @@ def constraint_values(model: srb.SrbParameters, params: ContactParams, environme
     """The rows above for both arms: (n, 2, CONSTRAINT_ROWS), for states x (n, 16), inputs u (n, 15)
     and the transcription's interval dt (s; a number, or (n, 1) per stage)."""
     kinematics = srb.Kinematics(model, x)
-    _, e_n, e_t, hands = hand_gaps(model, environment, x, kinematics)
     x_next = x + dt * srb.dynamics(model, x, u, kinematics)
-    gap, _, _, hands_next = hand_gaps(model, environment, x_next)
+    return rows_between(model, params, environment, x, x_next, u, dt, kinematics)
+
+
+def rows_between(model: srb.SrbParameters, params: ContactParams, environment: Environment,
+                 x: np.ndarray, x_next: np.ndarray, u: np.ndarray, dt, kinematics=None) -> np.ndarray:
+    """`constraint_values` with the stage's end state x_next (n, 16) given."""
+    return rows_from_hands(model, params, environment, srb.hand_positions(model, x, kinematics),
+                           srb.hand_positions(model, x_next), u[:, HybridInput.CONTACT_FORCE], dt)
+
+
+def rows_from_hands(model: srb.SrbParameters, params: ContactParams, environment: Environment,
+                    hands: np.ndarray, hands_next: np.ndarray, forces: np.ndarray, dt) -> np.ndarray:
+    """The rows from the hand centres at both ends of the stage (n, 2, 3; world, m) and the contact
+    forces (n, 6; world, N): all that they depend on, so that a caller can chain their Jacobians
+    through the forward kinematics' and the dynamics'."""
+    _, e_n, e_t = gaps_at(model, environment, hands)
+    gap, _, _ = gaps_at(model, environment, hands_next)
     velocity = (hands_next - hands) / np.reshape(dt, (-1, 1, 1)) if np.ndim(dt) else (hands_next - hands) / dt
     velocity_frame = np.stack([np.sum(velocity * e_n, -1), np.sum(velocity * e_t, -1), velocity @ E_Z], -1)
-    force = u[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)
+    force = forces.reshape(-1, layout.NUM_ARMS, 3)
     normal = np.sum(force * e_n, axis=-1)
     tangent = np.sum(force * e_t, axis=-1)
     vertical = force @ E_Z
@@ -57,6 +72,12 @@ def constraint_values(model: srb.SrbParameters, params: ContactParams, environme
         np.stack([vertical - mu_normal, -vertical - mu_normal], -1),
         force,
     ], axis=-1)
+
+
+# The state columns the hands' positions depend on: ball position, body angles, arm joints.
+CONFIGURATION_COLUMNS = np.r_[np.arange(layout.STATE_SIZE)[layout.POSITION], np.arange(layout.STATE_SIZE)[layout.EULER],
+                              np.arange(layout.STATE_SIZE)[layout.ARM_POSITIONS]]
+FORCE_COLUMNS = np.arange(HybridInput.SIZE)[HybridInput.CONTACT_FORCE]
 
 
 def bounds(closed: bool, params: ContactParams) -> tuple[np.ndarray, np.ndarray]:

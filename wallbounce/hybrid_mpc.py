@@ -21,7 +21,7 @@ from pydrake.common.value import AbstractValue
 
 from wallbounce import hybrid_contact, layout, srb
 from wallbounce.contact_params import ContactParams
-from wallbounce.derivatives import complex_step_jacobian
+from wallbounce.derivatives import complex_step_jacobian, held_over_batch
 from wallbounce.environment import Environment
 from wallbounce.layout import ContactImplicitInput, HybridInput
 from wallbounce.mpc_common import MpcParams, MpcSystem, TrackingProblem
@@ -67,7 +67,7 @@ class HybridProblem(TrackingProblem):
         self.modes = schedule.modes_at(0.5 * (knot_times[:-1] + knot_times[1:]))
 
     def dynamics(self, x, u, stages=None):
-        f, (A, B) = complex_step_jacobian(lambda xx, uu: srb.dynamics(self.model, xx, uu), x, u)
+        f, A, B = srb.dynamics_jacobians(self.model, x, u)
         dt = self._dts[self.stage_rows(stages, x.shape[0])]
         return x + dt * f, np.eye(self.num_states) + dt[..., None] * A, dt[..., None] * B
 
@@ -89,11 +89,38 @@ class HybridProblem(TrackingProblem):
             x.shape[0], -1)
 
     def path_constraints(self, x, u, stages=None):
-        dt = self._dts[self.stage_rows(stages, x.shape[0])]
-        # The complex-step batch holds each stage once per perturbation, stage-major.
-        repeats = 1 + x.shape[1] + u.shape[1]
-        g, (Gx, Gu) = complex_step_jacobian(lambda xx, uu: self._rows(xx, uu, np.repeat(dt, repeats, axis=0)), x, u)
-        return g, Gx, Gu
+        return self._chained_rows(x, u, self.dynamics(x, u, stages), stages)
+
+    def linearize_path(self, x, u, dynamics):
+        return self._chained_rows(x, u, dynamics, None)
+
+    def _chained_rows(self, x, u, dynamics, stages):
+        """The contact rows g(FK(x), FK(F(x, u)), f_c) and their Jacobians by the chain rule through
+        the forward kinematics' and the dynamics' (F, dF/dx, dF/du): each complex-step batch then
+        perturbs only what its function depends on (the configuration for FK; the hand positions
+        and forces for the rows), and the dynamics are not evaluated again."""
+        F, A, B = dynamics
+        n = x.shape[0]
+        dt = self._dts[self.stage_rows(stages, n)]
+        model, contact, environment = self.model, self.contact, self.environment
+        config, forces = hybrid_contact.CONFIGURATION_COLUMNS, hybrid_contact.FORCE_COLUMNS
+
+        def hands(xx):
+            return srb.hand_positions(model, xx).reshape(xx.shape[0], -1)
+
+        P, (P_x,) = complex_step_jacobian(hands, x, columns=[config])
+        P_next, (P_next_x,) = complex_step_jacobian(hands, F, columns=[config])
+
+        def rows(p, p_next, f):
+            return hybrid_contact.rows_from_hands(model, contact, environment, p.reshape(-1, layout.NUM_ARMS, 3),
+                                                  p_next.reshape(-1, layout.NUM_ARMS, 3), f,
+                                                  held_over_batch(dt, p)).reshape(p.shape[0], -1)
+
+        g, (R_p, R_next, R_f) = complex_step_jacobian(rows, P, P_next, u[:, forces])
+        through_next = R_next @ P_next_x  # d rows / d x_{k+1}
+        G_u = through_next @ B
+        G_u[:, :, forces] += R_f
+        return g, R_p @ P_x + through_next @ A, G_u
 
     def path_bounds(self):
         lower = np.empty((self.num_intervals, self.num_path_constraints))
@@ -126,8 +153,15 @@ class HybridProblem(TrackingProblem):
             -1, layout.NUM_ARMS, ROWS)
 
 
+def default_params() -> MpcParams:
+    """200 Hz, PIQP. Not OSQP: on the hybrid QP's equality-heavy contact rows it needed hundreds of
+    iterations or hit its limit; Clarabel and PIQP converge in about a dozen, PIQP's multistage
+    factorisation several times faster (scripts/bench_hybrid_mpc.py --solver)."""
+    return MpcParams(rate=200.0, solver="piqp")
+
+
 class HybridMpc(MpcSystem):
-    """The hybrid MPC as a LeafSystem, updated at `params.rate` (default: 200 Hz, Clarabel).
+    """The hybrid MPC as a LeafSystem, updated at `params.rate` (default: `default_params()`).
 
     Input ports:
       x (16): the MPC state (wallbounce.layout).
@@ -143,9 +177,7 @@ class HybridMpc(MpcSystem):
 
     def __init__(self, model: srb.SrbParameters, environment: Environment, contact: ContactParams | None = None,
                  params: MpcParams | None = None):
-        # Clarabel, not OSQP: on the hybrid QP's equality-heavy contact rows OSQP needed hundreds of
-        # iterations or hit its limit, Clarabel converged in about a dozen (scripts/bench_hybrid_mpc.py).
-        params = params or MpcParams(rate=200.0, solver="clarabel")
+        params = params or default_params()
         self.contact = contact or ContactParams()
         super().__init__(HybridProblem(model, environment, self.contact, params), params, "plan")
         self.set_name("hybrid_mpc")

@@ -11,7 +11,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from wallbounce import layout, soft_contact, srb
 from wallbounce.plan import Plan
 from wallbounce.reference import Reference
-from wallbounce.trajectory_optimization import RealTimeSqp, SqpOptions, StepInfo, TrajectoryProblem, solve_exact
+from wallbounce.trajectory_optimization import EXACT_SOLVERS, QP_SOLVERS, RealTimeSqp, SqpOptions, StepInfo, TrajectoryProblem, solve_exact
 
 _log = logging.getLogger("wallbounce.mpc")
 
@@ -46,7 +46,7 @@ class TrackingWeights:
 
 @dataclasses.dataclass
 class MpcParams:
-    """Horizon (s), intervals N, update rate (Hz), the solver ("osqp" or "clarabel": real-time SQP;
+    """Horizon (s), intervals N, update rate (Hz), the solver ("osqp", "piqp" or "clarabel": real-time SQP;
     "ipopt" or "snopt": solved to convergence every tick), SQP settings and tracking weights."""
 
     horizon: float = 1.0
@@ -170,10 +170,9 @@ class MpcSystem(LeafSystem):
         super().__init__()
         self.params = params
         self.problem = problem
-        if params.solver not in ("osqp", "clarabel", "ipopt", "snopt"):
+        if params.solver not in (*QP_SOLVERS, *EXACT_SOLVERS):
             raise ValueError(f"unknown MPC solver '{params.solver}'")
-        self._sqp = RealTimeSqp(problem, params.sqp, params.solver) if params.solver in ("osqp", "clarabel") \
-            else None
+        self._sqp = RealTimeSqp(problem, params.sqp, params.solver) if params.solver in QP_SOLVERS else None
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
         self._reference = self.DeclareAbstractInputPort("reference", AbstractValue.Make(_NO_REFERENCE))
         self._memory = self.DeclareAbstractState(AbstractValue.Make(MpcMemory()))

@@ -23,9 +23,13 @@ from wallbounce.arm_controller import ArmControllerParams
 from wallbounce.body_controller import BodyControllerParams
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import BoxFootprint
+from wallbounce.hybrid_mpc import default_params as default_hybrid_params
 from wallbounce.mpc_common import MpcParams
 from wallbounce.reference_planner import PlannerParams
 from wallbounce.schedule import ScheduleParams
+from wallbounce.trajectory_optimization import EXACT_SOLVERS, QP_SOLVERS
+
+MPC_SOLVERS = (*QP_SOLVERS, *EXACT_SOLVERS)
 
 DIAGRAMS_DIR = Path(__file__).resolve().parent.parent / "diagrams"
 DEFAULT_SCENARIO = DIAGRAMS_DIR / "disturbance_rejection.yaml"
@@ -154,7 +158,7 @@ class Scenario:
     arm_contacts: bool = True
     planner: PlannerParams = dataclasses.field(default_factory=PlannerParams)
     contact_implicit_mpc: MpcParams = dataclasses.field(default_factory=MpcParams)
-    hybrid_mpc: MpcParams = dataclasses.field(default_factory=lambda: MpcParams(rate=200.0, solver="clarabel"))
+    hybrid_mpc: MpcParams = dataclasses.field(default_factory=default_hybrid_params)
     latency: Latency = dataclasses.field(default_factory=Latency)
     visualization: Visualization = dataclasses.field(default_factory=Visualization)
 
@@ -373,8 +377,8 @@ def _check_values(s: Scenario, source: str) -> None:
         positive(f"{key}.rate", mpc.rate)
         if mpc.num_intervals < 2:
             fail(f"{key}.num_intervals", f"needs at least 2, got {mpc.num_intervals}")
-        if mpc.solver not in ("osqp", "clarabel", "ipopt", "snopt"):
-            fail(f"{key}.solver", f"must be osqp, clarabel, ipopt or snopt, got '{mpc.solver}'")
+        if mpc.solver not in MPC_SOLVERS:
+            fail(f"{key}.solver", f"must be one of {', '.join(MPC_SOLVERS)}, got '{mpc.solver}'")
     positive("planner.speed", s.planner.speed)
     positive("planner.acceleration", s.planner.acceleration)
     _check_initial_clearance(s, source)

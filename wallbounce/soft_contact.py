@@ -40,12 +40,18 @@ def hand_gaps(model: srb.SrbParameters, environment: Environment, x: np.ndarray,
     contact frame (no walls, or straight above a wall) the frame is zero, so no force can arise.
     """
     hands = srb.hand_positions(model, x, kinematics)
+    return (*gaps_at(model, environment, hands), hands)
+
+
+def gaps_at(model: srb.SrbParameters, environment: Environment, hands: np.ndarray):
+    """(gap (n, 2), e_normal (n, 2, 3), e_tangent (n, 2, 3)) of `hand_gaps` for hand-sphere centres
+    (n, 2, 3) in world."""
     n = hands.shape[0]
     distance, e_n, e_t = environment.contact_frame(hands.reshape(-1, 3))
     missing = np.isnan(e_n.real)
     e_n, e_t = np.where(missing, 0.0, e_n), np.where(missing, 0.0, e_t)
     gap = distance.reshape(n, layout.NUM_ARMS) - model.arms.hand_radius
-    return gap, e_n.reshape(n, layout.NUM_ARMS, 3), e_t.reshape(n, layout.NUM_ARMS, 3), hands
+    return gap, e_n.reshape(n, layout.NUM_ARMS, 3), e_t.reshape(n, layout.NUM_ARMS, 3)
 
 
 def contact_forces(model, params: ContactParams, environment, x, alpha, kinematics=None):

@@ -328,12 +328,37 @@ def discrete_dynamics(params: SrbParameters, x: np.ndarray, u: np.ndarray, dt: f
     return x + dt * dynamics(params, x, u)
 
 
-def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray):
-    """(f (n, 16), df/dx (n, 16, 16), df/du (n, 16, 15)) by complex step (wallbounce.derivatives)."""
-    from wallbounce.derivatives import complex_step_jacobian
+def input_matrix(params: SrbParameters, x: np.ndarray, kinematics: Kinematics | None = None) -> np.ndarray:
+    """df/du (n, 16, 15): the dynamics are affine in the hybrid input, f = f(x, 0) + B(x) u. Forces
+    enter Newton's rows directly and the angular-momentum rows through their moment arms (the hand
+    offsets from the ball centre), the yaw torque along W^-T e1, joint rates the joint angles."""
+    k = kinematics or Kinematics(params, x)
+    n = x.shape[0]
+    B = np.zeros((n, layout.STATE_SIZE, HybridInput.SIZE))
+    momentum, angular = layout.MOMENTUM, layout.ANGULAR_MOMENTUM
+    B[:, momentum, HybridInput.IMBD.start:HybridInput.IMBD.start + 2] = np.eye(2)
+    B[:, angular, HybridInput.IMBD.start + 2] = _yaw_torque_axis(k.W).real
+    offsets = k.hand_offsets().real
+    for arm in range(layout.NUM_ARMS):
+        force = HybridInput.contact_force(arm)
+        B[:, momentum, force.start:force.start + 2] = np.eye(2)
+        B[:, angular, force] = _skew(offsets[:, arm])  # d(a x f)/df
+    B[:, layout.ARM_POSITIONS, HybridInput.JOINT_VELOCITY] = np.eye(6)
+    return B
 
-    value, (A, B) = complex_step_jacobian(lambda xx, uu: dynamics(params, xx, uu), x, u)
-    return value, A, B
+
+# The dynamics do not depend on where the ball is (translation invariance): no perturbation there.
+_DYNAMICS_STATE_COLUMNS = np.setdiff1d(np.arange(layout.STATE_SIZE), np.arange(layout.STATE_SIZE)[layout.POSITION])
+
+
+def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray):
+    """(f (n, 16), df/dx (n, 16, 16), df/du (n, 16, 15)): df/dx by complex step (wallbounce.derivatives)
+    over the columns f depends on, df/du exactly from `input_matrix`."""
+    from wallbounce.derivatives import complex_step_jacobian, held_over_batch
+
+    value, (A,) = complex_step_jacobian(lambda xx: dynamics(params, xx, held_over_batch(u, xx)), x,
+                                        columns=[_DYNAMICS_STATE_COLUMNS])
+    return value, A, input_matrix(params, x)
 
 
 def discrete_dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray, dt: float):

@@ -5,11 +5,10 @@ discrete dynamics x_{k+1} = F(x_k, u_k), stage residuals r_k(x_k, u_k) and termi
 whose squared norms (halved) are the cost, path constraints lb_k <= g(x_k, u_k) <= ub_k, and bounds.
 Both MPCs are such problems (contact_implicit_mpc, hybrid_mpc).
 
- - `RealTimeSqp` is the real-time path: Gauss-Newton SQP steps, each a QP built once as a
-   MathematicalProgram (one quadratic cost per knot, one linear equality per interval, one linear
-   constraint per knot for the path constraints, bounding boxes) and updated in place
-   (UpdateCoefficients / set_bounds), over variables scaled to order one, with a proximal term that
-   keeps the Gauss-Newton steps from oscillating, solved by OSQP (default) or Clarabel.
+ - `RealTimeSqp` is the real-time path: Gauss-Newton SQP steps over variables scaled to order one,
+   with a proximal term that keeps the steps from oscillating. Each step's QP (`QpData`) goes to one
+   of two backends built once and updated in place: `ProgramQp`, a MathematicalProgram solved by
+   Drake's OSQP (default) or Clarabel, or `MultistageQp`, PIQP with its multistage KKT solver.
  - `solve_exact` is the exact path: the same nonlinear program to convergence by Ipopt or SNOPT,
    chosen by name, with derivatives handed to the solver through AutoDiffXd.
 """
@@ -59,6 +58,11 @@ class TrajectoryProblem:
         """(g (N, ng), dg/dx, dg/du); only called when num_path_constraints > 0."""
         raise NotImplementedError
 
+    def linearize_path(self, x, u, dynamics):
+        """path_constraints(x, u) for all stages, given `dynamics` = self.dynamics(x, u) at the same
+        point; override to chain the path rows' Jacobians through the dynamics' ones."""
+        return self.path_constraints(x, u)
+
     def path_bounds(self):
         """(lower (N, ng), upper (N, ng))."""
         raise NotImplementedError
@@ -96,13 +100,16 @@ class TrajectoryProblem:
 @dataclasses.dataclass
 class SqpOptions:
     """Real-time path settings. `proximal_weight`: weight of |dz|^2 in scaled units; `iterations`: SQP
-    steps per call; OSQP tolerances and iteration cap."""
+    steps per call; OSQP's rho, tolerance and iteration cap; PIQP's tolerances and iteration cap."""
 
     iterations: int = 1
     proximal_weight: float = 1e-2
     osqp_rho: float = 0.01
     osqp_eps: float = 1e-4
     osqp_max_iter: int = 4000
+    piqp_eps_abs: float = 1e-7
+    piqp_eps_rel: float = 1e-8
+    piqp_max_iter: int = 100
 
 
 @dataclasses.dataclass
@@ -120,27 +127,46 @@ class StepInfo:
     solve_time: float
 
 
-QP_SOLVERS = {"osqp": OsqpSolver, "clarabel": ClarabelSolver}
+@dataclasses.dataclass
+class QpData:
+    """One SQP step's QP in scaled variables (dx_k = step / state_scale, du_k = step / input_scale),
+    stage by stage. With z_k = [dx_k; du_k]:
+        min  sum_k 0.5 z_k' H_k z_k + g_k' z_k + 0.5 dx_N' H_N dx_N + g_N' dx_N
+        s.t. dx_0 = initial,   dynamics_k z_k - dx_{k+1} = dynamics_rhs_k,
+             path_lower_k <= path_k z_k <= path_upper_k,
+             u_lower_k <= du_k <= u_upper_k,   x_lower_k <= dx_{k+1} <= x_upper_k.
+    Every dynamics and path row is divided by its typical magnitude, so that all are of order one."""
+
+    H: np.ndarray  # (N, nx + nu, nx + nu)
+    g: np.ndarray  # (N, nx + nu)
+    H_N: np.ndarray  # (nx, nx)
+    g_N: np.ndarray  # (nx,)
+    initial: np.ndarray  # (nx,)
+    dynamics: np.ndarray  # (N, nx, nx + nu)
+    dynamics_rhs: np.ndarray  # (N, nx)
+    path: np.ndarray | None  # (N, ng, nx + nu)
+    path_lower: np.ndarray | None  # (N, ng)
+    path_upper: np.ndarray | None
+    u_lower: np.ndarray  # (N, nu)
+    u_upper: np.ndarray
+    x_lower: np.ndarray  # (N, nx), on dx_1..dx_N
+    x_upper: np.ndarray
 
 
-class RealTimeSqp:
-    """Gauss-Newton SQP on a TrajectoryProblem with one QP program, built once and updated in place."""
+class ProgramQp:
+    """The QP as one MathematicalProgram, built once (one quadratic cost per knot, one linear equality
+    per interval, one linear constraint per knot, bounding boxes) and updated in place
+    (UpdateCoefficients / set_bounds), solved by Drake's OSQP or Clarabel."""
 
-    def __init__(self, problem: TrajectoryProblem, options: SqpOptions | None = None, solver: str = "osqp"):
-        """`solver`: the QP solver, "osqp" or "clarabel"."""
-        self.problem = p = problem
-        self.options = o = options or SqpOptions()
-        if solver not in QP_SOLVERS:
-            raise ValueError(f"unknown QP solver '{solver}' (known: {sorted(QP_SOLVERS)})")
-        self.solver_name = solver
-        self._solver = QP_SOLVERS[solver]()
+    SOLVERS = {"osqp": OsqpSolver, "clarabel": ClarabelSolver}
+
+    def __init__(self, N: int, nx: int, nu: int, ng: int, solver: str, options: SqpOptions):
+        self._solver = self.SOLVERS[solver]()
         self._solver_options = SolverOptions()
         if solver == "osqp":
-            for name, value in (("rho", o.osqp_rho), ("max_iter", o.osqp_max_iter), ("polishing", 0)):
+            for name, value in (("rho", options.osqp_rho), ("max_iter", options.osqp_max_iter), ("polishing", 0),
+                                ("eps_abs", options.osqp_eps), ("eps_rel", options.osqp_eps)):
                 self._solver_options.SetOption(OsqpSolver.id(), name, value)
-        self._set_qp_tolerance(o.osqp_eps)
-        N, nx, nu = p.num_intervals, p.num_states, p.num_inputs
-        self._sx, self._su = np.asarray(p.state_scale, float), np.asarray(p.input_scale, float)
         prog = self.program = MathematicalProgram()
         self._dx = prog.NewContinuousVariables(N + 1, nx, "dx")
         self._du = prog.NewContinuousVariables(N, nu, "du")
@@ -151,7 +177,6 @@ class RealTimeSqp:
         self._dynamics = [prog.AddLinearEqualityConstraint(
             np.zeros((nx, 2 * nx + nu)), np.zeros(nx),
             np.concatenate([self._dx[k], self._du[k], self._dx[k + 1]])) for k in range(N)]
-        ng = p.num_path_constraints
         self._path = [prog.AddLinearConstraint(np.zeros((ng, nx + nu)), -np.inf * np.ones(ng),
                                                np.inf * np.ones(ng), np.concatenate([self._dx[k], self._du[k]]))
                       for k in range(N)] if ng else []
@@ -160,6 +185,166 @@ class RealTimeSqp:
                               for k in range(N)]
         self._state_bounds = [prog.AddBoundingBoxConstraint(-np.inf * np.ones(nx), np.inf * np.ones(nx), self._dx[k])
                               for k in range(1, N + 1)]
+        self._eye = -np.eye(nx)
+
+    def solve(self, qp: QpData):
+        """(dx (N+1, nx), du (N, nu), status, iterations); dx, du None on failure."""
+        for k in range(len(qp.H)):
+            self._stage_costs[k].evaluator().UpdateCoefficients(qp.H[k], qp.g[k])
+            self._dynamics[k].evaluator().UpdateCoefficients(np.hstack([qp.dynamics[k], self._eye]),
+                                                             qp.dynamics_rhs[k])
+            if self._path:
+                self._path[k].evaluator().UpdateCoefficients(qp.path[k], qp.path_lower[k], qp.path_upper[k])
+            self._input_bounds[k].evaluator().set_bounds(qp.u_lower[k], qp.u_upper[k])
+            self._state_bounds[k].evaluator().set_bounds(qp.x_lower[k], qp.x_upper[k])
+        self._terminal_cost.evaluator().UpdateCoefficients(qp.H_N, qp.g_N)
+        self._initial.evaluator().set_bounds(qp.initial, qp.initial)
+        result = self._solver.Solve(self.program, None, self._solver_options)
+        details = result.get_solver_details()
+        iterations = int(getattr(details, "iter", getattr(details, "iterations", 0)))
+        status = result.get_solution_result().name
+        if not result.is_success():
+            return None, None, status, iterations
+        return result.GetSolution(self._dx), result.GetSolution(self._du), status, iterations
+
+
+class MultistageQp:
+    """The QP handed to PIQP with its multistage KKT solver, which factors the stage-banded KKT system
+    in one block recursion over the knots (as HPIPM does for OCS2) instead of as a general sparse
+    matrix. Variables are interleaved [dx_0, du_0, dx_1, du_1, ..., dx_N]; the sparsity pattern
+    (dense stage blocks) is fixed at construction, so a step only scatters new values into it and
+    updates the solver's data. Measured on the hybrid MPC's QP (N = 20): about 5x faster than
+    Clarabel for the same solution (scripts/bench_hybrid_mpc.py)."""
+
+    def __init__(self, N: int, nx: int, nu: int, ng: int, options: SqpOptions):
+        import piqp  # the real-time path's QP solver; Drake does not wrap it
+
+        self._piqp = piqp
+        self.N, self.nx, self.nu, self.ng = N, nx, nu, ng
+        ns = nx + nu
+        self.num_variables = N * ns + nx
+        self._solver = None
+        self._options = options
+        stage = lambda k: k * ns  # noqa: E731  (first variable of knot k)
+        # Cost: the stages' dense blocks and the terminal block.
+        rows, cols = [], []
+        for k in range(N):
+            r, c = np.meshgrid(np.arange(ns) + stage(k), np.arange(ns) + stage(k), indexing="ij")
+            rows.append(r.ravel()), cols.append(c.ravel())
+        r, c = np.meshgrid(np.arange(nx) + stage(N), np.arange(nx) + stage(N), indexing="ij")
+        rows.append(r.ravel()), cols.append(c.ravel())
+        self._P = self._pattern(np.concatenate(rows), np.concatenate(cols), self.num_variables)
+        # Equalities: the initial state, then per interval [dynamics_k | -I].
+        rows, cols = [np.arange(nx)], [np.arange(nx)]
+        for k in range(N):
+            r, c = np.meshgrid(np.arange(nx) + nx * (k + 1), np.arange(ns) + stage(k), indexing="ij")
+            rows += [r.ravel(), np.arange(nx) + nx * (k + 1)]
+            cols += [c.ravel(), np.arange(nx) + stage(k + 1)]
+        self._G = None
+        if ng:
+            # Path rows appear twice, as equalities (after the dynamics) and as inequalities; each
+            # step zeroes the copy that does not apply. PIQP's proximal method accepts the zero rows,
+            # and an interior-point method converges poorly on an equality posed as l = g = u.
+            path_rows, path_cols = [], []
+            for k in range(N):
+                r, c = np.meshgrid(np.arange(ng) + ng * k, np.arange(ns) + stage(k), indexing="ij")
+                path_rows.append(r.ravel()), path_cols.append(c.ravel())
+            path_rows, path_cols = np.concatenate(path_rows), np.concatenate(path_cols)
+            rows.append(path_rows + (N + 1) * nx)
+            cols.append(path_cols)
+            self._G = self._pattern(path_rows, path_cols, N * ng)
+        self._A = self._pattern(np.concatenate(rows), np.concatenate(cols), (N + 1) * nx + N * ng)
+        self._minus_eye = np.full((N, nx), -1.0)
+        self._x_lower = np.full(self.num_variables, -np.inf)
+        self._x_upper = np.full(self.num_variables, np.inf)
+        self._u_index = (np.arange(N)[:, None] * ns + nx + np.arange(nu)).ravel()
+        self._x_index = ((np.arange(N)[:, None] + 1) * ns + np.arange(nx)).ravel()
+
+    def _pattern(self, rows, cols, num_rows):
+        """A CSC matrix holding the pattern, and the permutation from values listed in (rows, cols)
+        order to its data array."""
+        from scipy.sparse import csc_matrix
+
+        order = np.arange(len(rows), dtype=float)
+        matrix = csc_matrix((order, (rows, cols)), shape=(num_rows, self.num_variables))
+        matrix.sort_indices()
+        return matrix, matrix.data.astype(int)
+
+    @staticmethod
+    def _filled(pattern, values):
+        matrix, permutation = pattern
+        filled = matrix.copy()
+        filled.data = values[permutation]
+        return filled
+
+    def solve(self, qp: QpData):
+        nx, nu, N = self.nx, self.nu, self.N
+        P = self._filled(self._P, np.concatenate([qp.H.ravel(), qp.H_N.ravel()]))
+        c = np.concatenate([qp.g.ravel(), qp.g_N])
+        a_values = [np.ones(nx), np.concatenate([qp.dynamics.reshape(N, -1), self._minus_eye], axis=1).ravel()]
+        b = [qp.initial, qp.dynamics_rhs.ravel()]
+        data = dict(P=P, c=c)
+        if self._G is not None:
+            lower, upper = qp.path_lower.ravel().copy(), qp.path_upper.ravel().copy()
+            rows = qp.path.reshape(-1, nx + nu)
+            equality = lower == upper
+            # Rows free on both sides, and equalities (posed in A), are left out of G by zeroing them
+            # with bounds [-1, 1] (always met): the pattern stays fixed, and PIQP has no unbounded rows.
+            inactive = equality | (np.isinf(lower) & np.isinf(upper))
+            a_values.append(np.where(equality[:, None], rows, 0.0).ravel())
+            b.append(np.where(equality, lower, 0.0))
+            lower[inactive], upper[inactive] = -1.0, 1.0
+            data.update(G=self._filled(self._G, np.where(inactive[:, None], 0.0, rows).ravel()), h_l=lower, h_u=upper)
+        data.update(A=self._filled(self._A, np.concatenate(a_values)), b=np.concatenate(b))
+        self._x_lower[self._u_index], self._x_upper[self._u_index] = qp.u_lower.ravel(), qp.u_upper.ravel()
+        self._x_lower[self._x_index], self._x_upper[self._x_index] = qp.x_lower.ravel(), qp.x_upper.ravel()
+        data.update(x_l=self._x_lower, x_u=self._x_upper)
+        if self._solver is None:
+            self._solver = self._piqp.SparseSolver()
+            settings = self._solver.settings
+            settings.kkt_solver = self._piqp.sparse_multistage
+            settings.eps_abs = self._options.piqp_eps_abs
+            settings.eps_rel = self._options.piqp_eps_rel
+            settings.max_iter = self._options.piqp_max_iter
+            # Near the SQP's fixed point the steps and their objective go to zero and PIQP's
+            # duality-gap test stalls (gap 1e-5..1e-8 with residuals at 1e-10): residuals decide.
+            settings.check_duality_gap = False
+            # The variables and rows are scaled to order one already; the equilibration of the first
+            # QP serves the later ones (recomputing it took a third of a step).
+            settings.preconditioner_reuse_on_update = True
+            settings.verbose = False
+            self._solver.setup(**data)
+        else:
+            self._solver.update(**data)
+        status = self._solver.solve()
+        result = self._solver.result
+        iterations = int(result.info.iter)
+        if status != self._piqp.PIQP_SOLVED or not np.all(np.isfinite(result.x)):
+            return None, None, status.name, iterations
+        z = result.x
+        ns = nx + nu
+        stages = z[:N * ns].reshape(N, ns)
+        dx = np.vstack([stages[:, :nx], z[N * ns:][None]])
+        return dx, stages[:, nx:].copy(), status.name, iterations
+
+
+QP_SOLVERS = ("osqp", "clarabel", "piqp")
+
+
+class RealTimeSqp:
+    """Gauss-Newton SQP on a TrajectoryProblem with one QP, built once and updated in place."""
+
+    def __init__(self, problem: TrajectoryProblem, options: SqpOptions | None = None, solver: str = "osqp"):
+        """`solver`: the QP solver: "osqp" or "clarabel" (Drake's, through one MathematicalProgram) or
+        "piqp" (PIQP's multistage solver)."""
+        self.problem = p = problem
+        self.options = o = options or SqpOptions()
+        if solver not in QP_SOLVERS:
+            raise ValueError(f"unknown QP solver '{solver}' (known: {sorted(QP_SOLVERS)})")
+        self.solver_name = solver
+        N, nx, nu, ng = p.num_intervals, p.num_states, p.num_inputs, p.num_path_constraints
+        self._sx, self._su = np.asarray(p.state_scale, float), np.asarray(p.input_scale, float)
+        self.qp = MultistageQp(N, nx, nu, ng, o) if solver == "piqp" else ProgramQp(N, nx, nu, ng, solver, o)
 
     def step(self, x0: np.ndarray, x_guess: np.ndarray, u_guess: np.ndarray, proximal_weight: float | None = None,
              iterations: int | None = None):
@@ -222,11 +407,6 @@ class RealTimeSqp:
 
     DEFECT_PENALTY = 1e2
 
-    def _set_qp_tolerance(self, eps: float) -> None:
-        if self.solver_name == "osqp":
-            for name in ("eps_abs", "eps_rel"):
-                self._solver_options.SetOption(OsqpSolver.id(), name, eps)
-
     def _merit(self, x, u) -> float:
         F, r = self.problem.evaluate(x[:-1], u)
         r_terminal, _ = self.problem.terminal_residuals(x[-1])
@@ -234,46 +414,38 @@ class RealTimeSqp:
         return cost + self.DEFECT_PENALTY * float(np.abs((x[1:] - F) / self._sx).sum())
 
     def _solve_qp(self, x0, x, u, rho):
+        return self.qp.solve(self.qp_data(x0, x, u, rho))
+
+    def qp_data(self, x0, x, u, rho) -> QpData:
+        """The QP of one Gauss-Newton step from (x, u) with proximal weight rho (scaled units)."""
         p = self.problem
         sx, su = self._sx, self._su
-        N, nx, nu = p.num_intervals, p.num_states, p.num_inputs
-        (F, A, B), (r, Jx, Ju) = p.linearize(x[:-1], u)
+        nx, nu = p.num_states, p.num_inputs
+        dynamics, (r, Jx, Ju) = p.linearize(x[:-1], u)
+        F, A, B = dynamics
         J = np.concatenate([Jx * sx, Ju * su], axis=2)  # (N, nr, nx + nu), scaled columns
-        H = np.einsum("kri,krj->kij", J, J) + rho * np.eye(nx + nu)
-        g = np.einsum("kri,kr->ki", J, r)
-        for k in range(N):
-            self._stage_costs[k].evaluator().UpdateCoefficients(H[k], g[k])
         r_terminal, J_terminal = p.terminal_residuals(x[-1])
         J_terminal = J_terminal * sx
-        self._terminal_cost.evaluator().UpdateCoefficients(J_terminal.T @ J_terminal + rho * np.eye(nx),
-                                                           J_terminal.T @ r_terminal)
         # x_{k+1} + S dx_{k+1} = F + A S dx_k + B S du_k, each row divided by its state's scale so
-        # that every constraint row is of order one (OSQP converges in far fewer iterations).
+        # that every constraint row is of order one (the QP solvers converge in far fewer iterations).
         row = 1.0 / sx[:, None]
-        for k in range(N):
-            self._dynamics[k].evaluator().UpdateCoefficients(
-                np.hstack([A[k] * sx * row, B[k] * su * row, -np.eye(nx)]), (x[k + 1] - F[k]) / sx)
-        if self._path:
-            G, Gx, Gu = p.path_constraints(x[:-1], u)
+        path = path_lower = path_upper = None
+        if p.num_path_constraints:
+            G, Gx, Gu = p.linearize_path(x[:-1], u, dynamics)
             lower, upper = p.path_bounds()
             w = 1.0 / (p.path_scale if p.path_scale is not None else np.ones(p.num_path_constraints))
-            Gs = np.concatenate([Gx * sx, Gu * su], axis=2) * w[:, None]
-            for k in range(N):
-                self._path[k].evaluator().UpdateCoefficients(Gs[k], (lower[k] - G[k]) * w, (upper[k] - G[k]) * w)
-        initial = (x0 - x[0]) / sx
-        self._initial.evaluator().set_bounds(initial, initial)
+            path = np.concatenate([Gx * sx, Gu * su], axis=2) * w[:, None]
+            path_lower, path_upper = (lower - G) * w, (upper - G) * w
         u_lower, u_upper = p.input_bounds()
         x_lower, x_upper = p.state_bounds()
-        for k in range(N):
-            self._input_bounds[k].evaluator().set_bounds((u_lower - u[k]) / su, (u_upper - u[k]) / su)
-            self._state_bounds[k].evaluator().set_bounds((x_lower - x[k + 1]) / sx, (x_upper - x[k + 1]) / sx)
-        result = self._solver.Solve(self.program, None, self._solver_options)
-        details = result.get_solver_details()
-        iterations = int(getattr(details, "iter", getattr(details, "iterations", 0)))
-        status = result.get_solution_result().name
-        if not result.is_success():
-            return None, None, status, iterations
-        return result.GetSolution(self._dx), result.GetSolution(self._du), status, iterations
+        return QpData(
+            H=np.einsum("kri,krj->kij", J, J) + rho * np.eye(nx + nu), g=np.einsum("kri,kr->ki", J, r),
+            H_N=J_terminal.T @ J_terminal + rho * np.eye(nx), g_N=J_terminal.T @ r_terminal,
+            initial=(x0 - x[0]) / sx,
+            dynamics=np.concatenate([A * sx * row, B * su * row], axis=2), dynamics_rhs=(x[1:] - F) / sx,
+            path=path, path_lower=path_lower, path_upper=path_upper,
+            u_lower=(u_lower - u) / su, u_upper=(u_upper - u) / su,
+            x_lower=(x_lower - x[1:]) / sx, x_upper=(x_upper - x[1:]) / sx)
 
 
 EXACT_SOLVERS = {"ipopt": IpoptSolver, "snopt": SnoptSolver}

@@ -1,0 +1,74 @@
+"""The real-time SQP's two QP backends solve the same QpData to the same point."""
+
+import numpy as np
+import pytest
+
+from wallbounce.trajectory_optimization import MultistageQp, ProgramQp, QpData, SqpOptions
+
+N, NX, NU, NG = 6, 3, 2, 4
+
+
+def _random_qp(seed: int) -> QpData:
+    """A strictly convex QP built around a feasible point, with every kind of path row."""
+    rng = np.random.default_rng(seed)
+    ns = NX + NU
+    M = rng.normal(size=(N, ns, ns))
+    dx = rng.uniform(-1, 1, (N + 1, NX))
+    du = rng.uniform(-0.4, 0.4, (N, NU))
+    z = np.concatenate([dx[:-1], du], axis=1)
+    dynamics = rng.normal(size=(N, NX, ns)) * 0.5
+    path = rng.normal(size=(N, NG, ns))
+    rows = np.einsum("kij,kj->ki", path, z)
+    path_lower = np.full((N, NG), -np.inf)
+    path_upper = np.full((N, NG), np.inf)
+    path_lower[:, 0] = path_upper[:, 0] = rows[:, 0]  # an equality (closed contact rows)
+    path_upper[:, 1] = rows[:, 1] + 0.05  # one-sided
+    path_lower[:, 2], path_upper[:, 2] = rows[:, 2] - 0.2, rows[:, 2] + 0.2  # two-sided; row 3 free
+    return QpData(
+        H=M @ np.swapaxes(M, 1, 2) + 0.1 * np.eye(ns), g=rng.normal(size=(N, ns)) * 3,
+        H_N=np.eye(NX) * 2.0, g_N=rng.normal(size=NX),
+        initial=dx[0], dynamics=dynamics, dynamics_rhs=np.einsum("kij,kj->ki", dynamics, z) - dx[1:],
+        path=path, path_lower=path_lower, path_upper=path_upper,
+        u_lower=np.full((N, NU), -0.5), u_upper=np.full((N, NU), 0.5),
+        x_lower=np.full((N, NX), -3.0), x_upper=np.full((N, NX), 3.0))
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_piqp_and_clarabel_find_the_same_minimiser(seed):
+    qp = _random_qp(seed)
+    options = SqpOptions()
+    dx_c, du_c, status_c, _ = ProgramQp(N, NX, NU, NG, "clarabel", options).solve(qp)
+    dx_p, du_p, status_p, iterations = MultistageQp(N, NX, NU, NG, options).solve(qp)
+    assert dx_c is not None and dx_p is not None, (status_c, status_p)
+    np.testing.assert_allclose(dx_p, dx_c, atol=1e-5)
+    np.testing.assert_allclose(du_p, du_c, atol=1e-5)
+    assert 0 < iterations < options.piqp_max_iter
+    # And the point is feasible: the initial state, the dynamics, the rows and the bounds hold.
+    z = np.concatenate([dx_p[:-1], du_p], axis=1)
+    np.testing.assert_allclose(dx_p[0], qp.initial, atol=1e-7)
+    np.testing.assert_allclose(np.einsum("kij,kj->ki", qp.dynamics, z) - dx_p[1:], qp.dynamics_rhs, atol=1e-7)
+    rows = np.einsum("kij,kj->ki", qp.path, z)
+    assert np.all(rows >= qp.path_lower - 1e-7) and np.all(rows <= qp.path_upper + 1e-7)
+    assert np.all(np.abs(du_p) <= 0.5 + 1e-7)
+    # Not a trivial case: some input bound or inequality row is active at the minimiser.
+    active = np.isclose(np.abs(du_p), 0.5, atol=1e-6).sum() + np.isclose(rows[:, 1], qp.path_upper[:, 1], atol=1e-6).sum()
+    assert active > 0
+
+
+def test_updates_reuse_the_solver_and_follow_new_data():
+    backend = MultistageQp(N, NX, NU, NG, SqpOptions())
+    first = backend.solve(_random_qp(3))
+    solver = backend._solver
+    second = backend.solve(_random_qp(4))
+    assert backend._solver is solver
+    expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(_random_qp(4))
+    np.testing.assert_allclose(second[1], expected[1], atol=1e-5)
+    assert np.abs(first[1] - second[1]).max() > 1e-3
+
+
+def test_an_infeasible_qp_is_reported_not_returned():
+    qp = _random_qp(5)
+    qp.u_lower[:] = 1.0  # above the upper bound 0.5
+    dx, du, status, _ = MultistageQp(N, NX, NU, NG, SqpOptions()).solve(qp)
+    assert dx is None and du is None
+    assert status != "PIQP_SOLVED"
