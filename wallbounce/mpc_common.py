@@ -145,6 +145,7 @@ class MpcMemory:
     plan: Plan | None = None
     statistics: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(STATISTICS_SIZE))
     ticks: int = 0
+    total_solve_time: float = 0.0  # wall time of all solves so far, s
     failures: int = 0
     rejected: int = 0
     last_info: StepInfo | None = None
@@ -249,6 +250,7 @@ class MpcSystem(LeafSystem):
                 _log.warning("%s: solve failed at t = %.3f s (%s); previous plan kept",
                              self.get_name(), time_now, info.status)
         memory.last_info, memory.last_x0 = info, x0.copy()
+        memory.total_solve_time += info.solve_time if info else 0.0
         memory.statistics = np.array([
             memory.ticks, info.solve_time if info else 0.0, info.iterations if info else 0,
             info.qp_iterations if info else 0, status, info.cost if info else np.nan, memory.failures,

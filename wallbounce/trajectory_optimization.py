@@ -107,8 +107,10 @@ class SqpOptions:
     osqp_rho: float = 0.01
     osqp_eps: float = 1e-4
     osqp_max_iter: int = 4000
-    piqp_eps_abs: float = 1e-7
-    piqp_eps_rel: float = 1e-8
+    # 1e-6 in scaled units is 1e-8 m on a gap row; at 1e-7 PIQP stalled on a few contact QPs with the
+    # primal residual at 1.3e-7 that Clarabel solved.
+    piqp_eps_abs: float = 1e-6
+    piqp_eps_rel: float = 1e-7
     piqp_max_iter: int = 100
 
 
