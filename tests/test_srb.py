@@ -214,3 +214,12 @@ def test_kinematics_derivatives_match_finite_differences(model):
     assert_matches_finite_differences(lambda xx: srb.hand_positions(model, xx), [x])
     assert_matches_finite_differences(lambda xx, vv: srb.hand_velocities(model, xx, vv), [x, v_j])
     assert_matches_finite_differences(lambda xx: srb.base_velocity(model, xx), [x])
+
+
+def test_cross_matches_numpy_with_broadcasting_and_complex_values():
+    rng = np.random.default_rng(16)
+    a = rng.normal(size=(7, 2, 3)) + 1j * rng.normal(size=(7, 2, 3))
+    b = rng.normal(size=(7, 1, 3))
+    np.testing.assert_allclose(srb.cross(a, b), np.cross(a, b), rtol=0, atol=1e-14)
+    np.testing.assert_allclose(srb.cross(b[:, 0], np.array([0.0, 0.0, 9.81])), np.cross(b[:, 0], [0, 0, 9.81]),
+                               rtol=0, atol=1e-14)

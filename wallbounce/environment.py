@@ -137,7 +137,8 @@ class Environment:
         norm = np.sqrt(np.sum(horizontal * horizontal, axis=1, keepdims=True))
         with np.errstate(invalid="ignore", divide="ignore"):
             e_normal = np.where(norm.real > 1e-12, horizontal / norm, np.nan)
-        e_tangent = np.cross(e_normal, E_Z)
+        # e_n x e_z for a horizontal e_n: (e_n,y, -e_n,x, 0).
+        e_tangent = np.stack([e_normal[:, 1], -e_normal[:, 0], 0.0 * e_normal[:, 0]], -1)  # NaN stays NaN
         if np.ndim(points_W) == 1:
             return distance[0], e_normal[0], e_tangent[0]
         return distance, e_normal, e_tangent

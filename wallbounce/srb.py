@@ -143,6 +143,18 @@ def _arm_kinematics(plant, instance) -> ArmKinematics:
 
 # --- rotations (batched, complex safe) --------------------------------------------------------------
 
+def cross(a, b):
+    """a x b over the last axis (3), broadcast: numpy's cross, without its axis handling, which costs
+    more than the arithmetic on the MPCs' small batches."""
+    a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
+    b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
+    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
+    out[..., 0] = a1 * b2 - a2 * b1
+    out[..., 1] = a2 * b0 - a0 * b2
+    out[..., 2] = a0 * b1 - a1 * b0
+    return out
+
+
 def _skew(v):
     """[v]x for v (..., 3)."""
     zero = np.zeros_like(v[..., 0])
@@ -267,7 +279,7 @@ class Kinematics:
         out = []
         for i in range(layout.NUM_ARMS):
             adot_W = (self.R @ (self.arm_jacobian(i) @ v_j[:, 3 * i: 3 * i + 3, None]))[..., 0]
-            out.append(self.ball_velocity + np.cross(self.omega, offsets[:, i]) + adot_W)
+            out.append(self.ball_velocity + cross(self.omega, offsets[:, i]) + adot_W)
         return np.stack(out, 1)
 
 
@@ -300,9 +312,9 @@ def dynamics(params: SrbParameters, x: np.ndarray, u: np.ndarray,
     xdot[:, layout.MOMENTUM] = f_imbd[:, 0:2] + forces[:, :, 0:2].sum(1)
     gravity = np.array([0.0, 0.0, params.upper_mass * params.gravity])
     xdot[:, layout.ANGULAR_MOMENTUM] = (
-        np.cross(k.hand_offsets(), forces).sum(1) + np.cross(r, gravity)
+        cross(k.hand_offsets(), forces).sum(1) + cross(r, gravity)
         + f_imbd[:, 2:3] * _yaw_torque_axis(k.W)
-        - params.upper_mass * np.cross(k.ball_velocity, np.cross(k.omega, r)))
+        - params.upper_mass * cross(k.ball_velocity, cross(k.omega, r)))
     xdot[:, layout.BASE_POSE] = k.base_velocity
     xdot[:, layout.ARM_POSITIONS] = u[:, HybridInput.JOINT_VELOCITY]
     return xdot
@@ -319,7 +331,7 @@ def yaw_torque_axis(euler: np.ndarray) -> np.ndarray:
 
 
 def _yaw_torque_axis(W):
-    normal = np.cross(W[:, :, 1], W[:, :, 2])
+    normal = cross(W[:, :, 1], W[:, :, 2])
     return normal / normal[:, 2:3]
 
 

@@ -274,10 +274,10 @@ class MultistageQp:
 
     @staticmethod
     def _filled(pattern, values):
+        """The pattern's matrix with new values, in place (PIQP copies what it is given)."""
         matrix, permutation = pattern
-        filled = matrix.copy()
-        filled.data = values[permutation]
-        return filled
+        matrix.data[:] = values[permutation]
+        return matrix
 
     def solve(self, qp: QpData):
         nx, nu, N = self.nx, self.nu, self.N
