@@ -17,7 +17,7 @@ from pydrake.geometry import (
 )
 from pydrake.multibody.meshcat import ContactVisualizer, ContactVisualizerParams
 from pydrake.multibody.plant import AddMultibodyPlant, CoulombFriction, MultibodyPlant
-from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.multibody.tree import ModelInstanceIndex, SpatialInertia
 from pydrake.systems.framework import Context, Diagram, DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, Multiplexer
 
@@ -32,6 +32,7 @@ from wallbounce.environment import (
     register_box,
     register_floor,
 )
+from wallbounce.estimate_noise import StateNoise
 from wallbounce.estimator import SrbStateEstimator
 from wallbounce.robot import NOMINAL_ARM_POSITIONS, RobotIndices, add_shmoobot
 
@@ -94,6 +95,24 @@ def set_initial_state(plant: MultibodyPlant, plant_context: Context, instance: M
     v[idx.base_v[:3]] = [*initial.velocity, math.radians(initial.yaw_rate_deg)]
     plant.SetPositions(plant_context, q)
     plant.SetVelocities(plant_context, v)
+    set_plant_error(plant, plant_context, instance, scenario.plant_error)
+
+
+def set_plant_error(plant: MultibodyPlant, plant_context: Context, instance: ModelInstanceIndex,
+                    error) -> None:
+    """Gives the body of the plant in this context the scenario's mass and CoM error (`PlantError`).
+
+    Only this context changes: every controller evaluates the plant in a default context of its own,
+    so it keeps the model file's values, which is the model mismatch.
+    """
+    if error.body_mass_offset == 0.0 and not any(error.body_com_offset):
+        return
+    body = plant.GetBodyByName("body", instance)
+    nominal = body.default_spatial_inertia()
+    scale = 1.0 + error.body_mass_offset
+    body.SetSpatialInertiaInBodyFrame(plant_context, SpatialInertia.MakeFromCentralInertia(
+        nominal.get_mass() * scale, nominal.get_com() + np.asarray(error.body_com_offset),
+        nominal.Shift(nominal.get_com()).CalcRotationalInertia() * scale))
 
 
 @dataclasses.dataclass
@@ -195,7 +214,8 @@ def build_balance_diagram(scenario, meshcat: Meshcat | None = None) -> BalanceDi
     builder.AddNamedSystem("controller", controller.diagram)
     push = builder.AddNamedSystem("push_disturbance", PushDisturbance(plant, instance, scenario.pushes))
     state = plant.get_state_output_port()
-    builder.Connect(state, controller.diagram.GetInputPort("plant_state"))
+    builder.Connect(add_estimate_noise(builder, plant, state, scenario.estimate_noise),
+                    controller.diagram.GetInputPort("plant_state"))
     builder.Connect(controller.diagram.GetOutputPort("actuation"), plant.get_actuation_input_port())
     builder.Connect(controller.diagram.GetOutputPort("generalized_force"),
                     plant.get_applied_generalized_force_input_port())
@@ -217,6 +237,18 @@ def build_balance_diagram(scenario, meshcat: Meshcat | None = None) -> BalanceDi
     return BalanceDiagram(diagram, world, controller.estimator, controller.body_controller,
                           controller.arm_controller, controller.drive, push, controller.desired_state,
                           visualizer, scenario.controller, **controller.stack)
+
+
+def add_estimate_noise(builder: DiagramBuilder, plant: MultibodyPlant, state, noise):
+    """The port the controller reads the plant state from: `state` itself, or with the scenario's
+    `EstimateNoise` through a StateNoise system when it has any."""
+    if noise.position_std == 0.0 and noise.velocity_std == 0.0:
+        return state
+    system = builder.AddNamedSystem("estimate_noise", StateNoise(
+        plant.num_positions(), plant.num_velocities(), noise.position_std, noise.velocity_std,
+        noise.period, noise.seed))
+    builder.Connect(state, system.GetInputPort("state"))
+    return system.GetOutputPort("noisy_state")
 
 
 def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, instance: ModelInstanceIndex, scenario,

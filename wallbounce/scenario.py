@@ -132,6 +132,28 @@ class Latency:
 
 
 @dataclasses.dataclass
+class PlantError:
+    """How the simulated robot differs from its model file, which the controllers keep using (model
+    mismatch): the body's mass is scaled by 1 + `body_mass_offset` (its rotational inertia with it) and
+    its centre of mass moved by `body_com_offset` (m, body frame). Zero: the plant is the model."""
+
+    body_mass_offset: float = 0.0
+    body_com_offset: list[float] = dataclasses.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+@dataclasses.dataclass
+class EstimateNoise:
+    """Gaussian white noise on the plant state the controller reads (state-estimate error): standard
+    deviations on every position (m or rad) and every velocity (m/s or rad/s), a new draw every
+    `period` s, a function of `seed` and the time only (reproducible). Zero: no noise system."""
+
+    position_std: float = 0.0
+    velocity_std: float = 0.0
+    period: float = 0.001
+    seed: int = 0
+
+
+@dataclasses.dataclass
 class Scenario:
     """One experiment. Lengths in metres, times in seconds, angles in degrees where the key says so."""
 
@@ -156,6 +178,8 @@ class Scenario:
     contact_implicit_mpc: MpcParams = dataclasses.field(default_factory=MpcParams)
     hybrid_mpc: MpcParams = dataclasses.field(default_factory=lambda: MpcParams(rate=200.0, solver="clarabel"))
     latency: Latency = dataclasses.field(default_factory=Latency)
+    plant_error: PlantError = dataclasses.field(default_factory=PlantError)
+    estimate_noise: EstimateNoise = dataclasses.field(default_factory=EstimateNoise)
     visualization: Visualization = dataclasses.field(default_factory=Visualization)
 
     def goal_position(self) -> np.ndarray:
@@ -174,23 +198,30 @@ def load_scenario(path: str | Path) -> Scenario:
 
 def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     """As load_scenario, for YAML text; `source` names it in errors."""
-    try:
-        raw = yaml.safe_load(text)
-    except yaml.YAMLError as error:
-        raise ScenarioError(source, "", f"is not valid YAML: {error}") from None
-    if raw is None:  # an empty (or comments-only) file: all defaults; Drake's loader rejects it
-        raw, text = {}, "{}"
-    _check_schema(raw, Scenario, "", source)
-    try:
-        scenario = yaml_load_typed(schema=Scenario, data=text)
-    except Exception as error:  # the pre-check should have caught it; never let it pass unnamed
-        raise ScenarioError(source, "", str(error)) from None
+    scenario = parse_typed(text, Scenario, source)
     for i, wall in enumerate(scenario.walls):
         wall.name = wall.name or f"wall_{i}"
     for i, obstacle in enumerate(scenario.obstacles):
         obstacle.name = obstacle.name or f"obstacle_{i}"
     _check_values(scenario, source)
     return scenario
+
+
+def parse_typed(text: str, schema: type, source: str, error: type = ScenarioError):
+    """YAML text to an instance of the dataclass `schema` with `pydrake.common.yaml`, the raw YAML
+    first checked against the schema so that a bad key or type raises `error(source, key, reason)`.
+    An empty text gives the defaults. Other file kinds (sweep files) reuse it with their own error."""
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as yaml_error:
+        raise error(source, "", f"is not valid YAML: {yaml_error}") from None
+    if raw is None:  # an empty (or comments-only) file: all defaults; Drake's loader rejects it
+        raw, text = {}, "{}"
+    _check_schema(raw, schema, "", source, error)
+    try:
+        return yaml_load_typed(schema=schema, data=text)
+    except Exception as load_error:  # the pre-check should have caught it; never let it pass unnamed
+        raise error(source, "", str(load_error)) from None
 
 
 def _fields(schema) -> dict[str, typing.Any]:
@@ -200,32 +231,32 @@ def _fields(schema) -> dict[str, typing.Any]:
     return {field.name: field.type for field in schema.__fields__}
 
 
-def _check_schema(value, schema, key: str, source: str) -> None:
+def _check_schema(value, schema, key: str, source: str, error: type = ScenarioError) -> None:
     """Recursively checks raw YAML `value` against type `schema`, naming `key` on failure."""
     origin = typing.get_origin(schema)
     if origin is typing.Union or origin is types.UnionType:
         options = [arg for arg in typing.get_args(schema) if arg is not type(None)]
         if value is None:
             return
-        return _check_schema(value, options[0], key, source)
+        return _check_schema(value, options[0], key, source, error)
     if origin is list:
         if not isinstance(value, list):
-            raise ScenarioError(source, key, f"expected a list, got {type(value).__name__} {value!r}")
+            raise error(source, key, f"expected a list, got {type(value).__name__} {value!r}")
         (item,) = typing.get_args(schema)
         for i, element in enumerate(value):
-            _check_schema(element, item, f"{key}[{i}]", source)
+            _check_schema(element, item, f"{key}[{i}]", source, error)
         return
     if dataclasses.is_dataclass(schema) or hasattr(schema, "__fields__"):
         if not isinstance(value, dict):
-            raise ScenarioError(source, key, f"expected a mapping of {schema.__name__} fields, got {value!r}")
+            raise error(source, key, f"expected a mapping of {schema.__name__} fields, got {value!r}")
         fields = _fields(schema)
         for name, element in value.items():
             child = f"{key}.{name}" if key else str(name)
             if not key and str(name).startswith("_"):
                 continue  # Drake's loader ignores top-level `_` keys: they hold YAML anchors
             if name not in fields:
-                raise ScenarioError(source, child, f"unknown key (known: {', '.join(sorted(fields))})")
-            _check_schema(element, fields[name], child, source)
+                raise error(source, child, f"unknown key (known: {', '.join(sorted(fields))})")
+            _check_schema(element, fields[name], child, source, error)
         return
     if schema is float:
         # PyYAML reads `1e-3` (no dot) as a string; Drake's loader parses such strings with float().
@@ -239,7 +270,7 @@ def _check_schema(value, schema, key: str, source: str) -> None:
     else:
         ok = True
     if not ok:
-        raise ScenarioError(source, key, f"expected {schema.__name__}, got {type(value).__name__} {value!r}")
+        raise error(source, key, f"expected {schema.__name__}, got {type(value).__name__} {value!r}")
 
 
 def _parses_as_float(value) -> bool:
@@ -375,6 +406,18 @@ def _check_values(s: Scenario, source: str) -> None:
             fail(f"{key}.num_intervals", f"needs at least 2, got {mpc.num_intervals}")
         if mpc.solver not in ("osqp", "clarabel", "ipopt", "snopt"):
             fail(f"{key}.solver", f"must be osqp, clarabel, ipopt or snopt, got '{mpc.solver}'")
+    finite("plant_error.body_mass_offset", s.plant_error.body_mass_offset)
+    if s.plant_error.body_mass_offset <= -1.0:
+        fail("plant_error.body_mass_offset", f"must be above -1 (a positive mass), got {s.plant_error.body_mass_offset}")
+    length("plant_error.body_com_offset", s.plant_error.body_com_offset, 3)
+    for key in ("position_std", "velocity_std"):
+        value = getattr(s.estimate_noise, key)
+        finite(f"estimate_noise.{key}", value)
+        if value < 0:
+            fail(f"estimate_noise.{key}", f"must not be negative, got {value}")
+    positive("estimate_noise.period", s.estimate_noise.period)
+    if s.estimate_noise.seed < 0:
+        fail("estimate_noise.seed", f"must not be negative, got {s.estimate_noise.seed}")
     positive("planner.speed", s.planner.speed)
     positive("planner.acceleration", s.planner.acceleration)
     _check_initial_clearance(s, source)

@@ -1,0 +1,209 @@
+"""A sweep's report from its result table alone: survival against push magnitude per configuration
+(with and without arm contacts), failure reasons, and a JSON summary.
+
+Survival counts the trials that ran (an exception is the tool's failure, not the robot's: counted
+apart). The push at which survival drops below 90 % comes from a logistic fit of success against push
+magnitude (maximum likelihood, a small ridge so that a sample without overlap still gives a number),
+with the first magnitude bin below 90 % beside it as a model-free check.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from wallbounce.sweep.results import read_rows
+
+SURVIVAL = 0.9
+CONFIG_LABELS = {True: "arm_contacts", False: "ball_drive_only", None: "base"}
+
+
+def summarize(rows: list[dict]) -> dict:
+    """The JSON summary of a table's rows (see the module doc)."""
+    configs = {}
+    for flag, label in CONFIG_LABELS.items():
+        group = [r for r in rows if r["params"].get("arm_contacts") is flag]
+        if group:
+            configs[label] = _configuration(group)
+    summary = {"trials": len(rows), "survival_threshold": SURVIVAL, "configurations": configs,
+               "throughput": _throughput(rows)}
+    arms = configs.get("arm_contacts", {}).get("push_at_90_percent", {}).get("logistic")
+    ball = configs.get("ball_drive_only", {}).get("push_at_90_percent", {}).get("logistic")
+    summary["ratio_arm_contacts_to_ball_drive_only"] = arms / ball if arms and ball else None
+    return summary
+
+
+def _configuration(rows: list[dict]) -> dict:
+    ran = [r for r in rows if not str(r["failure"] or "").startswith("exception")]
+    reasons = {}
+    for r in rows:
+        key = "exception" if str(r["failure"] or "").startswith("exception") else (r["failure"] or "survived")
+        reasons[key] = reasons.get(key, 0) + 1
+    out = {"trials": len(rows), "ran": len(ran), "survived": sum(r["success"] for r in ran),
+           "survival": (sum(r["success"] for r in ran) / len(ran)) if ran else None,
+           "outcomes": dict(sorted(reasons.items())),
+           "not_returned": sum(bool(r.get("not_returned")) for r in ran),
+           "body_touched_wall": sum(bool(r.get("body_touched_wall")) for r in ran),
+           "median_max_lean_deg": _median([r["max_lean_deg"] for r in ran]),
+           "median_solve_time_s": _solve_times(ran)}
+    pushed = [r for r in ran if "push_magnitude" in r["params"]]
+    if pushed:
+        magnitude = np.array([r["params"]["push_magnitude"] for r in pushed])
+        success = np.array([bool(r["success"]) for r in pushed])
+        out["bins"] = _bins(magnitude, success)
+        out["push_at_90_percent"] = _threshold(magnitude, success, out["bins"])
+    return out
+
+
+def _median(values):
+    values = [v for v in values if v is not None]
+    return float(np.median(values)) if values else None
+
+
+def _solve_times(rows) -> dict:
+    names = sorted({name for r in rows for name in r["run"].get("solve_time", {})})
+    return {name: _median([r["run"]["solve_time"].get(name, {}).get("median") for r in rows]) for name in names}
+
+
+def _bins(magnitude: np.ndarray, success: np.ndarray) -> list[dict]:
+    count = int(np.clip(round(math.sqrt(len(magnitude))), 1, 12))
+    low, high = float(magnitude.min()), float(magnitude.max())
+    edges = np.linspace(low, high if high > low else low + 1.0, count + 1)
+    index = np.clip(np.searchsorted(edges, magnitude, side="right") - 1, 0, count - 1)
+    bins = []
+    for k in range(count):
+        inside = success[index == k]
+        n, s = len(inside), int(inside.sum())
+        bins.append({"low": float(edges[k]), "high": float(edges[k + 1]), "trials": n, "survived": s,
+                     "survival": s / n if n else None, "interval_95": _wilson(s, n)})
+    return bins
+
+
+def _wilson(successes: int, n: int, z: float = 1.96):
+    if n == 0:
+        return None
+    p = successes / n
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return [max(0.0, centre - half), min(1.0, centre + half)]
+
+
+def logistic_fit(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3, iterations: int = 100):
+    """(a, b) of P(y) = 1 / (1 + exp(-(a + b x))) by Newton's method on the penalised likelihood."""
+    scale = max(float(np.abs(x).max()), 1e-9)
+    X = np.column_stack([np.ones_like(x), x / scale])
+    w = np.zeros(2)
+    for _ in range(iterations):
+        p = 1 / (1 + np.exp(-np.clip(X @ w, -30, 30)))
+        gradient = X.T @ (y - p) - ridge * w
+        hessian = X.T @ (X * (p * (1 - p))[:, None]) + ridge * np.eye(2)
+        step = np.linalg.solve(hessian, gradient)
+        w += step
+        if np.abs(step).max() < 1e-10:
+            break
+    return float(w[0]), float(w[1] / scale)
+
+
+def _threshold(magnitude: np.ndarray, success: np.ndarray, bins: list[dict]) -> dict:
+    below = next((b for b in bins if b["survival"] is not None and b["survival"] < SURVIVAL), None)
+    out = {"logistic": None, "first_bin_below": [below["low"], below["high"]] if below else None,
+           "note": ""}
+    if success.all():
+        out["note"] = f"survival stays at 100 % up to {magnitude.max():.1f} N, the largest push tried"
+        return out
+    if not success.any():
+        out["note"] = f"no trial survived, from {magnitude.min():.1f} N"
+        return out
+    a, b = logistic_fit(magnitude, success.astype(float))
+    if b >= 0:
+        out["note"] = "survival does not fall with push magnitude in this sample"
+        return out
+    out["logistic"] = (math.log(SURVIVAL / (1 - SURVIVAL)) - a) / b
+    out["logistic_coefficients"] = [a, b]
+    return out
+
+
+def _throughput(rows: list[dict]) -> list[dict]:
+    sessions = {}
+    for r in rows:
+        run = r["run"]
+        sessions.setdefault((run.get("executor"), run.get("session")), []).append(run)
+    out = []
+    for (executor, session), runs in sessions.items():
+        elapsed = max(r["finished_at"] for r in runs) - min(r["started_at"] for r in runs)
+        out.append({"executor": executor, "session": session, "trials": len(runs), "elapsed_s": elapsed,
+                    "trials_per_minute": 60 * len(runs) / elapsed if elapsed > 0 else None,
+                    "median_trial_wall_time_s": _median([r["wall_time"] for r in runs])})
+    return out
+
+
+def write_report(table: str | Path, output: str | Path | None = None) -> dict:
+    """Reads the table (results.jsonl or its directory), writes summary.json, survival.png and
+    failures.png into `output` (default: the table's directory) and returns the summary."""
+    table = Path(table)
+    rows = read_rows(table)
+    output = Path(output) if output else (table if table.is_dir() else table.parent)
+    output.mkdir(parents=True, exist_ok=True)
+    summary = summarize(rows)
+    (output / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    _plot_survival(summary, output / "survival.png")
+    _plot_failures(summary, output / "failures.png")
+    return summary
+
+
+def _plot_survival(summary: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    figure, axis = plt.subplots(figsize=(7, 4.2))
+    for label, config in summary["configurations"].items():
+        bins = [b for b in config.get("bins", []) if b["trials"]]
+        if not bins:
+            continue
+        centres = np.array([(b["low"] + b["high"]) / 2 for b in bins])
+        rate = np.array([b["survival"] for b in bins])
+        interval = np.array([b["interval_95"] for b in bins])
+        line = axis.errorbar(centres, rate, yerr=[rate - interval[:, 0], interval[:, 1] - rate], fmt="o",
+                             capsize=3, label=f"{label.replace('_', ' ')} ({config['ran']} trials)")
+        threshold = config["push_at_90_percent"]
+        if threshold.get("logistic_coefficients"):
+            a, b = threshold["logistic_coefficients"]
+            x = np.linspace(bins[0]["low"], bins[-1]["high"], 200)
+            axis.plot(x, 1 / (1 + np.exp(-(a + b * x))), color=line[0].get_color(), alpha=0.7)
+            axis.axvline(threshold["logistic"], color=line[0].get_color(), linestyle=":")
+    axis.axhline(SURVIVAL, color="grey", linewidth=0.8, linestyle="--")
+    axis.set_xlabel("push magnitude (N)")
+    axis.set_ylabel("survival rate")
+    axis.set_ylim(-0.05, 1.05)
+    axis.legend(loc="lower left")
+    axis.set_title("Survival against push magnitude (95 % intervals; dotted: 90 % point)")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)
+
+
+def _plot_failures(summary: dict, path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    configs = summary["configurations"]
+    reasons = sorted({reason for c in configs.values() for reason in c["outcomes"]})
+    figure, axis = plt.subplots(figsize=(7, 3.6))
+    width = 0.8 / max(len(configs), 1)
+    for k, (label, config) in enumerate(configs.items()):
+        counts = [config["outcomes"].get(reason, 0) for reason in reasons]
+        axis.bar(np.arange(len(reasons)) + k * width, counts, width, label=label.replace("_", " "))
+    axis.set_xticks(np.arange(len(reasons)) + width * (len(configs) - 1) / 2, reasons)
+    axis.set_ylabel("trials")
+    axis.legend()
+    axis.set_title("Outcomes")
+    figure.tight_layout()
+    figure.savefig(path, dpi=120)
+    plt.close(figure)

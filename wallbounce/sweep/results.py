@@ -1,0 +1,111 @@
+"""The result table of a sweep: `results.jsonl` in its output directory, one JSON row per trial.
+
+Rows are appended as trials finish, each flushed and fsynced, so a sweep killed at any moment loses
+at most the trials that were running; a partial last line (killed mid-write) is dropped on reopening.
+`sweep.json` beside it holds the sweep's fingerprint: the table resumes only the sweep it belongs to,
+skipping the trials it holds, and refuses a second row for a trial. A lock keeps two sweeps from
+writing one table.
+
+A row: trial, params (the sampled inputs), success, failure (None, "fell", "hit_wall" or
+"exception: TYPE: MESSAGE"), fell / fell_at, hit_wall / hit_wall_at, body_touched_wall (any contact
+of ball or column with a wall or obstacle), not_returned / return_distance,
+max_lean_deg, max_body_penetration, min_wall_distance, max_commanded_hand_force, max_contact_force,
+final_position, stopped_at, mpc (per MPC: ticks, failures, rejected), traceback, and `run`: what
+depends on the machine (wall time, real-time factor, solve-time statistics, worker, executor, session,
+start and finish times). An exception row has only trial, params, success, failure, traceback, run.
+"""
+
+from __future__ import annotations
+
+import fcntl
+import json
+import os
+from pathlib import Path
+
+from wallbounce.sweep.spec import SweepError
+
+TABLE, META = "results.jsonl", "sweep.json"
+
+
+class ResultTable:
+    """The append-only table of one sweep in `directory`; use as a context manager (holds the lock)."""
+
+    def __init__(self, directory: str | Path, meta: dict):
+        self.directory = Path(directory)
+        self.path = self.directory / TABLE
+        self._meta = meta
+        self._file = None
+        self._completed: set[int] = set()
+
+    def __enter__(self) -> "ResultTable":
+        self.directory.mkdir(parents=True, exist_ok=True)
+        meta_path = self.directory / META
+        if meta_path.exists():
+            held = json.loads(meta_path.read_text())
+            if held.get("fingerprint") != self._meta["fingerprint"]:
+                raise SweepError(str(meta_path), "fingerprint",
+                                 f"{self.directory} holds another sweep ('{held.get('name')}', "
+                                 f"{held.get('fingerprint')}); use a new --output directory")
+        else:
+            _write_durably(meta_path, json.dumps(self._meta, indent=2) + "\n")
+        self._file = open(self.path, "a+b")
+        try:
+            fcntl.flock(self._file.fileno(), fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            self._file.close()
+            raise SweepError(str(self.path), "", "another sweep is writing this table") from None
+        self._drop_partial_last_line()
+        self._completed = {row["trial"] for row in read_rows(self.path)}
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self._file.close()  # releases the lock
+
+    def completed(self) -> set[int]:
+        """The trials that have a row."""
+        return set(self._completed)
+
+    def append(self, row: dict) -> None:
+        """Writes one row durably. A trial that already has a row is refused (ValueError)."""
+        if row["trial"] in self._completed:
+            raise ValueError(f"trial {row['trial']} already has a row in {self.path}")
+        self._file.write((json.dumps(row, sort_keys=True, allow_nan=False) + "\n").encode())
+        self._file.flush()
+        os.fsync(self._file.fileno())
+        self._completed.add(row["trial"])
+
+    def _drop_partial_last_line(self) -> None:
+        self._file.seek(0)
+        data = self._file.read()
+        if data and not data.endswith(b"\n"):
+            self._file.truncate(data.rfind(b"\n") + 1)
+            os.fsync(self._file.fileno())
+
+
+def read_rows(path: str | Path) -> list[dict]:
+    """The rows of a table file (a results.jsonl or its directory), in the order they were written;
+    an unterminated last line (a write cut short) is ignored, any other bad line raises SweepError."""
+    path = Path(path)
+    if path.is_dir():
+        path = path / TABLE
+    if not path.exists():
+        raise SweepError(str(path), "", "no result table here")
+    text = path.read_text()
+    lines = text.split("\n")
+    complete = lines[:-1]  # the text after the last newline is empty or a cut-short row
+    rows = []
+    for number, line in enumerate(complete, 1):
+        if not line.strip():
+            continue
+        try:
+            rows.append(json.loads(line))
+        except json.JSONDecodeError as error:
+            raise SweepError(str(path), f"line {number}", f"is not a JSON row ({error})") from None
+    return rows
+
+
+def _write_durably(path: Path, text: str) -> None:
+    with open(path, "w") as f:
+        f.write(text)
+        f.flush()
+        os.fsync(f.fileno())

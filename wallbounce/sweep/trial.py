@@ -1,0 +1,229 @@
+"""One trial: a base scenario and sampled parameters in, one result row out.
+
+`run_trial` is what every executor runs, in a worker process. It is pure in its inputs: the row,
+apart from its `run` section (wall time, solve times, which worker: facts of the machine), is the
+same bit for bit wherever and whenever the trial runs. It never raises: an exception (an invalid
+sampled scenario, a solver or simulator error) becomes a row with failure "exception: ..." and the
+traceback.
+"""
+
+from __future__ import annotations
+
+import copy
+import dataclasses
+import logging
+import math
+import os
+import socket
+import time
+import traceback
+
+import numpy as np
+
+from wallbounce.sweep.spec import SuccessCriteria
+
+# Failure reasons of a row; an exception's is "exception: TYPE: MESSAGE".
+FELL, HIT_WALL, EXCEPTION = "fell", "hit_wall", "exception"
+# How often the trial checks the ball's and column's contacts with walls and obstacles (s simulated).
+CONTACT_CHECK_PERIOD = 0.005
+
+
+@dataclasses.dataclass
+class TrialTask:
+    """What a worker needs for one trial: plain values, so it pickles to any process or machine."""
+
+    trial: int
+    base_yaml: str  # the base scenario (sweep overrides applied) as YAML
+    source: str  # names the base scenario in errors
+    params: dict
+    success: SuccessCriteria
+
+
+def apply_parameters(base, params: dict):
+    """A copy of Scenario `base` with the sampled `params` (names of spec.Vary) applied."""
+    s = copy.deepcopy(base)
+    if s.pushes:
+        push = s.pushes[0]
+        push.magnitude = params.get("push_magnitude", push.magnitude)
+        push.direction_deg = params.get("push_direction_deg", push.direction_deg)
+        push.start = params.get("push_start", push.start)
+        push.duration = params.get("push_duration", push.duration)
+    if s.walls:
+        wall = s.walls[0]
+        robot = np.asarray(s.initial.position, float)
+        start, end = np.asarray(wall.start, float), np.asarray(wall.end, float)
+        if "wall_distance" in params:
+            along = (end - start) / np.linalg.norm(end - start)
+            normal = np.array([-along[1], along[0]])
+            offset = float((start - robot) @ normal)  # robot to centre line, along the normal
+            normal, offset = (normal, offset) if offset >= 0 else (-normal, -offset)
+            shift = (params["wall_distance"] + 0.5 * wall.thickness - offset) * normal
+            start, end = start + shift, end + shift
+        if "wall_angle_deg" in params:
+            a = math.radians(params["wall_angle_deg"])
+            rotation = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+            start, end = robot + rotation @ (start - robot), robot + rotation @ (end - robot)
+        wall.start, wall.end = start.tolist(), end.tolist()
+    for key in ("f_max", "alpha", "beta", "mu"):
+        setattr(s.contact, key, params.get(f"contact_{key}", getattr(s.contact, key)))
+    error = s.plant_error
+    error.body_mass_offset = params.get("body_mass_offset", error.body_mass_offset)
+    error.body_com_offset = [params.get(f"body_com_offset_{axis}", value)
+                             for axis, value in zip("xyz", error.body_com_offset)]
+    noise = s.estimate_noise
+    noise.position_std = params.get("estimate_position_noise", noise.position_std)
+    noise.velocity_std = params.get("estimate_velocity_noise", noise.velocity_std)
+    noise.seed = params.get("estimate_noise_seed", noise.seed)
+    s.arm_contacts = params.get("arm_contacts", s.arm_contacts)
+    return s
+
+
+def trial_scenario(task: TrialTask):
+    """The trial's scenario, validated as a scenario file is (it is written out and parsed again, so an
+    impossible sample, e.g. a wall moved into the robot, raises ScenarioError naming the key)."""
+    from pydrake.common.yaml import yaml_dump_typed
+
+    from wallbounce.scenario import Scenario, parse_scenario
+
+    base = parse_scenario(task.base_yaml, source=task.source)
+    scenario = apply_parameters(base, task.params)
+    return parse_scenario(yaml_dump_typed(scenario, schema=Scenario), source=f"trial {task.trial}")
+
+
+def run_trial(task: TrialTask) -> dict:
+    """Simulates one trial and returns its row (see `results` for the columns). Never raises."""
+    import wallbounce
+
+    start = time.perf_counter()
+    row = {"trial": task.trial, "params": task.params}
+    run_info = {"worker": f"{socket.gethostname()}:{os.getpid()}", "package": wallbounce.__file__,
+                "started_at": time.time()}
+    log = logging.getLogger("wallbounce")
+    level = log.level
+    log.setLevel(logging.ERROR)  # a fall or a failed MPC tick is in the row; per-tick warnings would flood
+    try:
+        row.update(_simulate(trial_scenario(task), task.success, run_info))
+    except Exception as error:  # the row records it; the sweep goes on
+        message = str(error).strip().splitlines()[0] if str(error).strip() else ""
+        row.update(success=False, failure=f"{EXCEPTION}: {type(error).__name__}: {message}"[:300],
+                   traceback=traceback.format_exc())
+    finally:
+        log.setLevel(level)
+    run_info.update(wall_time=time.perf_counter() - start, finished_at=time.time())
+    row["run"] = run_info
+    return row
+
+
+def _simulate(scenario, success: SuccessCriteria, run_info: dict) -> dict:
+    from wallbounce.simulation import ScenarioRun, lean_angle
+
+    run = ScenarioRun(scenario)
+    observer = _Observer(run)
+    run.simulator.set_monitor(observer)
+    summary = run.run()
+    times = np.array([t for t, _, _ in run.samples])
+    base = np.array([q for _, q, _ in run.samples])
+    lean = np.degrees([lean_angle(pitch, roll) for pitch, roll in base[:, 3:5]])
+    fell_at = _first(times, lean > success.max_lean_deg)
+    hit_at = observer.first_penetration_time(success.max_wall_penetration)
+    failure = None
+    if fell_at is not None or hit_at is not None:
+        failure = HIT_WALL if fell_at is None or (hit_at is not None and hit_at <= fell_at) else FELL
+    return_distance, not_returned = _return_check(scenario, success, times, base, fell_at is not None)
+    run_info.update(realtime_factor=summary.realtime_factor, solve_time=observer.solve_time_statistics())
+    return {
+        "success": failure is None, "failure": failure,
+        "fell": fell_at is not None, "fell_at": fell_at,
+        "hit_wall": hit_at is not None, "hit_wall_at": hit_at,
+        "body_touched_wall": observer.max_penetration > 0.0,
+        "not_returned": not_returned, "return_distance": return_distance,
+        "max_lean_deg": float(lean.max()),
+        "max_body_penetration": observer.max_penetration,
+        "min_wall_distance": {name: (None if math.isinf(d) else d) for name, d in summary.min_wall_distance.items()},
+        "max_commanded_hand_force": summary.max_commanded_hand_force,
+        "max_contact_force": summary.max_contact_force,
+        "final_position": summary.final_position,
+        "stopped_at": summary.stopped_at,
+        "mpc": observer.counters(),
+        "traceback": None,
+    }
+
+
+def _first(times: np.ndarray, mask: np.ndarray) -> float | None:
+    return float(times[np.argmax(mask)]) if mask.any() else None
+
+
+def _return_check(scenario, success: SuccessCriteria, times, base, fell: bool):
+    """(distance from the goal at the check time, not_returned): the check is `return_delay` s after the
+    last push ends (after the start with no push); (None, None) when the run ended earlier upright."""
+    last_push_end = max((p.start + p.duration for p in scenario.pushes), default=0.0)
+    after = np.flatnonzero(times >= last_push_end + success.return_delay - 1e-9)
+    if not len(after):
+        return None, (True if fell else None)
+    distance = float(np.linalg.norm(base[after[0], :2] - scenario.goal_position()))
+    return distance, fell or distance > success.return_radius
+
+
+class _Observer:
+    """A simulator monitor: every MPC tick's solve time and counters, and the deepest penetration of
+    the ball or column into a wall or obstacle (with when it first passed each depth)."""
+
+    def __init__(self, run):
+        from pydrake.systems.framework import EventStatus
+
+        from wallbounce.mpc_common import STAT_SOLVE_TIME
+
+        self._succeeded, self._solve_time_index = EventStatus.Succeeded, STAT_SOLVE_TIME
+        system = run.system
+        self._mpcs = [(name, getattr(system, name)) for name in ("contact_implicit_mpc", "hybrid_mpc")
+                      if getattr(system, name) is not None]
+        self._ticks = {name: 0 for name, _ in self._mpcs}
+        self._solve_times = {name: [] for name, _ in self._mpcs}
+        self._memories = {}
+        world = system.world
+        plant = world.plant
+        self._plant, self._plant_context = plant, run.plant_context
+        self._robot = {g for name in ("ball", "body")
+                       for g in plant.GetCollisionGeometriesForBody(plant.GetBodyByName(name, world.instance))}
+        self._environment = set(world.environment_names)
+        self._next_check = 0.0
+        self.max_penetration = 0.0
+        self._depth_times: list[tuple[float, float]] = []  # (depth, time), depth increasing
+
+    def __call__(self, context):
+        for name, mpc in self._mpcs:
+            memory = mpc.memory(mpc.GetMyContextFromRoot(context))
+            self._memories[name] = memory
+            if memory.ticks > self._ticks[name]:
+                self._ticks[name] = memory.ticks
+                self._solve_times[name].append(float(memory.statistics[self._solve_time_index]))
+        t = context.get_time()
+        if self._environment and t >= self._next_check - 1e-9:
+            self._next_check = t + CONTACT_CHECK_PERIOD
+            self._check_contacts(t)
+        return self._succeeded()
+
+    def _check_contacts(self, t: float) -> None:
+        results = self._plant.get_contact_results_output_port().Eval(self._plant_context)
+        for i in range(results.num_point_pair_contacts()):
+            pair = results.point_pair_contact_info(i).point_pair()
+            ids = {pair.id_A, pair.id_B}
+            if ids & self._robot and ids & self._environment and pair.depth > self.max_penetration:
+                self.max_penetration = float(pair.depth)
+                self._depth_times.append((self.max_penetration, t))
+
+    def first_penetration_time(self, depth: float) -> float | None:
+        return next((t for d, t in self._depth_times if d > depth), None)
+
+    def counters(self) -> dict:
+        return {name: {"ticks": int(m.ticks), "failures": int(m.failures), "rejected": int(m.rejected)}
+                for name, m in self._memories.items()}
+
+    def solve_time_statistics(self) -> dict:
+        stats = {}
+        for name, times in self._solve_times.items():
+            if times:
+                t = np.array(times)
+                stats[name] = {"median": float(np.median(t)), "p90": float(np.percentile(t, 90)),
+                               "max": float(t.max()), "mean": float(t.mean()), "count": len(times)}
+        return stats
