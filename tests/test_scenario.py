@@ -188,6 +188,14 @@ FAILURES = [
      " {name: a, start: [2, -1], end: [2, 1]}]\n", "walls/obstacles", "unique"),
     ("duplicate_wall_obstacle_names", FAR_WALL.replace("start:", "name: box, start:")
      + "obstacles: [{name: box, center: [2, 2]}]\n", "walls/obstacles", "unique"),
+    ("mass_offset_minus_one", "plant_error: {body_mass_offset: -1.0}\n", "plant_error.body_mass_offset",
+     "above -1"),
+    ("com_offset_wrong_length", "plant_error: {body_com_offset: [0.01, 0.0]}\n", "plant_error.body_com_offset",
+     "needs 3"),
+    ("negative_noise_std", "estimate_noise: {velocity_std: -0.1}\n", "estimate_noise.velocity_std",
+     "not be negative"),
+    ("zero_noise_period", "estimate_noise: {position_std: 0.01, period: 0.0}\n", "estimate_noise.period",
+     "positive"),
     # Plant options Drake checks only when the plant is built (or aborts the process on).
     ("unknown_contact_model", "plant: {contact_model: bogus}\n", "plant.contact_model", "bogus"),
     ("negative_stiction_tolerance", FAR_WALL + "plant: {stiction_tolerance: -1.0}\n",

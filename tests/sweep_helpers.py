@@ -1,0 +1,41 @@
+"""Shared by the sweep tests: sweep files written next to a test, and trial functions for workers."""
+
+import textwrap
+import time
+from pathlib import Path
+
+from wallbounce.scenario import DIAGRAMS_DIR
+
+BASE = DIAGRAMS_DIR / "disturbance_rejection.yaml"
+
+# Short balance-controller trials of the disturbance scenario (about 0.5 s of wall time each) that
+# exercise a push, the wall, the plant error, the estimate noise and both arm_contacts settings.
+SHORT_SWEEP = f"""\
+name: short
+scenario: {BASE}
+trials: 4
+seed: 11
+overrides: {{controller: balance, duration: 1.0}}
+vary:
+  push_magnitude: {{uniform: [20.0, 200.0]}}
+  push_start: {{uniform: [0.1, 0.3]}}
+  wall_distance: {{uniform: [0.4, 0.6]}}
+  body_mass_offset: {{normal: [0.0, 0.03]}}
+  body_com_offset_x: {{uniform: [-0.01, 0.01]}}
+  estimate_position_noise: {{value: 0.001}}
+  estimate_velocity_noise: {{value: 0.01}}
+  arm_contacts: [true, false]
+success: {{return_delay: 0.5}}
+trial_timeout: 120
+"""
+
+
+def write_sweep(directory: Path, text: str, name: str = "sweep.yaml") -> Path:
+    path = Path(directory) / name
+    path.write_text(textwrap.dedent(text))
+    return path
+
+
+def sleeping_trial(task):
+    """A trial that never finishes in a test's patience (for the timeout test)."""
+    time.sleep(600)
