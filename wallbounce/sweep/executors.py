@@ -34,6 +34,8 @@ def _pending_message(pending_tasks: list, timeout: float) -> str:
 class LocalExecutor:
     """A `concurrent.futures.ProcessPoolExecutor` of `workers` spawned processes (default: CPU count)."""
 
+    startup_margin = STARTUP_MARGIN
+
     def __init__(self, workers: int | None = None):
         self.workers = workers or os.cpu_count() or 1
         self._pool: concurrent.futures.ProcessPoolExecutor | None = None
@@ -63,7 +65,7 @@ class LocalExecutor:
         pending = set(futures)
         first = True
         while pending:
-            wait = timeout + (STARTUP_MARGIN if first else 0.0)
+            wait = timeout + (self.startup_margin if first else 0.0)
             done, pending = concurrent.futures.wait(pending, timeout=wait,
                                                     return_when=concurrent.futures.FIRST_COMPLETED)
             if not done:
@@ -81,6 +83,8 @@ class DaskExecutor:
     """A Dask distributed client: of the cluster at `scheduler` (e.g. tcp://host:8786), or of a
     LocalCluster of `workers` single-threaded worker processes started here (and closed after)."""
 
+    startup_margin = STARTUP_MARGIN
+
     def __init__(self, scheduler: str | None = None, workers: int | None = None):
         self.scheduler = scheduler
         self.workers = workers or os.cpu_count() or 1
@@ -95,13 +99,13 @@ class DaskExecutor:
         from distributed import Client, LocalCluster
 
         if self.scheduler:
-            self.client = Client(self.scheduler, timeout=STARTUP_MARGIN)
+            self.client = Client(self.scheduler, timeout=self.startup_margin)
             return self
         path = os.pathsep.join(p for p in (PACKAGE_ROOT, os.environ.get("PYTHONPATH")) if p)
         self._cluster = LocalCluster(n_workers=self.workers, threads_per_worker=1, processes=True,
                                      dashboard_address=None, env={"PYTHONPATH": path},
-                                     timeout=STARTUP_MARGIN)
-        self.client = Client(self._cluster, timeout=STARTUP_MARGIN)
+                                     timeout=self.startup_margin)
+        self.client = Client(self._cluster, timeout=self.startup_margin)
         return self
 
     def __exit__(self, *exc) -> None:
@@ -119,7 +123,7 @@ class DaskExecutor:
         pending = set(futures)
         first = True
         while pending:
-            wait_for = timeout + (STARTUP_MARGIN if first else 0.0)
+            wait_for = timeout + (self.startup_margin if first else 0.0)
             try:
                 done, pending = wait(pending, timeout=wait_for, return_when="FIRST_COMPLETED")
             except TimeoutError:

@@ -98,9 +98,12 @@ def run_trial(task: TrialTask) -> dict:
     row = {"trial": task.trial, "params": task.params}
     run_info = {"worker": f"{socket.gethostname()}:{os.getpid()}", "package": wallbounce.__file__,
                 "started_at": time.time()}
-    log = logging.getLogger("wallbounce")
-    level = log.level
-    log.setLevel(logging.ERROR)  # a fall or a failed MPC tick is in the row; per-tick warnings would flood
+    # A fall or a failed MPC tick is in the row; per-tick warnings (ours, and the solvers' through
+    # Drake's logger) would flood the sweep's terminal.
+    quiet = {logging.getLogger("wallbounce"): logging.ERROR, logging.getLogger("drake"): logging.WARNING}
+    levels = {log: log.level for log in quiet}
+    for log, level in quiet.items():
+        log.setLevel(level)
     try:
         row.update(_simulate(trial_scenario(task), task.success, run_info))
     except Exception as error:  # the row records it; the sweep goes on
@@ -108,7 +111,8 @@ def run_trial(task: TrialTask) -> dict:
         row.update(success=False, failure=f"{EXCEPTION}: {type(error).__name__}: {message}"[:300],
                    traceback=traceback.format_exc())
     finally:
-        log.setLevel(level)
+        for log, level in levels.items():
+            log.setLevel(level)
     run_info.update(wall_time=time.perf_counter() - start, finished_at=time.time())
     row["run"] = run_info
     return row

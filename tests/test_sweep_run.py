@@ -1,0 +1,138 @@
+"""Running sweeps (wallbounce.sweep runner, executors, results): the same row on the process pool and
+on a Dask LocalCluster started here, a raising trial recorded while the sweep goes on, a sweep killed
+half-way and restarted with no trial run twice, timeouts, and the table's own rules."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+from sweep_helpers import SHORT_SWEEP, sleeping_trial, write_sweep
+
+import wallbounce
+from wallbounce.sweep import (
+    DaskExecutor,
+    LocalExecutor,
+    ResultTable,
+    SweepError,
+    SweepTimeout,
+    parse_sweep,
+    read_rows,
+    run_sweep,
+)
+from wallbounce.sweep.executors import PACKAGE_ROOT
+
+
+def reproducible(row: dict) -> dict:
+    """A row without its `run` section (wall time, solve times, worker: facts of the machine)."""
+    return {key: value for key, value in row.items() if key != "run"}
+
+
+def test_the_same_seed_gives_the_same_row_on_both_executors(tmp_path):
+    sweep = parse_sweep(SHORT_SWEEP, "short.yaml")
+    local = run_sweep(sweep, tmp_path / "local", LocalExecutor(2), progress=False)
+    dask = run_sweep(sweep, tmp_path / "dask", DaskExecutor(workers=2), progress=False)
+    assert sorted(local.ran) == sorted(dask.ran) == [0, 1, 2, 3]
+    by_executor = {}
+    for name in ("local", "dask"):
+        rows = read_rows(tmp_path / name)
+        by_executor[name] = {row["trial"]: row for row in rows}
+        for row in rows:
+            # Each worker imported this worktree's package, not another copy.
+            assert row["run"]["package"] == wallbounce.__file__
+            assert row["run"]["worker"].split(":")[-1] != str(os.getpid())
+    assert {r["run"]["executor"] for r in by_executor["dask"].values()} == {"dask:LocalCluster:2"}
+    for trial, row in by_executor["local"].items():
+        assert reproducible(row) == reproducible(by_executor["dask"][trial])
+    outcomes = [row["failure"] for row in by_executor["local"].values()]
+    assert all(o is None or o in ("fell", "hit_wall") for o in outcomes), outcomes
+
+
+def test_a_raising_trial_is_recorded_and_the_sweep_goes_on(tmp_path):
+    # Trial 1 moves the wall onto the robot; trials 0 and 2 are ordinary.
+    text = SHORT_SWEEP.replace("wall_distance: {uniform: [0.4, 0.6]}", "wall_distance: {cycle: [0.5, 0.01]}")
+    sweep = parse_sweep(text, "raising.yaml")
+    outcome = run_sweep(sweep, tmp_path, LocalExecutor(2), trials=3, progress=False)
+    assert sorted(outcome.ran) == [0, 1, 2]
+    rows = {row["trial"]: row for row in read_rows(tmp_path)}
+    assert rows[1]["failure"].startswith("exception: ScenarioError: ") and "Traceback" in rows[1]["traceback"]
+    assert rows[0]["traceback"] is None and rows[2]["traceback"] is None
+    assert "max_lean_deg" in rows[0] and "max_lean_deg" in rows[2]
+
+
+def _rows_on_disk(path) -> int:
+    return path.read_text().count("\n") if path.exists() else 0
+
+
+def test_a_sweep_killed_half_way_resumes_with_no_trial_run_twice(tmp_path):
+    sweep_file = write_sweep(tmp_path, SHORT_SWEEP.replace("trials: 4", "trials: 8"))
+    output = tmp_path / "out"
+    table = output / "results.jsonl"
+    env = {**os.environ, "PYTHONPATH": PACKAGE_ROOT}
+    process = subprocess.Popen(
+        [sys.executable, "-m", "wallbounce.cli", "sweep", str(sweep_file), "--output", str(output),
+         "--workers", "1", "--no-report"], env=env, start_new_session=True,
+        stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 180
+        while _rows_on_disk(table) < 3 and process.poll() is None and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert process.poll() is None, "the sweep finished before it could be killed"
+        assert _rows_on_disk(table) >= 3, "no rows within 180 s"
+    finally:
+        os.killpg(process.pid, signal.SIGKILL)  # the sweep and its worker, mid-trial
+        process.wait(timeout=30)
+    before = read_rows(table)
+    done_before = {row["trial"] for row in before}
+    assert 3 <= len(done_before) < 8
+    outcome = run_sweep(parse_sweep(sweep_file.read_text(), str(sweep_file)), output, LocalExecutor(1),
+                        progress=False)
+    assert sorted(outcome.skipped) == sorted(done_before)
+    assert not set(outcome.ran) & done_before
+    after = read_rows(table)
+    assert sorted(row["trial"] for row in after) == list(range(8))  # each trial once
+    assert after[:len(before)] == before  # the rows written before the kill are kept as they were
+    assert len({row["run"]["session"] for row in after}) == 2
+
+
+def test_a_trial_that_outlives_its_timeout_stops_the_sweep(tmp_path):
+    sweep = parse_sweep(SHORT_SWEEP.replace("trial_timeout: 120", "trial_timeout: 1"), "slow.yaml")
+    executor = LocalExecutor(1)
+    executor.startup_margin = 10.0
+    with pytest.raises(SweepTimeout, match=r"still out: \[0, 1, 2, 3\]"):
+        run_sweep(sweep, tmp_path, executor, progress=False, trial_function=sleeping_trial)
+    assert read_rows(tmp_path) == []
+
+
+def test_the_table_drops_a_cut_short_row_and_refuses_duplicates(tmp_path):
+    meta = {"name": "t", "fingerprint": "abc"}
+    with ResultTable(tmp_path, meta) as table:
+        table.append({"trial": 0, "success": True})
+        with pytest.raises(ValueError, match="trial 0 already has a row"):
+            table.append({"trial": 0, "success": False})
+    with open(tmp_path / "results.jsonl", "a") as f:
+        f.write('{"trial": 1, "succ')  # killed mid-write
+    assert [row["trial"] for row in read_rows(tmp_path)] == [0]
+    with ResultTable(tmp_path, meta) as table:
+        assert table.completed() == {0}
+        table.append({"trial": 1, "success": True})
+    assert [json.loads(line)["trial"] for line in (tmp_path / "results.jsonl").read_text().splitlines()] == [0, 1]
+
+
+def test_the_table_belongs_to_one_sweep_and_one_writer(tmp_path):
+    with ResultTable(tmp_path, {"name": "a", "fingerprint": "abc"}):
+        with pytest.raises(SweepError, match="another sweep is writing"):
+            ResultTable(tmp_path, {"name": "a", "fingerprint": "abc"}).__enter__()
+    with pytest.raises(SweepError, match="holds another sweep"):
+        ResultTable(tmp_path, {"name": "b", "fingerprint": "def"}).__enter__()
+
+
+def test_a_corrupt_row_is_named_by_its_line(tmp_path):
+    (tmp_path / "results.jsonl").write_text('{"trial": 0}\nnot json\n{"trial": 2}\n')
+    with pytest.raises(SweepError) as info:
+        read_rows(tmp_path)
+    assert info.value.key == "line 2"
+
