@@ -44,6 +44,7 @@ def _sweep(args) -> int:
     except (ScenarioError, ValueError) as error:
         print(f"error: {error}", file=sys.stderr)
         return 2
+    logging.getLogger("distributed").setLevel(logging.WARNING)  # a LocalCluster's start-up chatter
     output = args.output or Path("runs") / "sweeps" / sweep.spec.name
     trials = args.trials if args.trials is not None else sweep.spec.trials
     if trials < 1:

@@ -23,11 +23,11 @@ CONFIG_LABELS = {True: "arm_contacts", False: "ball_drive_only", None: "base"}
 
 def summarize(rows: list[dict]) -> dict:
     """The JSON summary of a table's rows (see the module doc)."""
-    configs = {}
-    for flag, label in CONFIG_LABELS.items():
-        group = [r for r in rows if r["params"].get("arm_contacts") is flag]
-        if group:
-            configs[label] = _configuration(group)
+    groups = {label: [r for r in rows if r["params"].get("arm_contacts") is flag]
+              for flag, label in CONFIG_LABELS.items()}
+    groups = {label: group for label, group in groups.items() if group}
+    edges = _bin_edges(rows, max((len(g) for g in groups.values()), default=0))
+    configs = {label: _configuration(group, edges) for label, group in groups.items()}
     summary = {"trials": len(rows), "survival_threshold": SURVIVAL, "configurations": configs,
                "throughput": _throughput(rows)}
     arms = configs.get("arm_contacts", {}).get("push_at_90_percent", {}).get("logistic")
@@ -36,7 +36,17 @@ def summarize(rows: list[dict]) -> dict:
     return summary
 
 
-def _configuration(rows: list[dict]) -> dict:
+def _bin_edges(rows: list[dict], per_configuration: int):
+    """Push-magnitude bins shared by all configurations (so their curves compare bin by bin)."""
+    magnitudes = [r["params"]["push_magnitude"] for r in rows if "push_magnitude" in r["params"]]
+    if not magnitudes:
+        return None
+    count = int(np.clip(round(math.sqrt(per_configuration)), 1, 12))
+    low, high = min(magnitudes), max(magnitudes)
+    return np.linspace(low, high if high > low else low + 1.0, count + 1)
+
+
+def _configuration(rows: list[dict], edges) -> dict:
     ran = [r for r in rows if not str(r["failure"] or "").startswith("exception")]
     reasons = {}
     for r in rows:
@@ -53,7 +63,7 @@ def _configuration(rows: list[dict]) -> dict:
     if pushed:
         magnitude = np.array([r["params"]["push_magnitude"] for r in pushed])
         success = np.array([bool(r["success"]) for r in pushed])
-        out["bins"] = _bins(magnitude, success)
+        out["bins"] = _bins(magnitude, success, edges)
         out["push_at_90_percent"] = _threshold(magnitude, success, out["bins"])
     return out
 
@@ -68,10 +78,8 @@ def _solve_times(rows) -> dict:
     return {name: _median([r["run"]["solve_time"].get(name, {}).get("median") for r in rows]) for name in names}
 
 
-def _bins(magnitude: np.ndarray, success: np.ndarray) -> list[dict]:
-    count = int(np.clip(round(math.sqrt(len(magnitude))), 1, 12))
-    low, high = float(magnitude.min()), float(magnitude.max())
-    edges = np.linspace(low, high if high > low else low + 1.0, count + 1)
+def _bins(magnitude: np.ndarray, success: np.ndarray, edges: np.ndarray) -> list[dict]:
+    count = len(edges) - 1
     index = np.clip(np.searchsorted(edges, magnitude, side="right") - 1, 0, count - 1)
     bins = []
     for k in range(count):
@@ -168,7 +176,9 @@ def _plot_survival(summary: dict, path: Path) -> None:
         centres = np.array([(b["low"] + b["high"]) / 2 for b in bins])
         rate = np.array([b["survival"] for b in bins])
         interval = np.array([b["interval_95"] for b in bins])
-        line = axis.errorbar(centres, rate, yerr=[rate - interval[:, 0], interval[:, 1] - rate], fmt="o",
+        # Clipped: at a rate of 0 or 1 rounding can put the rate a hair outside its Wilson interval.
+        errors = np.clip([rate - interval[:, 0], interval[:, 1] - rate], 0.0, None)
+        line = axis.errorbar(centres, rate, yerr=errors, fmt="o",
                              capsize=3, label=f"{label.replace('_', ' ')} ({config['ran']} trials)")
         threshold = config["push_at_90_percent"]
         if threshold.get("logistic_coefficients"):
