@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from pathlib import Path
 
 import pytest
 from sweep_helpers import SHORT_SWEEP, sleeping_trial, write_sweep
@@ -98,9 +99,13 @@ def test_a_sweep_killed_half_way_resumes_with_no_trial_run_twice(tmp_path):
     assert len({row["run"]["session"] for row in after}) == 2
 
 
-def test_a_trial_that_outlives_its_timeout_stops_the_sweep(tmp_path):
+@pytest.mark.parametrize("make_executor", [lambda: LocalExecutor(1), lambda: DaskExecutor(workers=1)],
+                         ids=["local", "dask"])
+def test_a_trial_that_outlives_its_timeout_stops_the_sweep(tmp_path, monkeypatch, make_executor):
+    # The LocalCluster's workers find sweep_helpers (the trial function) through PYTHONPATH.
+    monkeypatch.setenv("PYTHONPATH", str(Path(__file__).parent))
     sweep = parse_sweep(SHORT_SWEEP.replace("trial_timeout: 120", "trial_timeout: 1"), "slow.yaml")
-    executor = LocalExecutor(1)
+    executor = make_executor()
     executor.startup_margin = 10.0
     with pytest.raises(SweepTimeout, match=r"still out: \[0, 1, 2, 3\]"):
         run_sweep(sweep, tmp_path, executor, progress=False, trial_function=sleeping_trial)

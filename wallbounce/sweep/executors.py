@@ -62,21 +62,16 @@ class LocalExecutor:
 
     def map_unordered(self, fn: Callable, tasks: Iterable, timeout: float) -> Iterator:
         futures = {self._pool.submit(fn, task): task for task in tasks}
-        pending = set(futures)
-        first = True
-        while pending:
-            wait = timeout + (self.startup_margin if first else 0.0)
-            done, pending = concurrent.futures.wait(pending, timeout=wait,
-                                                    return_when=concurrent.futures.FIRST_COMPLETED)
-            if not done:
-                raise SweepTimeout(_pending_message([futures[f] for f in pending], wait))
-            first = False
-            for future in done:
-                try:
-                    yield future.result()
-                except concurrent.futures.process.BrokenProcessPool:
-                    raise RuntimeError(f"a worker process died (crash or out of memory) while running trial "
-                                       f"{futures[future].trial}; rerun to resume") from None
+
+        def wait(pending, limit):
+            return concurrent.futures.wait(pending, timeout=limit, return_when=concurrent.futures.FIRST_COMPLETED)
+
+        for future in _as_they_finish(futures, wait, timeout, self.startup_margin):
+            try:
+                yield future.result()
+            except concurrent.futures.process.BrokenProcessPool:
+                raise RuntimeError(f"a worker process died (crash or out of memory) while running trial "
+                                   f"{futures[future].trial}; rerun to resume") from None
 
 
 class DaskExecutor:
@@ -114,25 +109,38 @@ class DaskExecutor:
             self._cluster.close(timeout=30)
 
     def map_unordered(self, fn: Callable, tasks: Iterable, timeout: float) -> Iterator:
-        from distributed import wait
+        import distributed
 
         tasks = list(tasks)
         # pure=False: each trial is its own task; the keys name the trials in Dask's dashboard.
-        futures = self.client.map(fn, tasks, pure=False, key=[f"trial-{task.trial}-{os.getpid()}" for task in tasks])
-        by_key = {future.key: task for future, task in zip(futures, tasks)}
-        pending = set(futures)
-        first = True
-        while pending:
-            wait_for = timeout + (self.startup_margin if first else 0.0)
+        submitted = self.client.map(fn, tasks, pure=False,
+                                    key=[f"trial-{task.trial}-{os.getpid()}" for task in tasks])
+        futures = dict(zip(submitted, tasks))
+
+        def wait(pending, limit):
             try:
-                done, pending = wait(pending, timeout=wait_for, return_when="FIRST_COMPLETED")
+                return distributed.wait(pending, timeout=limit, return_when="FIRST_COMPLETED")
             except TimeoutError:
                 self.client.cancel(list(pending))
-                raise SweepTimeout(_pending_message([by_key[f.key] for f in pending], wait_for)) from None
-            first = False
-            for future in done:
-                yield future.result(timeout=30)
-                future.release()
+                return set(), pending
+
+        for future in _as_they_finish(futures, wait, timeout, self.startup_margin):
+            yield future.result(timeout=30)
+            future.release()
+
+
+def _as_they_finish(futures: dict, wait, timeout: float, startup_margin: float) -> Iterator:
+    """The futures (keys of `futures`, a future -> task map) as they finish; `wait(pending, limit)`
+    returns (done, pending). Nothing finishing within `timeout` (plus `startup_margin` for the first:
+    workers start and import pydrake) raises SweepTimeout."""
+    pending, first = set(futures), True
+    while pending:
+        limit = timeout + (startup_margin if first else 0.0)
+        done, pending = wait(pending, limit)
+        if not done:
+            raise SweepTimeout(_pending_message([futures[f] for f in pending], limit))
+        first = False
+        yield from done
 
 
 def make_executor(name: str, workers: int | None = None, scheduler: str | None = None):

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from pydrake.common.yaml import yaml_dump_typed
 
-from wallbounce.scenario import Scenario, ScenarioError, load_scenario, parse_typed
+from wallbounce.scenario import Scenario, ScenarioError, load_scenario, parse_scenario, parse_typed
 
 
 class SweepError(ScenarioError):
@@ -164,8 +164,6 @@ class Sweep:
     source: str
 
     def base_scenario(self) -> Scenario:
-        from wallbounce.scenario import parse_scenario
-
         return parse_scenario(self.base_yaml, source=self.source)
 
     def parameters(self, trial: int) -> dict:
