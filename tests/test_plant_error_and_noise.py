@@ -38,12 +38,13 @@ def test_a_forward_com_error_moves_where_the_robot_settles():
     assert final_x(0.02) > final_x(0.0) + 0.02
 
 
-def test_no_noise_adds_no_system():
-    run = ScenarioRun(parse_scenario("{duration: 0.1, visualization: {meshcat: false}}"))
-    names = [run.system.diagram.GetSubsystemByName(n).get_name() for n in ("controller",)]
-    assert names == ["controller"]
-    with pytest.raises(RuntimeError):
-        run.system.diagram.GetSubsystemByName("estimate_noise")
+def test_a_noise_system_sits_before_the_controller_only_when_asked_for():
+    def has_noise(text):
+        diagram = ScenarioRun(parse_scenario(text)).system.diagram
+        return diagram.HasSubsystemNamed("estimate_noise")
+
+    assert not has_noise("{duration: 0.1, visualization: {meshcat: false}}")
+    assert has_noise("{duration: 0.1, visualization: {meshcat: false}, estimate_noise: {velocity_std: 0.01}}")
 
 
 def _noise_samples(seed, times, period=0.01):

@@ -116,3 +116,11 @@ def test_the_same_task_gives_the_same_row():
     first, second = run_trial(task), run_trial(task)
     first.pop("run"), second.pop("run")
     assert first == second
+
+
+def test_rows_are_plain_json_even_from_a_blown_up_run():
+    from wallbounce.sweep.trial import _plain
+
+    row = _plain({"a": np.float64(np.nan), "b": [np.int64(3), np.bool_(True), math.inf], "c": {"d": 1.5}})
+    assert row == {"a": None, "b": [3, True, None], "c": {"d": 1.5}}
+    assert type(row["b"][0]) is int and type(row["b"][1]) is bool

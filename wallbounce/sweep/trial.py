@@ -115,7 +115,23 @@ def run_trial(task: TrialTask) -> dict:
             log.setLevel(level)
     run_info.update(wall_time=time.perf_counter() - start, finished_at=time.time())
     row["run"] = run_info
-    return row
+    return _plain(row)
+
+
+def _plain(value):
+    """The row as plain JSON values: numpy scalars to Python ones, a non-finite number (a blown-up
+    simulation) to None, so that writing the row can never fail."""
+    if isinstance(value, dict):
+        return {key: _plain(v) for key, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, (bool, np.bool_)):
+        return bool(value)
+    if isinstance(value, (int, np.integer)):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        return float(value) if math.isfinite(value) else None
+    return value
 
 
 def _simulate(scenario, success: SuccessCriteria, run_info: dict) -> dict:
