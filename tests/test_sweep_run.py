@@ -46,6 +46,9 @@ def test_the_same_seed_gives_the_same_row_on_both_executors(tmp_path):
             assert row["run"]["package"] == wallbounce.__file__
             assert row["run"]["worker"].split(":")[-1] != str(os.getpid())
     assert {r["run"]["executor"] for r in by_executor["dask"].values()} == {"dask:LocalCluster:2"}
+    commit = subprocess.run(["git", "-C", PACKAGE_ROOT, "rev-parse", "HEAD"], capture_output=True, text=True,
+                            timeout=10).stdout.strip()
+    assert {(r["run"]["code"] or "").removesuffix("+dirty") for r in rows} == {commit}  # "" outside git
     for trial, row in by_executor["local"].items():
         assert reproducible(row) == reproducible(by_executor["dask"][trial])
     outcomes = [row["failure"] for row in by_executor["local"].values()]

@@ -12,7 +12,7 @@ of ball or column with a wall or obstacle), not_returned / return_distance,
 max_lean_deg, max_body_penetration, min_wall_distance, max_commanded_hand_force, max_contact_force,
 final_position, stopped_at, mpc (per MPC: ticks, failures, rejected), traceback, and `run`: what
 depends on the machine (wall time, real-time factor, solve-time statistics, worker, executor, session,
-start and finish times). An exception row has only trial, params, success, failure, traceback, run.
+start and finish times, the code's git commit). An exception row has only trial, params, success, failure, traceback, run.
 """
 
 from __future__ import annotations

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import subprocess
 import sys
 import time
 import uuid
@@ -40,7 +41,7 @@ def run_sweep(sweep: Sweep, output: str | Path, executor=None, trials: int | Non
     n = sweep.spec.trials if trials is None else trials
     executor = executor or LocalExecutor()
     meta = {"name": sweep.spec.name, "fingerprint": sweep.fingerprint(), "scenario": sweep.source}
-    session = uuid.uuid4().hex[:8]
+    session, code = uuid.uuid4().hex[:8], code_version()
     with ResultTable(output, meta) as table:
         done = table.completed()
         skipped = [i for i in range(n) if i in done]
@@ -53,7 +54,7 @@ def run_sweep(sweep: Sweep, output: str | Path, executor=None, trials: int | Non
                 with executor:
                     for row in executor.map_unordered(trial_function, trial_tasks(sweep, todo),
                                                       timeout=sweep.spec.trial_timeout):
-                        row["run"].update(executor=executor.name, session=session)
+                        row["run"].update(executor=executor.name, session=session, code=code)
                         table.append(row)
                         ran.append(row["trial"])
                         failed += not row["success"]
@@ -62,6 +63,23 @@ def run_sweep(sweep: Sweep, output: str | Path, executor=None, trials: int | Non
         finally:
             bar.close()
         return SweepOutcome(ran, skipped, time.perf_counter() - start)
+
+
+def code_version() -> str | None:
+    """The git commit of the package's checkout (with "+dirty" for uncommitted changes), or None when
+    it is not a git checkout: which code produced a row."""
+    from wallbounce.sweep.executors import PACKAGE_ROOT
+
+    try:
+        commit = subprocess.run(["git", "-C", PACKAGE_ROOT, "rev-parse", "HEAD"], capture_output=True,
+                                text=True, timeout=10)
+        status = subprocess.run(["git", "-C", PACKAGE_ROOT, "status", "--porcelain", "--untracked-files=no"],
+                                capture_output=True, text=True, timeout=10)
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if commit.returncode != 0:
+        return None
+    return commit.stdout.strip() + ("+dirty" if status.stdout.strip() else "")
 
 
 def _progress_bar(total: int, initial: int, name: str, enabled: bool):
