@@ -144,3 +144,25 @@ def test_a_corrupt_row_is_named_by_its_line(tmp_path):
         read_rows(tmp_path)
     assert info.value.key == "line 2"
 
+
+
+def test_the_command_line_runs_a_sweep_on_a_running_cluster(tmp_path, capsys):
+    # A cluster started apart from the sweep (as a user's would be), reached by its scheduler address.
+    from distributed import LocalCluster
+
+    from wallbounce import cli
+    from wallbounce.sweep import TrialTask, run_trial
+
+    sweep_file = write_sweep(tmp_path, SHORT_SWEEP.replace("trials: 4", "trials: 1"))
+    with LocalCluster(n_workers=1, threads_per_worker=1, dashboard_address=None, timeout=60,
+                      env={"PYTHONPATH": PACKAGE_ROOT}) as cluster:
+        address = cluster.scheduler_address
+        assert cli.main(["sweep", str(sweep_file), "--output", str(tmp_path / "out"), "--executor", "dask",
+                         "--scheduler", address]) == 0
+    assert f"on dask:{address}" in capsys.readouterr().out
+    (row,) = read_rows(tmp_path / "out")
+    assert row["run"]["executor"] == f"dask:{address}" and row["run"]["package"] == wallbounce.__file__
+    sweep = parse_sweep(sweep_file.read_text(), str(sweep_file))
+    here = run_trial(TrialTask(0, sweep.base_yaml, sweep.source, sweep.parameters(0), sweep.spec.success))
+    assert reproducible(row) == reproducible(here)
+    assert (tmp_path / "out" / "summary.json").exists() and (tmp_path / "out" / "survival.png").exists()
