@@ -140,7 +140,8 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
 
     Input port: plant_state (nq + nv). Output ports: actuation (the plant's actuation input: ball_x,
     ball_y, yaw, arm joints), generalized_force (nv: the drive's reaction on the body, for the plant's
-    applied-generalized-force input), x (16: the MPC state). `scenario.controller` picks the desired
+    applied-generalized-force input), x (16: the MPC state), ball_torque (2: the drive torque on the
+    ball about world x, y, N m, before the drive's conversion: what a robot's drive is commanded). `scenario.controller` picks the desired
     values: "balance" stands at the goal; "bilevel" adds the MPC stack (`add_bilevel_controller`),
     planning against `scenario.walls`. In a user's diagram:
 
@@ -171,6 +172,7 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     builder.ExportOutput(actuation.get_output_port(), "actuation")
     builder.ExportOutput(drive.GetOutputPort("body_reaction"), "generalized_force")
     builder.ExportOutput(estimator.GetOutputPort("x"), "x")
+    builder.ExportOutput(body.GetOutputPort("ball_torque"), "ball_torque")
     desired, stack = None, {}
     if scenario.controller == "balance":
         desired = builder.AddNamedSystem("desired_body_state", ConstantVectorSource(

@@ -1,0 +1,23 @@
+# The controller on the robot's computer: `wallbounce hardware diagrams/hardware.yaml`.
+# The controller diagram of `scenario` (its controller, gains, walls and goal; the robot side owns
+# the plant, pushes and duration) clocked by the robot's state messages on the LCM bus below.
+scenario: disturbance_rejection.yaml
+lcm:
+  # Loopback multicast, ttl=0: nothing leaves this machine. A robot on a network needs ttl=1.
+  url: "udpm://239.255.76.67:7667?ttl=0"
+  state_channel: WALLBOUNCE_STATE
+  command_channel: WALLBOUNCE_COMMAND
+  status_channel: WALLBOUNCE_STATUS
+# No state for this long (s): publish SAFE commands (the robot balances on its own, arms retracted).
+state_timeout: 0.1
+safe_command_rate: 20.0
+status_rate: 10.0
+poll_timeout: 0.02
+max_utime_jump: 1.0
+limits:
+  # Empty: the model's actuator effort limits (8 N m ball drive, 6 N m yaw, 20/20/12 N m arms).
+  max_torque: []
+  # N m/s: ball drive x, y, yaw, then the six arm joints. Above what the controllers ask in the
+  # shipped scenarios (a torque can swing its full range in a few milliseconds), so the limit
+  # catches a broken command without shaping a good one.
+  max_torque_rate: [2000.0, 2000.0, 1500.0, 5000.0, 5000.0, 5000.0, 5000.0, 5000.0, 5000.0]
