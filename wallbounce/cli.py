@@ -1,4 +1,6 @@
-"""The `wallbounce` command line: `wallbounce run [SCENARIO.yaml] [--output DIR]`."""
+"""The `wallbounce` command line: `wallbounce run [SCENARIO.yaml] [--output DIR]`; on the LCM bus,
+`wallbounce hardware [diagrams/hardware.yaml]` (the controller) and `wallbounce robot-sim SCENARIO.yaml`
+(a simulated robot)."""
 
 import argparse
 import datetime
@@ -32,6 +34,68 @@ def _run(args) -> int:
     return 1 if summary.fell else 0
 
 
+def _hardware(args) -> int:
+    import dataclasses
+
+    from wallbounce.hardware import MessageDrivenLoop, StopFlag, load_hardware_config
+
+    try:
+        config, scenario = load_hardware_config(args.config)
+        if args.scenario:
+            scenario = load_scenario(args.scenario)
+    except ScenarioError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    if args.lcm_url:
+        config.lcm = dataclasses.replace(config.lcm, url=args.lcm_url)
+    if args.state_timeout is not None:
+        config.state_timeout = args.state_timeout
+    stop = StopFlag()
+    stop.install()
+    loop = MessageDrivenLoop(config, scenario)
+    print(f"hardware: controller '{scenario.controller}' of {scenario.name} on {config.lcm.url} "
+          f"(state {config.lcm.state_channel}, command {config.lcm.command_channel})", flush=True)
+    counters = loop.run(stop, duration=args.duration)
+    print(f"hardware: stopped ({stop.signal_name or 'duration'}): {counters}; rejected "
+          f"{ {r: n for r, n in loop.filter.rejects.counts.items() if n} }", flush=True)
+    return 0
+
+
+def _robot_sim(args) -> int:
+    import dataclasses
+    import json
+
+    from wallbounce.hardware import StopFlag
+    from wallbounce.lcm_messages import LcmBus
+    from wallbounce.robot_sim import RobotProcess, RobotSimOptions, RobotSimulation
+
+    try:
+        scenario = load_scenario(args.scenario)
+    except ScenarioError as error:
+        print(f"error: {error}", file=sys.stderr)
+        return 2
+    for key in ("rate", "command_timeout", "lockstep_timeout"):
+        if not getattr(args, key) > 0:
+            print(f"error: --{key.replace('_', '-')} must be positive", file=sys.stderr)
+            return 2
+    options = RobotSimOptions(rate=args.rate, command_timeout=args.command_timeout, lockstep=args.lockstep,
+                              lockstep_timeout=args.lockstep_timeout, duration=args.duration,
+                              bus=LcmBus(url=args.lcm_url) if args.lcm_url else LcmBus())
+    stop = StopFlag()
+    stop.install()
+    process = RobotProcess(RobotSimulation(scenario), options)
+    print(f"robot-sim: {scenario.name} at {options.rate:g} Hz ({'lockstep' if options.lockstep else 'real time'}) "
+          f"on {options.bus.url}", flush=True)
+    run = process.run(stop)
+    summary = json.dumps(dataclasses.asdict(run), indent=2)
+    if args.summary:
+        Path(args.summary).write_text(summary)
+    print(f"robot-sim: done at t = {run.duration:.3f} s ({run.stopped_by or 'duration'}); "
+          f"{run.commands_applied} of {run.states_published} steps on remote commands, final pose {run.final_pose}",
+          flush=True)
+    return 1 if run.fell else 0
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="wallbounce", description=__doc__)
     commands = parser.add_subparsers(dest="command", required=True)
@@ -41,6 +105,26 @@ def main(argv=None) -> int:
     run.add_argument("--output", "-o", type=Path, help="output directory (default: a new folder under runs/)")
     run.add_argument("--no-meshcat", action="store_true", help="simulate without Meshcat or recording")
     run.set_defaults(func=_run)
+    hardware = commands.add_parser("hardware", help="the controller on the LCM bus, clocked by the robot's state")
+    hardware.add_argument("config", nargs="?", default=str(DEFAULT_SCENARIO.parent / "hardware.yaml"),
+                          help="hardware configuration (default: diagrams/hardware.yaml)")
+    hardware.add_argument("--scenario", help="use this scenario's controller instead of the configuration's")
+    hardware.add_argument("--lcm-url", help="LCM URL (default: the configuration's, loopback multicast)")
+    hardware.add_argument("--state-timeout", type=float, help="watchdog timeout, s (default: the configuration's)")
+    hardware.add_argument("--duration", type=float, help="stop after this many seconds (default: on Ctrl-C/SIGTERM)")
+    hardware.set_defaults(func=_hardware)
+    robot = commands.add_parser("robot-sim", help="a simulated robot on the LCM bus: publishes state, applies commands")
+    robot.add_argument("scenario", help="scenario YAML (the plant, walls, pushes, initial state, duration)")
+    robot.add_argument("--lcm-url", help="LCM URL (default: loopback multicast, ttl=0)")
+    robot.add_argument("--rate", type=float, default=200.0, help="state messages per second (default 200)")
+    robot.add_argument("--command-timeout", type=float, default=0.05,
+                       help="a command answering an older state is stale: onboard control (s, default 0.05)")
+    robot.add_argument("--lockstep", action="store_true",
+                       help="wait for the command answering each state before stepping (deterministic)")
+    robot.add_argument("--lockstep-timeout", type=float, default=30.0, help="longest wait for it, s (default 30)")
+    robot.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    robot.add_argument("--summary", type=Path, help="write the run's summary JSON here")
+    robot.set_defaults(func=_robot_sim)
     args = parser.parse_args(argv)
     logging.basicConfig(level=logging.INFO, format="%(levelname)s %(name)s: %(message)s")
     return args.func(args)

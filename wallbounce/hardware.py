@@ -30,8 +30,8 @@ from pydrake.common.value import AbstractValue
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
-from pydrake.systems.lcm import LcmPublisherSystem
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem, TriggerType
+from pydrake.systems.lcm import LcmPublisherSystem, PySerializer
 from pydrake.systems.primitives import Demultiplexer, Multiplexer
 
 from wallbounce.builder import build_controller
@@ -273,9 +273,10 @@ def build_hardware_diagram(config: HardwareConfig, scenario, lcm: DrakeLcm | Non
     builder.ExportOutput(encoder.GetOutputPort("command"), "command")
     publisher = None
     if lcm is not None:
-        publisher = builder.AddNamedSystem("command_publisher", LcmPublisherSystem.Make(
-            channel=config.lcm.command_channel, lcm_type=command_t, lcm=lcm, publish_period=0.0,
-            use_cpp_serializer=False))
+        # Forced publication only: with period 0 and no triggers it would also publish on every
+        # simulator step, repeating the previous state's answer in between messages.
+        publisher = builder.AddNamedSystem("command_publisher", LcmPublisherSystem(
+            config.lcm.command_channel, PySerializer(command_t), lcm, {TriggerType.kForced}))
         builder.Connect(encoder.GetOutputPort("command"), publisher.get_input_port())
     diagram = builder.Build()
     diagram.set_name("shmoobot_hardware")

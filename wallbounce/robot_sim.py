@@ -355,13 +355,13 @@ class RobotProcess:
         return RobotRun(
             scenario=sim.scenario.name, mode="lockstep" if opts.lockstep else "real time", duration=sim.time,
             final_pose=[float(x), float(y), math.degrees(yaw), math.degrees(lean)],
-            max_lean_deg=math.degrees(sim.max_lean), fell=sim.max_lean > math.radians(20.0),
+            max_lean_deg=math.degrees(sim.max_lean), fell=bool(sim.max_lean > math.radians(20.0)),
             states_published=counts["published"], commands_accepted=self.filter.accepted,
             commands_applied=counts["applied"], onboard_steps=counts["onboard"], answered=len(self.round_trips),
             answered_in_time=counts["in_time"], round_trip_ms=_percentiles(self.round_trips),
             command_rejects={r: n for r, n in self.filter.rejects.counts.items() if n},
             lockstep_timeouts=counts["timeouts"], overruns=counts["overruns"],
-            transitions=[[t, s, r] for t, s, r in sim.transitions], wall_time=wall,
+            transitions=[[float(t), s, r] for t, s, r in sim.transitions], wall_time=wall,
             stopped_by=getattr(stop, "signal_name", None))
 
 
