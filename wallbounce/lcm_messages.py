@@ -60,6 +60,8 @@ def decode_checked(message_type, data: bytes):
     """Decodes `data` as `message_type`, or raises Rejected: truncated (shorter than the message),
     malformed (wrong type fingerprint, trailing bytes, undecodable) or non_finite (a NaN or inf in any
     floating-point field)."""
+    if len(data) < 8:  # not even the type's fingerprint
+        raise Rejected("truncated", f"{len(data)} bytes")
     try:
         message = message_type.decode(data)
     except struct.error as error:

@@ -223,6 +223,7 @@ class RobotRun:
     states_published: int
     commands_accepted: int
     commands_applied: int
+    max_applied_command_age: float  # s between a state and the step its command was applied to
     onboard_steps: int
     answered: int
     answered_in_time: int
@@ -284,6 +285,13 @@ class RobotProcess:
             return
         self.heard_controller = True
 
+    def publish_state(self) -> int:
+        """Publishes the robot's state now; returns its utime."""
+        utime = self.sim.utime()
+        self._published[utime] = self.clock()
+        self.lcm.Publish(self.options.bus.state_channel, self.sim.state_message().encode())
+        return utime
+
     def _handle_until(self, deadline: float, until=lambda: False) -> None:
         while not until():
             remaining = deadline - self.clock()
@@ -291,7 +299,10 @@ class RobotProcess:
                 return
             self.lcm.HandleSubscriptions(max(1, int(math.ceil(min(remaining, 0.05) * 1000))))
 
-    def _fresh_command(self, utime: int) -> tuple[command_t | None, str]:
+    def fresh_command(self, utime: int | None = None) -> tuple[command_t | None, str]:
+        """The command to apply at `utime` (default now), or None and why the onboard controller must
+        take over: none yet, a SAFE one, or one answering a state older than command_timeout."""
+        utime = self.sim.utime() if utime is None else utime
         cmd = self.latest
         if cmd is None:
             return None, "no command received"
@@ -317,10 +328,9 @@ class RobotProcess:
         steps = int(round(duration * opts.rate))
         next_tick = self.clock()
         k = 0
+        max_age = 0.0
         while k < steps and not stop and not sim.fallen:
-            utime = sim.utime()
-            self._published[utime] = self.clock()
-            self.lcm.Publish(opts.bus.state_channel, sim.state_message().encode())
+            utime = self.publish_state()
             counts["published"] += 1
             answered = lambda: utime in self._answered or bool(stop)  # noqa: E731
             if opts.lockstep:
@@ -330,10 +340,11 @@ class RobotProcess:
                     _log.warning("lockstep: no command for utime %d within %.1f s", utime, opts.lockstep_timeout)
             else:
                 self._handle_until(next_tick + wait, answered)
-            cmd, reason = self._fresh_command(utime)
+            cmd, reason = self.fresh_command(utime)
             if cmd is not None:
                 sim.use_remote(command_torque(cmd), reason)
                 counts["applied"] += 1
+                max_age = max(max_age, (utime - cmd.state_utime) * 1e-6)
             else:
                 sim.use_onboard(reason)
                 counts["onboard"] += 1
@@ -357,7 +368,7 @@ class RobotProcess:
             final_pose=[float(x), float(y), math.degrees(yaw), math.degrees(lean)],
             max_lean_deg=math.degrees(sim.max_lean), fell=bool(sim.max_lean > math.radians(20.0)),
             states_published=counts["published"], commands_accepted=self.filter.accepted,
-            commands_applied=counts["applied"], onboard_steps=counts["onboard"], answered=len(self.round_trips),
+            commands_applied=counts["applied"], max_applied_command_age=max_age, onboard_steps=counts["onboard"], answered=len(self.round_trips),
             answered_in_time=counts["in_time"], round_trip_ms=_percentiles(self.round_trips),
             command_rejects={r: n for r, n in self.filter.rejects.counts.items() if n},
             lockstep_timeouts=counts["timeouts"], overruns=counts["overruns"],

@@ -1,0 +1,300 @@
+"""The hardware side (wallbounce.hardware): its configuration, its LeafSystems by their ports, and the
+message-driven loop fed directly on an in-process bus (memq://) with every fault the bus can bring."""
+
+import logging
+import math
+
+import numpy as np
+import pytest
+from pydrake.common.value import AbstractValue
+from pydrake.lcm import DrakeLcm
+
+from wallbounce.hardware import (
+    DEFAULT_HARDWARE_CONFIG,
+    CommandEncoder,
+    CommandLimiter,
+    HardwareConfig,
+    MessageDrivenLoop,
+    RobotStateDecoder,
+    StopFlag,
+    load_hardware_config,
+    model_torque_limits,
+)
+from wallbounce.lcm_messages import COMMAND_SIZE, StateCodec, command_torque
+from wallbounce.lcmtypes import command_t, controller_status_t, robot_state_t
+from wallbounce.robot import NOMINAL_ARM_POSITIONS
+from wallbounce.scenario import ScenarioError, parse_scenario
+
+BALANCE = parse_scenario("{controller: balance, visualization: {meshcat: false}}")
+
+
+def test_shipped_configuration_loads():
+    config, scenario = load_hardware_config(DEFAULT_HARDWARE_CONFIG)
+    assert config.lcm.url == "udpm://239.255.76.67:7667?ttl=0"
+    assert scenario.name == "disturbance_rejection" and scenario.controller == "bilevel"
+    assert len(config.limits.max_torque_rate) == COMMAND_SIZE
+
+
+@pytest.mark.parametrize("text, key", [
+    ("state_timeout: -1", "state_timeout"),
+    ("stat_timeout: 1", "stat_timeout"),
+    ("lcm: {url: 'http://x'}", "lcm.url"),
+    ("lcm: {chanel: X}", "lcm.chanel"),
+    ("limits: {max_torque: [1, 2]}", "limits.max_torque"),
+    ("limits: {max_torque_rate: 3}", "limits.max_torque_rate"),
+    ("scenario: missing.yaml", ""),
+])
+def test_bad_configuration_names_file_and_key(tmp_path, text, key):
+    path = tmp_path / "hw.yaml"
+    path.write_text(f"scenario: {DEFAULT_HARDWARE_CONFIG.parent / 'disturbance_rejection.yaml'}\n{text}\n")
+    with pytest.raises(ScenarioError) as error:
+        load_hardware_config(path)
+    assert str(path) in str(error.value) or "missing.yaml" in str(error.value)
+    if key:
+        assert error.value.key == key
+
+
+def test_decoder_gives_the_plant_state_of_the_message(shmoobot):
+    plant, instance, _ = shmoobot
+    decoder = RobotStateDecoder(plant, instance)
+    assert decoder.get_output_port().size() == plant.num_multibody_states()
+    context = decoder.CreateDefaultContext()
+    np.testing.assert_array_equal(decoder.get_output_port().Eval(context),
+                                  plant.GetPositionsAndVelocities(plant.CreateDefaultContext()))
+    state = np.linspace(-1, 1, plant.num_multibody_states())
+    decoder.get_input_port().FixValue(context, AbstractValue.Make(StateCodec(plant, instance).message(state, 7)))
+    np.testing.assert_array_equal(decoder.get_output_port().Eval(context), state)
+
+
+def _limiter():
+    limiter = CommandLimiter(np.full(COMMAND_SIZE, 5.0), np.full(COMMAND_SIZE, 100.0))
+    context = limiter.CreateDefaultContext()
+    return limiter, context
+
+
+def _publish(limiter, context):
+    """What the loop does on publication: latch the output."""
+    out = limiter.get_output_port().Eval(context).copy()
+    discrete = limiter.AllocateDiscreteVariables()
+    limiter.CalcForcedDiscreteVariableUpdate(context, discrete)
+    context.SetDiscreteState(discrete)
+    return out
+
+
+def test_limiter_clamps_the_first_command():
+    limiter, context = _limiter()
+    assert limiter.get_input_port().size() == limiter.get_output_port().size() == COMMAND_SIZE
+    limiter.get_input_port().FixValue(context, np.array([9.0, -9.0, 1.0, *range(6)]))
+    np.testing.assert_array_equal(_publish(limiter, context), [5.0, -5.0, 1.0, 0, 1, 2, 3, 4, 5])
+
+
+def test_limiter_limits_the_rate_between_published_commands():
+    limiter, context = _limiter()
+    limiter.get_input_port().FixValue(context, np.zeros(COMMAND_SIZE))
+    _publish(limiter, context)
+    context.SetTime(0.01)  # 100 N m/s for 10 ms: at most 1 N m of change
+    limiter.get_input_port().FixValue(context, np.full(COMMAND_SIZE, 4.0))
+    np.testing.assert_allclose(_publish(limiter, context), np.ones(COMMAND_SIZE))
+    context.SetTime(0.02)
+    limiter.get_input_port().FixValue(context, np.full(COMMAND_SIZE, -4.0))
+    np.testing.assert_allclose(_publish(limiter, context), np.zeros(COMMAND_SIZE))
+    limiter.forget(context)
+    np.testing.assert_allclose(limiter.get_output_port().Eval(context), np.full(COMMAND_SIZE, -4.0))
+
+
+def test_limiter_turns_a_non_finite_command_into_zero():
+    limiter, context = _limiter()
+    limiter.get_input_port().FixValue(context, np.array([np.nan] + [1.0] * 8))
+    np.testing.assert_array_equal(limiter.get_output_port().Eval(context), np.zeros(COMMAND_SIZE))
+
+
+def test_encoder_answers_the_state_it_was_given():
+    encoder = CommandEncoder(command_t.MODE_BALANCE)
+    context = encoder.CreateDefaultContext()
+    encoder.GetInputPort("torque").FixValue(context, np.arange(9.0))
+    state = robot_state_t()
+    state.utime = 4242
+    encoder.GetInputPort("state_message").FixValue(context, AbstractValue.Make(state))
+    command = encoder.GetOutputPort("command").Eval(context)
+    assert (command.state_utime, command.mode) == (4242, command_t.MODE_BALANCE)
+    np.testing.assert_array_equal(command_torque(command), np.arange(9.0))
+
+
+def test_model_torque_limits_come_from_the_model(shmoobot):
+    plant, instance, idx = shmoobot
+    limits = model_torque_limits(plant, instance)
+    assert limits[0] == pytest.approx(105.0 * idx.ball_radius) and limits[2] == 6.0
+    assert list(limits[3:6]) == [20.0, 20.0, 12.0]
+
+
+class Harness:
+    """The loop on memq://, fed state payloads directly, with every command it publishes recorded."""
+
+    def __init__(self, scenario=BALANCE, **config):
+        self.lcm = DrakeLcm("memq://")
+        self.loop = MessageDrivenLoop(HardwareConfig(**config), scenario, lcm=self.lcm)
+        self.commands: list[command_t] = []
+        self.statuses: list[controller_status_t] = []
+        self.lcm.Subscribe(self.loop.config.lcm.command_channel, lambda d: self.commands.append(command_t.decode(d)))
+        self.lcm.Subscribe(self.loop.config.lcm.status_channel,
+                           lambda d: self.statuses.append(controller_status_t.decode(d)))
+        plant = self.loop.system.decoder
+        self.codec = plant._codec
+        self.state = np.zeros(self.codec.size)
+        self.state[self.codec.indices.arm_q] = NOMINAL_ARM_POSITIONS
+
+    def message(self, utime: int, **fields) -> bytes:
+        msg = self.codec.message(self.state, utime)
+        for name, value in fields.items():
+            setattr(msg, name, value)
+        return msg.encode()
+
+    def send(self, *payloads: bytes) -> None:
+        for data in payloads:
+            self.lcm.Publish(self.loop.config.lcm.state_channel, data)
+        self.loop.spin_once(0.0)
+        self.flush()
+
+    def flush(self) -> None:
+        """Delivers what the loop published (memq delivers on the next HandleSubscriptions)."""
+        while self.lcm.HandleSubscriptions(0) > 0:
+            pass
+
+    def answered(self) -> list[int]:
+        return [c.state_utime for c in self.commands if c.mode != command_t.MODE_SAFE]
+
+
+def test_loop_answers_each_state_with_a_limited_command():
+    h = Harness()
+    for k in range(5):
+        h.send(h.message(5000 * k))
+    assert h.answered() == [0, 5000, 10000, 15000, 20000]
+    assert all(c.mode == command_t.MODE_BALANCE for c in h.commands)
+    assert h.loop.simulator.get_context().get_time() == pytest.approx(0.02)
+    assert h.loop.counters.states_stepped == 5 and h.loop.counters.sessions == 1
+
+
+def test_faults_never_reach_an_actuator_and_are_counted():
+    """Every tenth state dropped, one delayed past newer ones, duplicates, out-of-order utimes, NaN
+    fields and truncated payloads: only the good states are answered, the loop runs on, the counters
+    show each fault."""
+    h = Harness()
+    period = 5000
+    good, expected = [], []
+    delayed = None
+    for k in range(60):
+        utime = period * k
+        if k % 10 == 9:
+            continue  # dropped
+        if k == 20:
+            delayed = h.message(utime)  # held back, delivered after k = 22
+            continue
+        payloads = [h.message(utime)]
+        if k % 10 == 3:
+            payloads.append(h.message(utime, ball_velocity=[9.0, 9.0]))  # duplicated utime, other content
+        if k % 10 == 4:
+            payloads.append(h.message(utime - 2 * period))  # out of order
+        if k % 10 == 5:
+            payloads = [h.message(utime, body_ypr_rate=[0.0, math.nan, 0.0])]  # NaN: the state is lost
+        if k % 10 == 6:
+            payloads = [h.message(utime)[:-13], h.message(utime)]  # truncated, then the real one
+        if k == 22:
+            payloads.append(delayed)
+        h.send(*payloads)
+        if k % 10 != 5:
+            expected.append(utime)
+            good.append(utime)
+    assert h.answered() == expected  # one command per good state, in order, nothing else
+    for c in h.commands:
+        assert np.all(np.isfinite(command_torque(c)))
+    counts = h.loop.filter.rejects.counts
+    assert counts["duplicate_utime"] == 6
+    assert counts["out_of_order_utime"] == 6 + 1  # the injected ones and the delayed one
+    assert counts["non_finite"] == 6
+    assert counts["truncated"] == 6
+    assert h.loop.counters.states_accepted == len(good)
+    # The controller never saw the duplicate's 9 m/s: its plan holds the robot still.
+    assert max(abs(c.ball_torque[0]) for c in h.commands) < 1.0
+    h.loop.publish_status(0.0)
+    h.flush()
+    status = h.statuses[-1]
+    reported = dict(zip(status.reject_reason, status.reject_count))
+    assert reported["non_finite"] == 6 and reported["truncated"] == 6 and reported["duplicate_utime"] == 6
+    assert status.states_accepted == len(good)
+
+
+def test_several_waiting_states_are_stepped_on_the_newest_only():
+    h = Harness()
+    h.send(h.message(0))
+    h.send(h.message(5000), h.message(10000), h.message(15000))
+    assert h.answered() == [0, 15000]
+    assert h.loop.counters.superseded == 2
+
+
+class FakeClock:
+    def __init__(self):
+        self.now = 0.0
+
+    def __call__(self):
+        return self.now
+
+
+def test_watchdog_publishes_safe_commands_logs_once_and_resumes(caplog):
+    clock = FakeClock()
+    lcm = DrakeLcm("memq://")
+    loop = MessageDrivenLoop(HardwareConfig(state_timeout=0.1, safe_command_rate=20.0), BALANCE, lcm=lcm, clock=clock)
+    commands = []
+    lcm.Subscribe(loop.config.lcm.command_channel, lambda d: commands.append(command_t.decode(d)))
+    codec = loop.system.decoder._codec
+    state = np.zeros(codec.size)
+
+    def send(utime):
+        lcm.Publish(loop.config.lcm.state_channel, codec.message(state, utime).encode())
+        spin()
+
+    def spin():
+        loop.spin_once(0.0)
+        lcm.HandleSubscriptions(0)
+
+    with caplog.at_level(logging.WARNING, logger="wallbounce.hardware"):
+        send(0)
+        clock.now = 0.05
+        spin()
+        assert [c.mode for c in commands] == [command_t.MODE_BALANCE]
+        for step in range(1, 11):  # silence for 0.5 s
+            clock.now = 0.05 + 0.05 * step
+            spin()
+        safe = [c for c in commands if c.mode == command_t.MODE_SAFE]
+        assert 5 <= len(safe) <= 10 and all(not np.any(command_torque(c)) for c in safe)
+        assert all(c.state_utime == 0 for c in safe)
+        assert loop.counters.watchdog_trips == 1
+        assert sum("watchdog: no state" in r.getMessage() for r in caplog.records) == 1
+        send(7_000_000)  # the robot is back, its clock far ahead: a new session from here
+    assert commands[-1].mode == command_t.MODE_BALANCE and commands[-1].state_utime == 7_000_000
+    assert loop.counters.sessions == 2 and not loop._watchdog_active
+    assert any("back" in r.getMessage() for r in caplog.records)
+    assert loop.simulator.get_context().get_time() == 0.0
+
+
+def test_run_stops_on_the_stop_flag_with_a_safe_command():
+    h = Harness()
+    stop = StopFlag()
+    stop.set()
+    h.loop.run(stop)
+    h.flush()
+    assert h.commands[-1].mode == command_t.MODE_SAFE
+
+
+def test_bilevel_loop_reports_its_mpcs_in_the_status():
+    scenario = parse_scenario("{controller: bilevel, visualization: {meshcat: false}, "
+                              "walls: [{start: [0.55, -1.5], end: [0.55, 1.5]}]}")
+    h = Harness(scenario)
+    for k in range(3):
+        h.send(h.message(5000 * k))
+    assert all(c.mode == command_t.MODE_BILEVEL for c in h.commands)
+    h.loop.publish_status(0.0)
+    h.flush()
+    status = h.statuses[-1]
+    assert status.mode == command_t.MODE_BILEVEL
+    assert status.contact_implicit_solve_ms > 0 and status.hybrid_solve_ms > 0
+    assert status.num_contact_intervals == len(status.contact_arm)
