@@ -3,17 +3,19 @@
 it received; without a fresh one it balances on its own.
 
 Two ways to pace it:
-  real time (default): one state every 1/rate s of wall time. The command answering a state is applied
-    to the step that follows it if it arrives within `command_wait` (half a period by default), else
-    the latest fresh command is; a command answering a state older than `command_timeout`, a SAFE
-    command, or none at all hands control to the onboard controller. A controller slower than the rate
-    (the bi-level MPC runs at ~0.16x real time today) therefore drives the robot only part of the
-    time: that is what the real robot would get.
+  real time (default): one state every 1/rate s of wall time; each step applies the latest fresh
+    command received by then, so the answer to a state normally drives the step after it (one period
+    of latency, as on the robot, where a command takes effect when it arrives). With `command_wait`
+    > 0 the robot first waits that long for the answer to the state it just sent. A command answering
+    a state older than `command_timeout`, a SAFE command, or none at all hands control to the onboard
+    controller. A controller slower than the rate (the bi-level MPC runs at ~0.16x real time today)
+    therefore drives the robot only part of the time: that is what the real robot would get.
   lockstep (`--lockstep`): publish a state, wait (up to `lockstep_timeout`) for the command answering
     exactly that utime, apply it for one period, go on. Deterministic whatever the controller's speed;
     the equivalence test uses it. It first waits (up to `startup_timeout`) for the controller's status
     message, so that no state is published before the controller listens.
-A command computed from the state at t applies on [t, t + 1/rate), as `run_in_one_process` does.
+In lockstep, a command computed from the state at t applies on [t, t + 1/rate), as in
+`run_in_one_process`.
 
 The onboard controller is `build_controller` with `controller: balance`: on each hand-over it is set
 to hold the position and yaw the robot has then, arms at their nominal (retracted) pose, integrators
@@ -61,7 +63,7 @@ class RobotSimOptions:
 
     rate: float = 200.0
     command_timeout: float = 0.05
-    command_wait: float | None = None
+    command_wait: float = 0.0
     lockstep: bool = False
     lockstep_timeout: float = 30.0
     startup_timeout: float = 60.0
@@ -317,7 +319,6 @@ class RobotProcess:
         opts, sim = self.options, self.sim
         stop = stop if stop is not None else StopFlag()
         duration = opts.duration if opts.duration is not None else sim.scenario.duration
-        wait = opts.command_wait if opts.command_wait is not None else 0.5 * self.period
         counts = dict(published=0, applied=0, onboard=0, in_time=0, timeouts=0, overruns=0)
         start = self.clock()
         if opts.lockstep:
@@ -338,8 +339,8 @@ class RobotProcess:
                 if utime not in self._answered and not stop:
                     counts["timeouts"] += 1
                     _log.warning("lockstep: no command for utime %d within %.1f s", utime, opts.lockstep_timeout)
-            else:
-                self._handle_until(next_tick + wait, answered)
+            elif opts.command_wait > 0:
+                self._handle_until(next_tick + opts.command_wait, answered)
             cmd, reason = self.fresh_command(utime)
             if cmd is not None:
                 sim.use_remote(command_torque(cmd), reason)
