@@ -17,10 +17,10 @@ import tempfile
 import time
 from pathlib import Path
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import summarize, write_results  # noqa: E402
-
 ROOT = Path(__file__).resolve().parent.parent
+# This tree's wallbounce, as for the controller process it starts (cwd=ROOT), whatever is installed.
+sys.path[:0] = [str(ROOT / "scripts"), str(ROOT)]
+from bench_common import summarize, write_results  # noqa: E402
 
 
 def measure(controller: str, messages: int, rate: float, url: str) -> dict:

@@ -138,8 +138,7 @@ class Harness:
         self.lcm.Subscribe(self.loop.config.lcm.command_channel, lambda d: self.commands.append(command_t.decode(d)))
         self.lcm.Subscribe(self.loop.config.lcm.status_channel,
                            lambda d: self.statuses.append(controller_status_t.decode(d)))
-        plant = self.loop.system.decoder
-        self.codec = plant._codec
+        self.codec = self.loop.system.decoder.codec
         self.state = np.zeros(self.codec.size)
         self.state[self.codec.indices.arm_q] = NOMINAL_ARM_POSITIONS
 
@@ -245,7 +244,7 @@ def test_watchdog_publishes_safe_commands_logs_once_and_resumes(caplog):
     loop = MessageDrivenLoop(HardwareConfig(state_timeout=0.1, safe_command_rate=20.0), BALANCE, lcm=lcm, clock=clock)
     commands = []
     lcm.Subscribe(loop.config.lcm.command_channel, lambda d: commands.append(command_t.decode(d)))
-    codec = loop.system.decoder._codec
+    codec = loop.system.decoder.codec
     state = np.zeros(codec.size)
 
     def send(utime):
@@ -298,3 +297,29 @@ def test_bilevel_loop_reports_its_mpcs_in_the_status():
     assert status.mode == command_t.MODE_BILEVEL
     assert status.contact_implicit_solve_ms > 0 and status.hybrid_solve_ms > 0
     assert status.num_contact_intervals == len(status.contact_arm)
+
+
+def test_stop_flag_is_set_by_sigterm_and_sigint():
+    import os
+    import signal
+
+    saved = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        for sig in saved:
+            flag = StopFlag()
+            flag.install()
+            assert not flag
+            os.kill(os.getpid(), sig)
+            assert flag and flag.signal_name == signal.Signals(sig).name
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
+
+
+def test_hardware_cli_reports_a_bad_configuration(tmp_path, capsys):
+    from wallbounce.cli import main
+
+    path = tmp_path / "hw.yaml"
+    path.write_text("state_timeout: zero\n")
+    assert main(["hardware", str(path)]) == 2
+    assert f"{path}: state_timeout:" in capsys.readouterr().err

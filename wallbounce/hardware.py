@@ -29,6 +29,7 @@ import yaml
 from pydrake.common.value import AbstractValue
 from pydrake.common.yaml import yaml_load_typed
 from pydrake.lcm import DrakeLcm
+from pydrake.multibody.plant import MultibodyPlant
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem, TriggerType
 from pydrake.systems.lcm import LcmPublisherSystem, PySerializer
@@ -135,16 +136,16 @@ class RobotStateDecoder(LeafSystem):
 
     def __init__(self, plant, instance):
         super().__init__()
-        self._codec = StateCodec(plant, instance)
+        self.codec = StateCodec(plant, instance)
         self._default = plant.GetPositionsAndVelocities(plant.CreateDefaultContext())
         self._message = self.DeclareAbstractInputPort("state_message", AbstractValue.Make(robot_state_t()))
-        self.DeclareVectorOutputPort("plant_state", self._codec.size, self._calc_plant_state)
+        self.DeclareVectorOutputPort("plant_state", self.codec.size, self._calc_plant_state)
 
     def _calc_plant_state(self, context, output: BasicVector):
         if not self._message.HasValue(context):
             output.SetFromVector(self._default)
             return
-        output.SetFromVector(self._codec.plant_state(self._message.Eval(context)))
+        output.SetFromVector(self.codec.plant_state(self._message.Eval(context)))
 
 
 class CommandLimiter(LeafSystem):
@@ -252,8 +253,6 @@ def build_hardware_diagram(config: HardwareConfig, scenario, lcm: DrakeLcm | Non
     """The controller of `scenario` (build_controller on the controller's own model of the robot)
     between the state decoder and the limited command encoder; with `lcm`, a LcmPublisherSystem
     publishes the command on config.lcm.command_channel at each forced publish."""
-    from pydrake.multibody.plant import MultibodyPlant
-
     plant = MultibodyPlant(scenario.plant.time_step)
     instance = add_shmoobot(plant)
     plant.Finalize()
