@@ -102,6 +102,7 @@ def main():
     parser.add_argument("--output", type=Path)
     args = parser.parse_args()
     url = f"udpm://239.255.76.67:{7700 + os.getpid() % 200}?ttl=0"
+    load = os.getloadavg()[0]  # the machine is shared: latency tails depend on what else runs
     results = {}
     for controller in ["balance"] + (["bilevel"] if args.bilevel else []):
         row = measure(controller, args.messages, args.rate, url)
@@ -111,7 +112,7 @@ def main():
               f"{100 * row['answered_share']:.1f} % ({100 * row['answered_in_time_share']:.1f} % before the next "
               f"state) of {row['messages']} at {row['rate_hz']:g} Hz", flush=True)
     path = write_results("lcm", {"transport": "udpm loopback, ttl=0", "state": "standing at the start",
-                                 "results": results}, args.output)
+                                 "load_average_1min": load, "results": results}, args.output)
     print(f"wrote {path}")
 
 

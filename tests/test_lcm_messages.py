@@ -11,8 +11,8 @@ import pytest
 from wallbounce.lcm_messages import (
     COMMAND_SIZE,
     MessageFilter,
-    Rejected,
     RejectCounter,
+    Rejected,
     StateCodec,
     check_command_mode,
     command_message,

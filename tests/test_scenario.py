@@ -23,7 +23,8 @@ from wallbounce.scenario import (
     load_scenario,
 )
 
-SHIPPED = sorted(DIAGRAMS_DIR.glob("*.yaml"))
+# diagrams/hardware.yaml is the hardware configuration, not a scenario (tests/test_lcm_hardware.py loads it).
+SHIPPED = sorted(p for p in DIAGRAMS_DIR.glob("*.yaml") if p.name != "hardware.yaml")
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:

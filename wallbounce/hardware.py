@@ -13,8 +13,11 @@ timeout) for a state message, advance the diagram to the message's time, set the
 diagram's input, publish the command. The controller sees each state held until the next one, as a
 zero-order hold would give it; its own clocks (the integrators, the MPCs at 15 and 200 Hz) tick at
 their rates in between. A watchdog publishes SAFE commands while no state arrives.
-"""
 
+Because the diagram runs every tick between the messages it steps on, a controller slower than real
+time (the bi-level MPC today) falls further behind with each message in real time: run such a
+controller against `robot-sim --lockstep` (scripts/bench_lcm.py measures both).
+"""
 
 import dataclasses
 import logging
@@ -346,7 +349,6 @@ class MessageDrivenLoop:
         self.counters = LoopCounters()
         self._pending = None
         self._session_utime0: int | None = None
-        self._last_message: robot_state_t | None = None
         self._last_state_utime = 0
         self._last_mode = self.system.mode
         self._watchdog_active = False
@@ -397,7 +399,7 @@ class MessageDrivenLoop:
         self.diagram.ForcedPublish(context)
         self.counters.states_stepped += 1
         self.counters.commands_published += 1
-        self._last_message, self._last_state_utime = message, message.utime
+        self._last_state_utime = message.utime
         self._last_mode = command.mode
         return command
 

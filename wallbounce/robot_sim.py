@@ -319,7 +319,7 @@ class RobotProcess:
         opts, sim = self.options, self.sim
         stop = stop if stop is not None else StopFlag()
         duration = opts.duration if opts.duration is not None else sim.scenario.duration
-        counts = dict(published=0, applied=0, onboard=0, in_time=0, timeouts=0, overruns=0)
+        counts = {"published": 0, "applied": 0, "onboard": 0, "in_time": 0, "timeouts": 0, "overruns": 0}
         start = self.clock()
         if opts.lockstep:
             _log.info("lockstep: waiting up to %.0f s for the controller's status", opts.startup_timeout)
@@ -333,7 +333,7 @@ class RobotProcess:
         while k < steps and not stop and not sim.fallen:
             utime = self.publish_state()
             counts["published"] += 1
-            answered = lambda: utime in self._answered or bool(stop)  # noqa: E731
+            answered = lambda u=utime: u in self._answered or bool(stop)
             if opts.lockstep:
                 self._handle_until(self.clock() + opts.lockstep_timeout, answered)
                 if utime not in self._answered and not stop:
