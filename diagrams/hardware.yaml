@@ -14,6 +14,9 @@ safe_command_rate: 20.0
 status_rate: 10.0
 poll_timeout: 0.02
 max_utime_jump: 1.0
+# A state further ahead of the controller's clock (s) is jumped to: a controller slower than real
+# time skips the ticks it cannot afford instead of falling further behind.
+max_catch_up: 0.015
 limits:
   # Empty: the model's actuator effort limits (8 N m ball drive, 6 N m yaw, 20/20/12 N m arms).
   max_torque: []

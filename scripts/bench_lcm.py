@@ -24,9 +24,8 @@ from bench_common import summarize, write_results  # noqa: E402
 
 
 def measure(controller: str, messages: int, rate: float, url: str) -> dict:
-    from pydrake.lcm import DrakeLcm
-
-    from wallbounce.lcm_messages import LcmBus
+    
+    from wallbounce.lcm_messages import LcmBus, LcmConnection
     from wallbounce.lcmtypes import command_t
     from wallbounce.robot_sim import RobotSimulation
     from wallbounce.scenario import DIAGRAMS_DIR, load_scenario
@@ -44,10 +43,10 @@ def measure(controller: str, messages: int, rate: float, url: str) -> dict:
                                   "--lcm-url", url, "--state-timeout", "5"], cwd=ROOT,
                                  stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
         try:
-            lcm = DrakeLcm(url)
+            lcm = LcmConnection(url)
             sent, answered, in_time, trips = {}, set(), 0, []
             heard = []
-            lcm.Subscribe(bus.status_channel, lambda data: heard.append(1))
+            lcm.subscribe(bus.status_channel, lambda data: heard.append(1))
 
             def on_command(data):
                 now = time.perf_counter()
@@ -56,10 +55,10 @@ def measure(controller: str, messages: int, rate: float, url: str) -> dict:
                     answered.add(msg.state_utime)
                     trips.append(1e3 * (now - sent[msg.state_utime]))
 
-            lcm.Subscribe(bus.command_channel, on_command)
+            lcm.subscribe(bus.command_channel, on_command)
             deadline = time.perf_counter() + 180
             while not heard and time.perf_counter() < deadline:
-                lcm.HandleSubscriptions(50)
+                lcm.handle(0.05)
             if not heard:
                 raise RuntimeError("the controller did not come up within 180 s")
             # A first state starts the session (the contact-implicit MPC's first solve iterates to
@@ -67,23 +66,23 @@ def measure(controller: str, messages: int, rate: float, url: str) -> dict:
             period = 1.0 / rate
             state.utime = 0
             sent[0] = time.perf_counter()
-            lcm.Publish(bus.state_channel, state.encode())
+            lcm.publish(bus.state_channel, state.encode())
             while 0 not in answered and time.perf_counter() < deadline:
-                lcm.HandleSubscriptions(50)
+                lcm.handle(0.05)
             answered.clear()
             trips.clear()
             tick = time.perf_counter()
             for k in range(1, messages + 1):
                 state.utime = int(k * period * 1e6)
                 sent[state.utime] = time.perf_counter()
-                lcm.Publish(bus.state_channel, state.encode())
+                lcm.publish(bus.state_channel, state.encode())
                 tick += period
                 while (remaining := tick - time.perf_counter()) > 0:
-                    lcm.HandleSubscriptions(max(1, int(remaining * 1000)))
+                    lcm.handle(remaining)
                 in_time += state.utime in answered
             end = time.perf_counter() + 1.0
             while time.perf_counter() < end:  # late answers still count as answered
-                lcm.HandleSubscriptions(50)
+                lcm.handle(0.05)
         finally:
             child.terminate()
             try:

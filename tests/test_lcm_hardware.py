@@ -7,7 +7,6 @@ import math
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
-from pydrake.lcm import DrakeLcm
 
 from wallbounce.hardware import (
     DEFAULT_HARDWARE_CONFIG,
@@ -20,7 +19,7 @@ from wallbounce.hardware import (
     load_hardware_config,
     model_torque_limits,
 )
-from wallbounce.lcm_messages import COMMAND_SIZE, StateCodec, command_torque
+from wallbounce.lcm_messages import COMMAND_SIZE, LcmConnection, StateCodec, command_torque
 from wallbounce.lcmtypes import command_t, controller_status_t, robot_state_t
 from wallbounce.robot import NOMINAL_ARM_POSITIONS
 from wallbounce.scenario import ScenarioError, parse_scenario
@@ -131,12 +130,12 @@ class Harness:
     """The loop on memq://, fed state payloads directly, with every command it publishes recorded."""
 
     def __init__(self, scenario=BALANCE, **config):
-        self.lcm = DrakeLcm("memq://")
+        self.lcm = LcmConnection("memq://")
         self.loop = MessageDrivenLoop(HardwareConfig(**config), scenario, lcm=self.lcm)
         self.commands: list[command_t] = []
         self.statuses: list[controller_status_t] = []
-        self.lcm.Subscribe(self.loop.config.lcm.command_channel, lambda d: self.commands.append(command_t.decode(d)))
-        self.lcm.Subscribe(self.loop.config.lcm.status_channel,
+        self.lcm.subscribe(self.loop.config.lcm.command_channel, lambda d: self.commands.append(command_t.decode(d)))
+        self.lcm.subscribe(self.loop.config.lcm.status_channel,
                            lambda d: self.statuses.append(controller_status_t.decode(d)))
         self.codec = self.loop.system.decoder.codec
         self.state = np.zeros(self.codec.size)
@@ -150,14 +149,13 @@ class Harness:
 
     def send(self, *payloads: bytes) -> None:
         for data in payloads:
-            self.lcm.Publish(self.loop.config.lcm.state_channel, data)
+            self.lcm.publish(self.loop.config.lcm.state_channel, data)
         self.loop.spin_once(0.0)
         self.flush()
 
     def flush(self) -> None:
-        """Delivers what the loop published (memq delivers on the next HandleSubscriptions)."""
-        while self.lcm.HandleSubscriptions(0) > 0:
-            pass
+        """Delivers what the loop published (memq delivers on the next handle)."""
+        self.lcm.drain()
 
     def answered(self) -> list[int]:
         return [c.state_utime for c in self.commands if c.mode != command_t.MODE_SAFE]
@@ -240,20 +238,20 @@ class FakeClock:
 
 def test_watchdog_publishes_safe_commands_logs_once_and_resumes(caplog):
     clock = FakeClock()
-    lcm = DrakeLcm("memq://")
+    lcm = LcmConnection("memq://")
     loop = MessageDrivenLoop(HardwareConfig(state_timeout=0.1, safe_command_rate=20.0), BALANCE, lcm=lcm, clock=clock)
     commands = []
-    lcm.Subscribe(loop.config.lcm.command_channel, lambda d: commands.append(command_t.decode(d)))
+    lcm.subscribe(loop.config.lcm.command_channel, lambda d: commands.append(command_t.decode(d)))
     codec = loop.system.decoder.codec
     state = np.zeros(codec.size)
 
     def send(utime):
-        lcm.Publish(loop.config.lcm.state_channel, codec.message(state, utime).encode())
+        lcm.publish(loop.config.lcm.state_channel, codec.message(state, utime).encode())
         spin()
 
     def spin():
         loop.spin_once(0.0)
-        lcm.HandleSubscriptions(0)
+        lcm.drain()
 
     with caplog.at_level(logging.WARNING, logger="wallbounce.hardware"):
         send(0)
@@ -323,3 +321,17 @@ def test_hardware_cli_reports_a_bad_configuration(tmp_path, capsys):
     path.write_text("state_timeout: zero\n")
     assert main(["hardware", str(path)]) == 2
     assert f"{path}: state_timeout:" in capsys.readouterr().err
+
+
+def test_a_lagging_controller_jumps_to_the_newest_state_instead_of_running_every_tick():
+    h = Harness(max_catch_up=0.05)  # not the default: room for the 40 ms step below
+    h.send(h.message(0))
+    h.send(h.message(40_000))  # 40 ms ahead: within max_catch_up, advanced through
+    assert h.loop.counters.clock_jumps == 0
+    h.send(h.message(240_000))  # 200 ms ahead: jumped to
+    assert h.loop.counters.clock_jumps == 1
+    assert h.loop.counters.skipped_time == pytest.approx(0.2)
+    assert h.loop.simulator.get_context().get_time() == pytest.approx(0.24)
+    h.send(h.message(245_000))
+    assert h.answered() == [0, 40_000, 240_000, 245_000]
+    assert h.loop.counters.clock_jumps == 1

@@ -143,3 +143,17 @@ def test_status_message_carries_counters_and_schedule():
     assert dict(zip(msg.reject_reason, msg.reject_count)) == {"non_finite": 6, "truncated": 7}
     assert (msg.watchdog_active, msg.watchdog_trips, msg.hybrid_failures, msg.hybrid_solve_ms) == (True, 5, 8, 1.5)
     assert list(zip(msg.contact_arm, msg.contact_start, msg.contact_end)) == [(0, 0.4, 1.2), (1, 2.0, 2.5)]
+
+
+def test_connection_keeps_every_message_of_a_burst():
+    """LCM's default queue (30) would drop the newest of these; the loop must see the newest state."""
+    from wallbounce.lcm_messages import LcmConnection
+
+    bus = LcmConnection("memq://")
+    got = []
+    bus.subscribe("BURST", got.append)
+    for k in range(500):
+        bus.publish("BURST", _state_bytes(k))
+    assert not got and bus.drain() == 500
+    assert [robot_state_t.decode(d).utime for d in got] == list(range(500))
+    assert not bus.handle(0.0)

@@ -5,11 +5,10 @@ import math
 
 import numpy as np
 import pytest
-from pydrake.lcm import DrakeLcm
 
 from wallbounce.body_controller import standing_still
 from wallbounce.hardware import HardwareConfig
-from wallbounce.lcm_messages import COMMAND_SIZE, command_message
+from wallbounce.lcm_messages import COMMAND_SIZE, LcmConnection, command_message
 from wallbounce.lcmtypes import command_t
 from wallbounce.robot_sim import ONBOARD, REMOTE, RobotProcess, RobotSimOptions, RobotSimulation, run_in_one_process
 from wallbounce.scenario import parse_scenario
@@ -63,15 +62,14 @@ class Bus:
     """A RobotProcess on memq://, commands injected as raw payloads."""
 
     def __init__(self, **options):
-        self.lcm = DrakeLcm("memq://")
+        self.lcm = LcmConnection("memq://")
         self.sim = RobotSimulation(STILL)
         self.process = RobotProcess(self.sim, RobotSimOptions(**options), lcm=self.lcm)
 
     def inject(self, *payloads: bytes) -> None:
         for data in payloads:
-            self.lcm.Publish(self.process.options.bus.command_channel, data)
-        while self.lcm.HandleSubscriptions(0) > 0:
-            pass
+            self.lcm.publish(self.process.options.bus.command_channel, data)
+        self.lcm.drain()
 
 
 def _command(state_utime, utime, torque=None, mode=command_t.MODE_BALANCE) -> bytes:

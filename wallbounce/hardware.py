@@ -5,18 +5,21 @@ interface, driven by the robot's state messages (`wallbounce hardware diagrams/h
       (LCM, raw)      (loop: reject,     (state_message →      ball_torque, actuation
                        count, log)        plant_state)               │
                                                                      ▼
-              LcmPublisherSystem ◄── CommandEncoder ◄── CommandLimiter (torque and rate limits)
-                (forced publish)     (command_t)
+      command message ◄── loop publishes ◄── CommandEncoder ◄── CommandLimiter (torque and rate limits)
+         (LCM)                               (command_t)
 
 Drake's LcmDrivenLoop is not bound in Python, so `MessageDrivenLoop` is its equivalent: wait (with a
 timeout) for a state message, advance the diagram to the message's time, set the message as the
-diagram's input, publish the command. The controller sees each state held until the next one, as a
-zero-order hold would give it; its own clocks (the integrators, the MPCs at 15 and 200 Hz) tick at
+diagram's input, latch and publish the command. It receives and publishes through one
+`LcmConnection` (the `lcm` module, whose subscription queues can be made to keep every message;
+DrakeLcm's keep one, so a busy loop would step on a stale state). The controller sees each state
+held until the next one, as a zero-order hold would give it; its own clocks (the integrators, the MPCs at 15 and 200 Hz) tick at
 their rates in between. A watchdog publishes SAFE commands while no state arrives.
 
-Because the diagram runs every tick between the messages it steps on, a controller slower than real
-time (the bi-level MPC today) falls further behind with each message in real time: run such a
-controller against `robot-sim --lockstep` (scripts/bench_lcm.py measures both).
+A controller slower than real time (the bi-level MPC today) would fall further behind with each
+message if it ran every tick between the messages it steps on; when the newest state is more than
+`max_catch_up` ahead of the diagram, the loop jumps the diagram's clock to it instead (the ticks it
+could not afford are skipped and counted). Lockstep never lags (scripts/bench_lcm.py measures both).
 """
 
 import dataclasses
@@ -31,11 +34,9 @@ import numpy as np
 import yaml
 from pydrake.common.value import AbstractValue
 from pydrake.common.yaml import yaml_load_typed
-from pydrake.lcm import DrakeLcm
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.systems.analysis import Simulator
-from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem, TriggerType
-from pydrake.systems.lcm import LcmPublisherSystem, PySerializer
+from pydrake.systems.analysis import InitializeParams, Simulator
+from pydrake.systems.framework import BasicVector, DiagramBuilder, LeafSystem
 from pydrake.systems.primitives import Demultiplexer, Multiplexer
 
 from wallbounce.builder import build_controller
@@ -46,6 +47,7 @@ from wallbounce.lcm_messages import (
     MODES,
     YAW_TORQUE,
     LcmBus,
+    LcmConnection,
     MessageFilter,
     StateCodec,
     command_message,
@@ -88,6 +90,8 @@ class HardwareConfig:
     status_rate: float = 10.0  # Hz, controller_status_t
     poll_timeout: float = 0.02  # s, longest wait for a message (how quickly a stop request is seen)
     max_utime_jump: float = 1.0  # s, a state further ahead of the last one is rejected (utime_jump)
+    # s: a state further ahead of the controller's clock is jumped to, skipping the ticks in between.
+    max_catch_up: float = 0.015
     limits: CommandLimits = dataclasses.field(default_factory=CommandLimits)
 
 
@@ -109,7 +113,8 @@ def load_hardware_config(path: str | Path) -> tuple[HardwareConfig, object]:
         config = yaml_load_typed(schema=HardwareConfig, data=yaml.safe_dump(raw))
     except Exception as error:
         raise ScenarioError(source, "", str(error)) from None
-    for key in ("state_timeout", "safe_command_rate", "status_rate", "poll_timeout", "max_utime_jump"):
+    for key in ("state_timeout", "safe_command_rate", "status_rate", "poll_timeout", "max_utime_jump",
+                "max_catch_up"):
         value = getattr(config, key)
         if not (math.isfinite(value) and value > 0):
             raise ScenarioError(source, key, f"must be positive and finite, got {value}")
@@ -248,14 +253,12 @@ class HardwareDiagram:
     decoder: RobotStateDecoder
     limiter: CommandLimiter
     encoder: CommandEncoder
-    publisher: object | None
     mode: int
 
 
-def build_hardware_diagram(config: HardwareConfig, scenario, lcm: DrakeLcm | None = None) -> HardwareDiagram:
+def build_hardware_diagram(config: HardwareConfig, scenario) -> HardwareDiagram:
     """The controller of `scenario` (build_controller on the controller's own model of the robot)
-    between the state decoder and the limited command encoder; with `lcm`, a LcmPublisherSystem
-    publishes the command on config.lcm.command_channel at each forced publish."""
+    between the state decoder and the limited command encoder."""
     plant = MultibodyPlant(scenario.plant.time_step)
     instance = add_shmoobot(plant)
     plant.Finalize()
@@ -273,16 +276,9 @@ def build_hardware_diagram(config: HardwareConfig, scenario, lcm: DrakeLcm | Non
     builder.Connect(add_command_torque(builder, controller.diagram, "controller"), limiter.GetInputPort("torque"))
     builder.Connect(limiter.GetOutputPort("limited_torque"), encoder.GetInputPort("torque"))
     builder.ExportOutput(encoder.GetOutputPort("command"), "command")
-    publisher = None
-    if lcm is not None:
-        # Forced publication only: with period 0 and no triggers it would also publish on every
-        # simulator step, repeating the previous state's answer in between messages.
-        publisher = builder.AddNamedSystem("command_publisher", LcmPublisherSystem(
-            config.lcm.command_channel, PySerializer(command_t), lcm, {TriggerType.kForced}))
-        builder.Connect(encoder.GetOutputPort("command"), publisher.get_input_port())
     diagram = builder.Build()
     diagram.set_name("shmoobot_hardware")
-    return HardwareDiagram(diagram, controller, decoder, limiter, encoder, publisher, mode)
+    return HardwareDiagram(diagram, controller, decoder, limiter, encoder, mode)
 
 
 class StopFlag:
@@ -311,7 +307,8 @@ class StopFlag:
 @dataclasses.dataclass
 class LoopCounters:
     """What the loop did: states accepted and stepped on, superseded (accepted but a newer one was
-    already waiting), commands published (SAFE ones included), watchdog trips, sessions started."""
+    already waiting), commands published (SAFE ones included), watchdog trips, sessions started,
+    clock jumps (a lagging controller skipping ticks: `max_catch_up`) and the time they skipped (s)."""
 
     states_accepted: int = 0
     states_stepped: int = 0
@@ -320,6 +317,8 @@ class LoopCounters:
     safe_commands: int = 0
     watchdog_trips: int = 0
     sessions: int = 0
+    clock_jumps: int = 0
+    skipped_time: float = 0.0
 
 
 class MessageDrivenLoop:
@@ -339,11 +338,11 @@ class MessageDrivenLoop:
     Every `1 / status_rate` s of wall time a controller_status_t goes out.
     """
 
-    def __init__(self, config: HardwareConfig, scenario, lcm: DrakeLcm | None = None, clock=time.monotonic):
+    def __init__(self, config: HardwareConfig, scenario, lcm: LcmConnection | None = None, clock=time.monotonic):
         self.config, self.scenario = config, scenario
-        self.lcm = lcm if lcm is not None else DrakeLcm(config.lcm.url)
+        self.lcm = lcm if lcm is not None else LcmConnection(config.lcm.url)
         self.clock = clock
-        self.system = build_hardware_diagram(config, scenario, self.lcm)
+        self.system = build_hardware_diagram(config, scenario)
         self.diagram = self.system.diagram
         self.filter = MessageFilter(robot_state_t, "utime", "hardware", config.max_utime_jump)
         self.counters = LoopCounters()
@@ -356,7 +355,7 @@ class MessageDrivenLoop:
         self._last_safe = -math.inf
         self._last_status = -math.inf
         self.simulator: Simulator | None = None
-        self.lcm.Subscribe(config.lcm.state_channel, self.receive)
+        self.lcm.subscribe(config.lcm.state_channel, self.receive)
 
     # -- messages in ---------------------------------------------------------------------------------
 
@@ -389,14 +388,26 @@ class MessageDrivenLoop:
             self._start_session(message)
         else:
             context = self.simulator.get_mutable_context()
-            self.simulator.AdvanceTo((message.utime - self._session_utime0) * 1e-6)
+            t = (message.utime - self._session_utime0) * 1e-6
+            lag = t - context.get_time()
+            if lag > self.config.max_catch_up:
+                if self.counters.clock_jumps == 0:
+                    _log.warning("the controller lags %.3f s behind the robot: skipping the ticks in between "
+                                 "(logged once; counted in clock_jumps)", lag)
+                self.counters.clock_jumps += 1
+                self.counters.skipped_time += lag
+                context.SetTime(t)
+                # Re-schedule the periodic events from the new time; the MPCs keep their plans.
+                self.simulator.Initialize(InitializeParams(suppress_initialization_events=True))
+            else:
+                self.simulator.AdvanceTo(t)
             self.diagram.get_input_port(0).FixValue(context, AbstractValue.Make(message))
         context = self.simulator.get_mutable_context()
         command = self.diagram.get_output_port(0).Eval(context)
         discrete = self.diagram.AllocateDiscreteVariables()
         self.diagram.CalcForcedDiscreteVariableUpdate(context, discrete)
         context.SetDiscreteState(discrete)
-        self.diagram.ForcedPublish(context)
+        self.lcm.publish(self.config.lcm.command_channel, command.encode())
         self.counters.states_stepped += 1
         self.counters.commands_published += 1
         self._last_state_utime = message.utime
@@ -422,7 +433,7 @@ class MessageDrivenLoop:
     def _publish_safe(self, now: float) -> None:
         msg = command_message(np.zeros(COMMAND_SIZE), command_t.MODE_SAFE, self._last_state_utime,
                               time.time_ns() // 1000)
-        self.lcm.Publish(self.config.lcm.command_channel, msg.encode())
+        self.lcm.publish(self.config.lcm.command_channel, msg.encode())
         self.counters.commands_published += 1
         self.counters.safe_commands += 1
         self._last_safe = now
@@ -443,9 +454,8 @@ class MessageDrivenLoop:
         """Waits up to `timeout` (default poll_timeout) for messages; steps on the newest accepted state,
         runs the watchdog and the status. Returns True when it stepped."""
         timeout = self.config.poll_timeout if timeout is None else timeout
-        self.lcm.HandleSubscriptions(int(max(0.0, timeout) * 1000))
-        while self.lcm.HandleSubscriptions(0) > 0:  # drain: step on the newest only
-            pass
+        if self.lcm.handle(timeout):
+            self.lcm.drain()  # all that waits goes through the filter; the newest is stepped on
         stepped = self.step_pending() is not None
         now = self.clock()
         self._watchdog(now)
@@ -492,5 +502,5 @@ class MessageDrivenLoop:
             rejects=dict(self.filter.rejects.counts), **stats)
 
     def publish_status(self, now: float) -> None:
-        self.lcm.Publish(self.config.lcm.status_channel, self.status().encode())
+        self.lcm.publish(self.config.lcm.status_channel, self.status().encode())
         self._last_status = now

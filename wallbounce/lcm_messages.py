@@ -11,7 +11,9 @@ COMMAND_SIZE = 9 numbers: [ball drive torque about world x, y (2), yaw torque (1
 import dataclasses
 import logging
 import struct
+import time
 
+import lcm
 import numpy as np
 
 from wallbounce.lcmtypes import command_t, controller_status_t, robot_state_t
@@ -42,6 +44,48 @@ class LcmBus:
     state_channel: str = "WALLBOUNCE_STATE"
     command_channel: str = "WALLBOUNCE_COMMAND"
     status_channel: str = "WALLBOUNCE_STATUS"
+
+
+class LcmConnection:
+    """One LCM instance (the `lcm` module's) whose subscriptions keep every message of a busy spell.
+
+    LCM drops the *newest* message when a subscription's queue is full (30 messages by default;
+    DrakeLcm's subscriptions keep one), so a receiver busy for a while would see stale messages and
+    miss newer ones; here each queue holds QUEUE_CAPACITY messages (10 s at 200 Hz).
+    """
+
+    QUEUE_CAPACITY = 2000
+
+    def __init__(self, url: str = DEFAULT_LCM_URL):
+        self.url = url
+        self._lcm = lcm.LCM(url)
+
+    def subscribe(self, channel: str, handler) -> None:
+        """Calls `handler(data: bytes)` for each message on `channel`, from within `handle`."""
+        subscription = self._lcm.subscribe(channel, lambda _channel, data: handler(data))
+        subscription.set_queue_capacity(self.QUEUE_CAPACITY)
+
+    def publish(self, channel: str, data: bytes) -> None:
+        self._lcm.publish(channel, data)
+
+    def handle(self, timeout: float) -> bool:
+        """Handles one waiting message, waiting up to `timeout` s for it; False when none came."""
+        try:
+            return self._lcm.handle_timeout(max(0, int(timeout * 1000))) > 0
+        except OSError as error:
+            # A signal (Ctrl-C, SIGTERM) interrupts LCM's wait: the caller's stop flag is set by now.
+            # Anything else is the bus failing; waiting out the timeout keeps a caller's loop from
+            # spinning while it notices (its watchdog does).
+            _log.debug("LCM handle: %s", error)
+            time.sleep(max(0.0, min(timeout, 0.01)))
+            return False
+
+    def drain(self) -> int:
+        """Handles every message already waiting; returns how many."""
+        n = 0
+        while self.handle(0.0):
+            n += 1
+        return n
 
 
 class Rejected(Exception):

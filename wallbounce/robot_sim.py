@@ -29,7 +29,6 @@ import time
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.lcm import DrakeLcm
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import Demultiplexer, Multiplexer, PortSwitch
@@ -42,6 +41,7 @@ from wallbounce.hardware import StopFlag, add_command_torque
 from wallbounce.lcm_messages import (
     COMMAND_SIZE,
     LcmBus,
+    LcmConnection,
     MessageFilter,
     Rejected,
     StateCodec,
@@ -249,10 +249,10 @@ def _percentiles(samples: list[float]) -> dict:
 class RobotProcess:
     """robot-sim's loop around a RobotSimulation: publish states, take commands, pace, hand over."""
 
-    def __init__(self, sim: RobotSimulation, options: RobotSimOptions, lcm: DrakeLcm | None = None,
+    def __init__(self, sim: RobotSimulation, options: RobotSimOptions, lcm: LcmConnection | None = None,
                  clock=time.monotonic):
         self.sim, self.options = sim, options
-        self.lcm = lcm if lcm is not None else DrakeLcm(options.bus.url)
+        self.lcm = lcm if lcm is not None else LcmConnection(options.bus.url)
         self.clock = clock
         self.period = 1.0 / options.rate
         self.filter = MessageFilter(command_t, "utime", "robot-sim", None, validate=self._validate)
@@ -261,8 +261,8 @@ class RobotProcess:
         self._answered: set[int] = set()
         self.round_trips: list[float] = []
         self.heard_controller = False
-        self.lcm.Subscribe(options.bus.command_channel, self._receive)
-        self.lcm.Subscribe(options.bus.status_channel, self._heartbeat)
+        self.lcm.subscribe(options.bus.command_channel, self._receive)
+        self.lcm.subscribe(options.bus.status_channel, self._heartbeat)
 
     def _validate(self, msg: command_t) -> None:
         check_command_mode(msg)
@@ -291,7 +291,7 @@ class RobotProcess:
         """Publishes the robot's state now; returns its utime."""
         utime = self.sim.utime()
         self._published[utime] = self.clock()
-        self.lcm.Publish(self.options.bus.state_channel, self.sim.state_message().encode())
+        self.lcm.publish(self.options.bus.state_channel, self.sim.state_message().encode())
         return utime
 
     def _handle_until(self, deadline: float, until=lambda: False) -> None:
@@ -299,7 +299,8 @@ class RobotProcess:
             remaining = deadline - self.clock()
             if remaining <= 0:
                 return
-            self.lcm.HandleSubscriptions(max(1, int(math.ceil(min(remaining, 0.05) * 1000))))
+            if self.lcm.handle(max(0.001, min(remaining, 0.05))):
+                self.lcm.drain()
 
     def fresh_command(self, utime: int | None = None) -> tuple[command_t | None, str]:
         """The command to apply at `utime` (default now), or None and why the onboard controller must
@@ -385,7 +386,7 @@ def run_in_one_process(scenario, config, controller_scenario, duration: float | 
     from wallbounce.hardware import MessageDrivenLoop
 
     sim = RobotSimulation(scenario)
-    loop = MessageDrivenLoop(config, controller_scenario, lcm=DrakeLcm("memq://"))
+    loop = MessageDrivenLoop(config, controller_scenario, lcm=LcmConnection("memq://"))
     steps = int(round((duration if duration is not None else scenario.duration) * rate))
     for k in range(1, steps + 1):
         loop.receive(sim.state_message().encode())
