@@ -117,8 +117,8 @@ def main(argv=None) -> int:
     robot.add_argument("scenario", help="scenario YAML (the plant, walls, pushes, initial state, duration)")
     robot.add_argument("--lcm-url", help="LCM URL (default: loopback multicast, ttl=0)")
     robot.add_argument("--rate", type=float, default=200.0, help="state messages per second (default 200)")
-    robot.add_argument("--command-timeout", type=float, default=0.05,
-                       help="a command answering an older state is stale: onboard control (s, default 0.05)")
+    robot.add_argument("--command-timeout", type=float, default=0.02,
+                       help="a command answering an older state is stale: onboard control (s, default 0.02)")
     robot.add_argument("--lockstep", action="store_true",
                        help="wait for the command answering each state before stepping (deterministic)")
     robot.add_argument("--lockstep-timeout", type=float, default=30.0, help="longest wait for it, s (default 30)")

@@ -62,7 +62,7 @@ class RobotSimOptions:
     """How robot-sim runs (module docstring). Times in s, rate in Hz; duration None: the scenario's."""
 
     rate: float = 200.0
-    command_timeout: float = 0.05
+    command_timeout: float = 0.02
     command_wait: float = 0.0
     lockstep: bool = False
     lockstep_timeout: float = 30.0
