@@ -51,12 +51,16 @@ def test_returns_towards_its_start(shoved):
 
 
 def test_both_mpcs_run_at_their_rates(shoved):
-    run, _ = shoved
+    run, summary = shoved
     system = run.system
     for mpc, rate in ((system.contact_implicit_mpc, 15.0), (system.hybrid_mpc, 200.0)):
         statistics = mpc.GetOutputPort("statistics").Eval(mpc.GetMyContextFromRoot(run.context))
         ticks = statistics[mpc_common.STAT_TICK]
         assert ticks == pytest.approx(1 + math.floor(DURATION * rate), abs=1)
+        # The run's summary reports the same counters.
+        reported = summary.mpc[mpc.get_name()]
+        assert reported["ticks"] == ticks and reported["failures"] == statistics[mpc_common.STAT_FAILURES]
+        assert 0.0 < reported["mean_solve_time"] < 1.0
         # Failures are counted, and rare.
         assert statistics[mpc_common.STAT_FAILURES] <= 0.05 * ticks
         assert statistics[mpc_common.STAT_REJECTED] == 0
@@ -72,3 +76,25 @@ def test_without_arm_contacts_the_same_shove_ends_against_the_wall(shoved):
     baseline_peak = max(base[0] for _, base, _ in run.samples)
     assert body_hit or baseline_peak > with_arms_peak + 0.02, (baseline, baseline_peak, with_arms_peak)
     assert baseline.max_commanded_hand_force < 1.0  # it never asked the arms for anything
+
+
+def test_contact_implicit_controller_follows_the_draft_without_the_hybrid_mpc():
+    """`controller: contact_implicit` (paper VII-B's comparison): the CI-MPC's plan drives the
+    PlanFollower directly; no schedule extractor or hybrid MPC is built, and the loop runs."""
+    scenario = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
+    scenario.controller = "contact_implicit"
+    scenario.duration = 0.3
+    scenario.visualization.meshcat = False
+    run = ScenarioRun(scenario)
+    assert run.system.hybrid_mpc is None and run.system.schedule_extractor is None
+    controller = run.system.diagram.GetSubsystemByName("controller")
+    names = {controller.GetSystems()[i].get_name() for i in range(len(controller.GetSystems()))}
+    assert {"contact_implicit_mpc", "draft_latency", "plan_follower"} <= names
+    assert not names & {"hybrid_mpc", "schedule_extractor", "plan_latency"}
+    summary = run.run()
+    assert not summary.fell
+    ci = run.system.contact_implicit_mpc
+    statistics = ci.GetOutputPort("statistics").Eval(ci.GetMyContextFromRoot(run.context))
+    assert statistics[mpc_common.STAT_TICK] == pytest.approx(1 + math.floor(0.3 * 15), abs=1)
+    follower = run.system.plan_follower
+    assert np.all(np.isfinite(follower.GetOutputPort("desired_state").Eval(follower.GetMyContextFromRoot(run.context))))

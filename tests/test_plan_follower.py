@@ -61,6 +61,20 @@ def test_desired_values_from_the_plan_hand_solved(model):
     np.testing.assert_allclose(follower.GetOutputPort("contact_force").Eval(context), [-10, 0, 0, 0, 0, 0])
 
 
+def test_contact_force_is_held_over_each_stage_for_either_mpcs_plan(model):
+    # A force ramp over the knots: between two knots the follower asks for the earlier knot's force,
+    # as the hybrid plan's inputs are held; a contact-implicit plan (13 inputs) is followed the same way.
+    plan = moving_plan(model)
+    ramp = np.zeros((11, 2, 3))
+    ramp[:, 0, 0] = -np.arange(11.0)
+    for inputs in (plan.inputs, np.zeros((11, 13))):
+        ramped = Plan(times=plan.times, states=plan.states, inputs=inputs, contact_forces=ramp,
+                      normal_forces=np.zeros((11, 2)), hand_positions=np.zeros((11, 2, 3)))
+        follower, context = _follower(model, ramped, 0.45)  # between knots 4 (0.4 s) and 5
+        np.testing.assert_allclose(follower.GetOutputPort("contact_force").Eval(context), [-4, 0, 0, 0, 0, 0])
+        np.testing.assert_allclose(ramped.held_contact_force_at(0.45), ramp[4])
+
+
 def test_com_lean_of_a_pitched_body(model):
     """Pitched by theta with the CoM on the body axis, the lean is theta forward."""
     lean = com_lean(np.array([0.7, 0.1, 0.0]), np.array([0.0, 0.0, 0.45]))

@@ -79,7 +79,6 @@ pushes:
 goal:
   position: [0.5, -0.25]
   yaw_deg: 45.0
-  speed: 0.3
 initial:
   position: [0.1, -0.2]
   yaw_deg: 10.0
@@ -122,7 +121,7 @@ def test_round_trip_typed_values(tmp_path):
     assert isinstance(s.pushes[0].magnitude, float)
     assert s.pushes[1].start == 2.0 and s.pushes[1].duration == 0.2  # defaults filled
 
-    assert s.goal.position == [0.5, -0.25] and (s.goal.yaw_deg, s.goal.speed) == (45.0, 0.3)
+    assert s.goal.position == [0.5, -0.25] and s.goal.yaw_deg == 45.0
     assert list(s.goal_position()) == [0.5, -0.25]
 
     assert s.initial.position == [0.1, -0.2] and s.initial.lean_deg == [2.0, -3.0]

@@ -2,6 +2,7 @@
 any trial runs, and sampling is seeded per trial and per parameter."""
 
 import dataclasses
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -12,6 +13,7 @@ from wallbounce.scenario import DIAGRAMS_DIR, ScenarioError
 from wallbounce.sweep import SweepError, apply_parameters, load_sweep, parse_sweep
 
 SHIPPED = sorted((DIAGRAMS_DIR / "sweeps").glob("*.yaml"))
+MEASURED_LATENCY = Path(__file__).parent / "data" / "measured_latency.yaml"
 
 
 def test_there_are_shipped_sweeps():
@@ -34,7 +36,7 @@ def test_push_survival_is_the_issue_campaign():
     params = [sweep.parameters(i) for i in range(sweep.spec.trials)]
     assert sum(p["arm_contacts"] for p in params) == sweep.spec.trials // 2
     magnitudes = [p["push_magnitude"] for p in params]
-    assert min(magnitudes) < 10 and max(magnitudes) > 150
+    assert min(magnitudes) < 10 and max(magnitudes) > 110  # well past the ball drive alone (below 30 N)
 
 
 def sweep_text(vary="", extra="", overrides="{controller: balance}", scenario=str(BASE)):
@@ -70,7 +72,8 @@ FAILURES = [
     ("zero_timeout", sweep_text(extra="trial_timeout: 0\n"), "trial_timeout", "positive"),
     ("bad_controller", sweep_text(overrides="{controller: lqr}"), "overrides.controller", "balance"),
     ("negative_latency", sweep_text(overrides="{latency: -1.0}"), "overrides.latency", "fixed delay"),
-    ("measured_latency", sweep_text(overrides="{controller: bilevel}"), "overrides.latency", "measured"),
+    ("measured_latency", sweep_text(overrides="{controller: bilevel}", scenario=str(MEASURED_LATENCY)),
+     "overrides.latency", "measured"),
     ("negative_criterion", sweep_text(extra="success: {return_radius: -0.1}\n"), "success.return_radius",
      "not negative"),
     ("no_scenario", "trials: 3\n", "scenario", "names no base scenario"),

@@ -161,7 +161,8 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     ball_y, yaw, arm joints), generalized_force (nv: the drive's reaction on the body, for the plant's
     applied-generalized-force input), x (16: the MPC state), ball_torque (2: the drive torque on the
     ball about world x, y, N m, before the drive's conversion: what a robot's drive is commanded). `scenario.controller` picks the desired
-    values: "balance" stands at the goal; "bilevel" adds the MPC stack (`add_bilevel_controller`),
+    values: "balance" stands at the goal; "bilevel" adds the MPC stack (`add_bilevel_controller`;
+    "contact_implicit": the same without the hybrid MPC),
     planning against `scenario.walls`. In a user's diagram:
 
         controller = builder.AddSystem(build_controller(plant, instance, scenario).diagram)
@@ -257,15 +258,20 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
                            estimator, body, arms) -> dict:
     """The paper's Fig. 4 between the estimator and the low-level controllers: ReferencePlanner ->
     ContactImplicitMpc (15 Hz) -> ContactScheduleExtractor -> HybridMpc (200 Hz) -> PlanFollower, each
-    MPC's plan delayed by its measured solve time (PlanLatency). The MPCs' model comes from the plant,
-    their SDF from the scenario's walls (none with `arm_contacts` off: ball drive only). Returns the
-    added systems by role."""
+    MPC's plan delayed by its measured solve time (PlanLatency). With `scenario.controller` set to
+    "contact_implicit" the contact-implicit MPC's plan drives the PlanFollower itself (no extractor, no
+    hybrid MPC): the paper's VII-B comparison. The MPCs' model comes from the plant, their SDF from the
+    scenario's walls (none with `arm_contacts` off: ball drive only). Returns the added systems by role
+    (None for those left out)."""
     from wallbounce.contact_implicit_mpc import ContactImplicitMpc
     from wallbounce.hybrid_mpc import HybridMpc
     from wallbounce.plan_follower import PlanFollower, PlanLatency
     from wallbounce.reference_planner import ReferencePlanner
     from wallbounce.schedule import ContactScheduleExtractor
     from wallbounce.srb import SrbParameters
+
+    def fixed(latency):
+        return None if latency < 0 else latency
 
     model = SrbParameters.from_plant(plant, instance)
     environment = Environment([w.footprint() for w in scenario.walls] if scenario.arm_contacts else [])
@@ -276,28 +282,31 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
         params=scenario.planner))
     ci = builder.AddNamedSystem("contact_implicit_mpc", ContactImplicitMpc(
         model, environment, scenario.contact, scenario.contact_implicit_mpc))
-    extractor = builder.AddNamedSystem("schedule_extractor", ContactScheduleExtractor(scenario.schedule))
-    hybrid = builder.AddNamedSystem("hybrid_mpc", HybridMpc(
-        model, environment, scenario.contact, scenario.hybrid_mpc))
-    def fixed(latency):
-        return None if latency < 0 else latency
-
     ci_delay = builder.AddNamedSystem("draft_latency", PlanLatency(fixed_latency=fixed(scenario.latency.contact_implicit)))
-    hybrid_delay = builder.AddNamedSystem("plan_latency", PlanLatency(fixed_latency=fixed(scenario.latency.hybrid)))
     follower = builder.AddNamedSystem("plan_follower", PlanFollower(model))
     x = estimator.GetOutputPort("x")
-    for system in (planner, ci, hybrid, follower):
+    for system in (planner, ci, follower):
         builder.Connect(x, system.GetInputPort("x"))
-    for mpc in (ci, hybrid):
-        builder.Connect(planner.GetOutputPort("reference"), mpc.GetInputPort("reference"))
+    builder.Connect(planner.GetOutputPort("reference"), ci.GetInputPort("reference"))
     builder.Connect(ci.GetOutputPort("draft_plan"), ci_delay.GetInputPort("plan"))
     builder.Connect(ci.GetOutputPort("statistics"), ci_delay.GetInputPort("statistics"))
-    builder.Connect(ci_delay.GetOutputPort("delayed_plan"), extractor.GetInputPort("draft_plan"))
-    builder.Connect(ci_delay.GetOutputPort("delayed_plan"), hybrid.GetInputPort("draft_plan"))
-    builder.Connect(extractor.GetOutputPort("contact_schedule"), hybrid.GetInputPort("contact_schedule"))
-    builder.Connect(hybrid.GetOutputPort("plan"), hybrid_delay.GetInputPort("plan"))
-    builder.Connect(hybrid.GetOutputPort("statistics"), hybrid_delay.GetInputPort("statistics"))
-    builder.Connect(hybrid_delay.GetOutputPort("delayed_plan"), follower.GetInputPort("plan"))
+    extractor = hybrid = None
+    if scenario.controller == "contact_implicit":
+        followed = ci_delay.GetOutputPort("delayed_plan")
+    else:
+        extractor = builder.AddNamedSystem("schedule_extractor", ContactScheduleExtractor(scenario.schedule))
+        hybrid = builder.AddNamedSystem("hybrid_mpc", HybridMpc(
+            model, environment, scenario.contact, scenario.hybrid_mpc))
+        hybrid_delay = builder.AddNamedSystem("plan_latency", PlanLatency(fixed_latency=fixed(scenario.latency.hybrid)))
+        builder.Connect(x, hybrid.GetInputPort("x"))
+        builder.Connect(planner.GetOutputPort("reference"), hybrid.GetInputPort("reference"))
+        builder.Connect(ci_delay.GetOutputPort("delayed_plan"), extractor.GetInputPort("draft_plan"))
+        builder.Connect(ci_delay.GetOutputPort("delayed_plan"), hybrid.GetInputPort("draft_plan"))
+        builder.Connect(extractor.GetOutputPort("contact_schedule"), hybrid.GetInputPort("contact_schedule"))
+        builder.Connect(hybrid.GetOutputPort("plan"), hybrid_delay.GetInputPort("plan"))
+        builder.Connect(hybrid.GetOutputPort("statistics"), hybrid_delay.GetInputPort("statistics"))
+        followed = hybrid_delay.GetOutputPort("delayed_plan")
+    builder.Connect(followed, follower.GetInputPort("plan"))
     builder.Connect(follower.GetOutputPort("desired_state"), body.GetInputPort("desired_state"))
     builder.Connect(follower.GetOutputPort("desired_arm_positions"), arms.GetInputPort("desired_arm_positions"))
     builder.Connect(follower.GetOutputPort("contact_force"), arms.GetInputPort("contact_force"))

@@ -32,6 +32,9 @@ def _run(args) -> int:
     print(f"Done in {summary.wall_time:.1f} s ({summary.realtime_factor:.2f}x real time); "
           f"max lean {summary.max_lean_deg:.1f} deg, max contact force {summary.max_contact_force:.1f} N"
           f"{', FELL' if summary.fell else ''}")
+    for name, c in summary.mpc.items():
+        print(f"  {name}: {c['ticks']} ticks, {c['failures']} failed, {c['rejected']} rejected, "
+              f"mean solve {1e3 * c['mean_solve_time']:.1f} ms")
     print(f"Wrote {output}/summary.json, diagram.dot" + (f", {Path(summary.html).name}" if summary.html else ""))
     return 1 if summary.fell else 0
 

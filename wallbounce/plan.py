@@ -75,6 +75,12 @@ class Plan:
         k = np.searchsorted(self.times, self._clamp(t), side="right") - 1
         return np.array(self.inputs[max(k, 0)], float)
 
+    def held_contact_force_at(self, t: float) -> np.ndarray:
+        """(2, 3) world force on each hand at the last knot at or before t, N: held over a stage as the
+        inputs are (for a hybrid plan, the input's f_c)."""
+        k = np.searchsorted(self.times, self._clamp(t), side="right") - 1
+        return np.array(self.contact_forces[max(k, 0)], float)
+
     def contact_force_at(self, t: float) -> np.ndarray:
         """(2, 3) world force on each hand, N."""
         return self._linear.value(self._clamp(t))[16:22, 0].reshape(2, 3)

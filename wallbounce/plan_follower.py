@@ -9,7 +9,6 @@ from wallbounce import layout, srb
 from wallbounce.body_controller import (D_LEAN, D_LEAN_RATE, D_POSITION, D_VELOCITY, D_YAW, D_YAW_RATE,
                                         DESIRED_SIZE, standing_still)
 from wallbounce.cache import declare_cached_vector_output, declare_object_cache
-from wallbounce.layout import HybridInput
 from wallbounce.mpc_common import STAT_SOLVE_TIME
 from wallbounce.plan import Plan
 from wallbounce.robot import NOMINAL_ARM_POSITIONS
@@ -29,13 +28,13 @@ class PlanFollower(LeafSystem):
     """Reads the plan at the current time into desired values for BodyController and ArmController.
 
     Input ports:
-      plan (abstract Plan): the hybrid MPC's plan (inputs u, layout.HybridInput).
+      plan (abstract Plan): an MPC's plan: the hybrid MPC's, or the contact-implicit MPC's alone.
       x (16): the MPC state, for the fallback.
     Output ports:
       desired_state (10): BodyController's desired_state (position, velocity, CoM lean and its rate,
         yaw, yaw rate) from the plan's state at t.
       desired_arm_positions (6): the plan's q_j at t, rad.
-      contact_force (6): the plan's f_c at t (wall force on each hand, world, N).
+      contact_force (6): the plan's wall force on each hand at t, held over each stage (world, N).
     With no plan covering t (none yet, or one that ended more than `stale_after` s ago), or a
     non-finite one, the outputs are the safe fallback: stand where x is, arms nominal, no force.
     """
@@ -84,7 +83,7 @@ class PlanFollower(LeafSystem):
         desired[D_YAW_RATE] = qdot[2]
         values.state = desired
         values.arm_positions = x[layout.ARM_POSITIONS]
-        values.contact_force = plan.input_at(t)[HybridInput.CONTACT_FORCE]
+        values.contact_force = plan.held_contact_force_at(t).ravel()
 
 
 class _Desired:

@@ -30,6 +30,7 @@ from wallbounce.schedule import ScheduleParams
 from wallbounce.trajectory_optimization import EXACT_SOLVERS, QP_SOLVERS
 
 MPC_SOLVERS = (*QP_SOLVERS, *EXACT_SOLVERS)
+CONTROLLERS = ("balance", "bilevel", "contact_implicit")
 
 DIAGRAMS_DIR = Path(__file__).resolve().parent.parent / "diagrams"
 DEFAULT_SCENARIO = DIAGRAMS_DIR / "disturbance_rejection.yaml"
@@ -101,12 +102,11 @@ class Push:
 
 @dataclasses.dataclass
 class Goal:
-    """Where the robot is to go: ball-centre position (m), yaw (deg) and cruise speed (m/s).
-    An empty `position` means "stay where you start"."""
+    """Where the robot is to go: ball-centre position (m) and yaw (deg); the speed and acceleration on
+    the way are the planner's (`Scenario.planner`). An empty `position` means "stay where you start"."""
 
     position: list[float] = dataclasses.field(default_factory=list)
     yaw_deg: float = 0.0
-    speed: float = 0.5
 
 
 @dataclasses.dataclass
@@ -174,7 +174,8 @@ class Scenario:
     arm_controller: ArmControllerParams = dataclasses.field(default_factory=ArmControllerParams)
     contact: ContactParams = dataclasses.field(default_factory=ContactParams)
     schedule: ScheduleParams = dataclasses.field(default_factory=ScheduleParams)
-    # "balance": stand at the goal with the low-level controllers only; "bilevel": the paper's Fig. 4.
+    # "balance": stand at the goal with the low-level controllers only; "bilevel": the paper's Fig. 4;
+    # "contact_implicit": Fig. 4 without the hybrid MPC, the CI-MPC's plan followed (paper VII-B).
     controller: str = "balance"
     # False: the bi-level controller plans without walls (ball drive only): the paper's comparison.
     arm_contacts: bool = True
@@ -379,7 +380,6 @@ def _check_values(s: Scenario, source: str) -> None:
         finite(f"{k}.height", push.height)
     if s.goal.position:
         length("goal.position", s.goal.position, 2)
-    positive("goal.speed", s.goal.speed)
     positive("visualization.publish_rate", s.visualization.publish_rate)
     if s.visualization.target_realtime_rate < 0:
         fail("visualization.target_realtime_rate", "must not be negative")
@@ -400,8 +400,8 @@ def _check_values(s: Scenario, source: str) -> None:
     finite("schedule.force_threshold", s.schedule.force_threshold)
     if s.schedule.force_threshold < 0 or s.schedule.min_duration < 0:
         fail("schedule", "force_threshold and min_duration must not be negative")
-    if s.controller not in ("balance", "bilevel"):
-        fail("controller", f"must be 'balance' or 'bilevel', got '{s.controller}'")
+    if s.controller not in CONTROLLERS:
+        fail("controller", f"must be one of {', '.join(CONTROLLERS)}, got '{s.controller}'")
     for key in ("contact_implicit_mpc", "hybrid_mpc"):
         mpc = getattr(s, key)
         positive(f"{key}.horizon", mpc.horizon)

@@ -53,6 +53,9 @@ class RunSummary:
     realtime_factor: float
     fell: bool
     stopped_at: float | None = None  # simulated time at which a fallen robot's run was stopped, s
+    # Per MPC of a bi-level controller: ticks, failed solves (previous plan kept), rejected inputs,
+    # mean solve time (s).
+    mpc: dict[str, dict] = dataclasses.field(default_factory=dict)
     html: str = ""
 
 
@@ -123,8 +126,9 @@ class ScenarioRun:
             hand_forces = np.linalg.norm(commanded.reshape(2, 3), axis=1)
             self.max_commanded_force = max(self.max_commanded_force, float(hand_forces.max()))
             extractor = self.system.schedule_extractor
-            schedule = extractor.GetOutputPort("contact_schedule").Eval(extractor.GetMyContextFromRoot(self.context))
-            modes = schedule.modes_at([t])[0]
+            if extractor is not None:  # none when the contact-implicit MPC's plan is followed directly
+                schedule = extractor.GetOutputPort("contact_schedule").Eval(extractor.GetMyContextFromRoot(self.context))
+                modes = schedule.modes_at([t])[0]
         v = self.plant.GetVelocities(self.plant_context, self.instance)
         self.signals.append((v[:2].copy(), hand_forces, modes))
         env = self.system.world.environment
@@ -174,7 +178,19 @@ class ScenarioRun:
             max_commanded_hand_force=self.max_commanded_force,
             min_wall_distance=self.min_distance,
             wall_time=wall_time, realtime_factor=(self.stopped_at or s.duration) / wall_time,
-            fell=self.max_lean > FALL_LEAN, stopped_at=self.stopped_at)
+            fell=self.max_lean > FALL_LEAN, stopped_at=self.stopped_at, mpc=self.mpc_counters())
+
+    def mpc_counters(self) -> dict[str, dict]:
+        """The MPCs' counters at the current time (see RunSummary.mpc)."""
+        counters = {}
+        for name in ("contact_implicit_mpc", "hybrid_mpc"):
+            mpc = getattr(self.system, name)
+            if mpc is None:
+                continue
+            memory = mpc.memory(mpc.GetMyContextFromRoot(self.context))
+            counters[name] = {"ticks": memory.ticks, "failures": memory.failures, "rejected": memory.rejected,
+                              "mean_solve_time": memory.total_solve_time / max(memory.ticks, 1)}
+        return counters
 
 
 def run_scenario(scenario, output_dir: Path, meshcat: Meshcat | None = None,

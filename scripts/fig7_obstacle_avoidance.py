@@ -1,0 +1,137 @@
+"""The paper's VII-D (Fig. 7), in simulation: goal 3 m ahead beside a wall, a box appears in the path at
+T = 2 s (diagrams/obstacle_avoidance.yaml); the bi-level controller against the same controller
+without arm contacts (ball drive only), both given the same rerouted reference.
+
+Per run it records the ball's path, the commanded hand forces and the clearance between the robot's
+collision geometry and the box, and prints and saves: whether the robot reached the goal (within
+10 cm) and when, whether it fell, its closest approach to the box, whether the box or the wall was
+touched by the body, and the largest wall force asked of the arms (did it push the wall?). Writes
+docs/figures/fig7_obstacle_avoidance.png (paths over the walls and the box) and .json; with
+--record, also a Meshcat recording of the bi-level run (runs/fig7/recording.html).
+Usage: python3 scripts/fig7_obstacle_avoidance.py [--output-dir DIR] [--record]
+"""
+
+import argparse
+import copy
+import json
+import sys
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Polygon  # noqa: E402
+
+from wallbounce.scenario import DIAGRAMS_DIR, load_scenario  # noqa: E402
+from wallbounce.simulation import ScenarioRun, run_scenario  # noqa: E402
+
+ROOT = Path(__file__).resolve().parent.parent
+GOAL_RADIUS = 0.10
+
+
+def _footprint_corners(footprint):
+    hx, hy = footprint.half_extents[0], footprint.half_extents[1]
+    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
+    local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+    return local @ np.array([[c, s], [-s, c]]) + np.array(footprint.center_xy)
+
+
+def _box_clearance(run: ScenarioRun, name: str) -> float:
+    """Signed distance (m) between the box and the robot's collision geometry now (SceneGraph)."""
+    from pydrake.geometry import QueryObject  # noqa: F401  (the query port's value type)
+
+    world = run.system.world
+    collision, _ = world.obstacle_geometries[name]
+    query = world.scene_graph.get_query_output_port().Eval(world.scene_graph.GetMyContextFromRoot(run.context))
+    robot = {g for b in run.plant.GetBodyIndices(run.instance)
+             for g in run.plant.GetCollisionGeometriesForBody(run.plant.get_body(b))}
+    return min(query.ComputeSignedDistancePairClosestPoints(collision, g).distance for g in robot)
+
+
+def simulate(scenario, record_to: Path | None = None):
+    if record_to is not None:
+        scenario = copy.deepcopy(scenario)
+        scenario.visualization.meshcat = True
+        summary = run_scenario(scenario, record_to, progress=False)
+        return {"recording": summary.html}, None
+    run = ScenarioRun(scenario)
+    name = scenario.obstacles[0].name
+    clearances = []
+    sample = run._sample
+
+    def observed():
+        sample()
+        if run.context.get_time() >= scenario.obstacles[0].appear_time:
+            clearances.append(_box_clearance(run, name))
+
+    run._sample = observed
+    summary = run.run()
+    times = np.array([t for t, _, _ in run.samples])
+    path = np.array([base[:2] for _, base, _ in run.samples])
+    forces = np.array([f for _, f, _ in run.signals])
+    goal = scenario.goal_position()
+    at_goal = np.linalg.norm(path - goal, axis=1) < GOAL_RADIUS
+    numbers = {
+        "arm_contacts": scenario.arm_contacts,
+        "fell": summary.fell, "stopped_at": summary.stopped_at,
+        "reached_goal": bool(at_goal.any()) and not summary.fell,
+        "reached_goal_at_s": float(times[np.argmax(at_goal)]) if at_goal.any() else None,
+        "min_box_clearance_m": float(min(clearances)) if clearances else None,
+        "touched_box": bool(clearances) and min(clearances) <= 0.0,
+        "largest_contact_pair": summary.max_contact_force_pair,
+        "max_commanded_hand_force_N": summary.max_commanded_hand_force,
+        "min_lateral_position_m": float(path[:, 1].min()),
+        "mpc": summary.mpc,
+    }
+    return numbers, (times, path, forces)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--output-dir", type=Path, default=ROOT / "docs" / "figures")
+    parser.add_argument("--record", action="store_true", help="also record the bi-level run in Meshcat (HTML)")
+    args = parser.parse_args()
+    base = load_scenario(DIAGRAMS_DIR / "obstacle_avoidance.yaml")
+    base.visualization.meshcat = False
+    results, curves = {}, {}
+    for label, arm_contacts in (("bi_level", True), ("ball_drive_only", False)):
+        scenario = copy.deepcopy(base)
+        scenario.arm_contacts = arm_contacts
+        results[label], curves[label] = simulate(scenario)
+        print(label, json.dumps(results[label], indent=1), flush=True)
+    if args.record:
+        results["bi_level"]["recording"] = simulate(base, ROOT / "runs" / "fig7")[0]["recording"]
+    figure, (top, bottom) = plt.subplots(2, 1, figsize=(8, 7), gridspec_kw={"height_ratios": [2, 1]})
+    for wall in base.walls:
+        top.add_patch(Polygon(_footprint_corners(wall.footprint()), color="0.6", label=wall.name))
+    for obstacle in base.obstacles:
+        top.add_patch(Polygon(_footprint_corners(obstacle.footprint()), color="tab:red", alpha=0.6,
+                              label=f"{obstacle.name} (appears at {obstacle.appear_time} s)"))
+    for label, style in (("bi_level", "-"), ("ball_drive_only", "--")):
+        times, path, forces = curves[label]
+        top.plot(path[:, 0], path[:, 1], style, label=label.replace("_", " "))
+        bottom.plot(times, forces.max(axis=1), style, label=f"{label.replace('_', ' ')}: largest hand force")
+    goal = base.goal_position()
+    top.plot(*goal, "r*", markersize=12, label="goal")
+    top.set_aspect("equal")
+    top.set_xlabel("x (m)")
+    top.set_ylabel("y (m)")
+    top.legend(fontsize=7)
+    top.set_title("Fig. 7: an obstacle appears at T = 2 s beside a wall")
+    bottom.set_xlabel("time (s)")
+    bottom.set_ylabel("commanded hand force (N)")
+    bottom.legend(fontsize=7)
+    for axis in (top, bottom):
+        axis.grid(True, alpha=0.3)
+    figure.tight_layout()
+    args.output_dir.mkdir(parents=True, exist_ok=True)
+    figure.savefig(args.output_dir / "fig7_obstacle_avoidance.png", dpi=110)
+    (args.output_dir / "fig7_obstacle_avoidance.json").write_text(json.dumps(results, indent=2))
+    print(f"wrote {args.output_dir / 'fig7_obstacle_avoidance.png'}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
