@@ -4,8 +4,8 @@ Simulates the disturbance-rejection scenario (diagrams/disturbance_rejection.yam
 ReferencePlanner, ContactImplicitMpc at 15 Hz, ContactScheduleExtractor, HybridMpc at 200 Hz,
 PlanFollower, body and arm controllers, drive; Meshcat off) several times and prints the median
 real-time factor, the share of the wall time spent in each MPC's solves (their own accumulated solve
-times), and, from one further run under cProfile, the share of every other Python system's callbacks
-(the plant's and the framework's C++ time is the rest). Writes docs/benchmarks/bench_closed_loop.json.
+times), and, from one further run under cProfile, a breakdown of its wall time: both MPCs, every
+other Python system's callbacks, and the rest (the plant's and the framework's C++ time). Writes docs/benchmarks/bench_closed_loop.json.
 Usage: python3 scripts/bench_closed_loop.py [--runs 3] [--seconds 4] [--output FILE]
 """
 
@@ -85,21 +85,26 @@ def main():
         print(f"run {index + 1}: {args.seconds:.1f} s simulated in {wall:.1f} s ({factors[-1]:.2f}x real time); "
               + "; ".join(f"{n} {100 * shares[n][-1]:.0f} % of the wall time, {c['failures']} failed of "
                           f"{c['ticks']} ticks" for n, c in counters.items()), flush=True)
+    # One more run under cProfile for the other systems' callbacks. Profiling slows Python code more
+    # than C++, so every share of this breakdown (the MPCs' too) is taken from the profiled run itself.
     profiler = cProfile.Profile()
     profiler.enable()
-    _, profiled_wall = _run(args.seconds)
+    profiled, profiled_wall = _run(args.seconds)
     profiler.disable()
-    others = {name: seconds / profiled_wall for name, seconds in _callback_times(pstats.Stats(profiler)).items()}
+    breakdown = {name: getattr(profiled.system, name).memory(
+        getattr(profiled.system, name).GetMyContextFromRoot(profiled.context)).total_solve_time / profiled_wall
+        for name in shares}
+    breakdown.update({name: seconds / profiled_wall
+                      for name, seconds in _callback_times(pstats.Stats(profiler)).items()})
+    breakdown["plant_and_framework"] = 1.0 - sum(breakdown.values())
     median_shares = {name: summarize(values)["median"] for name, values in shares.items()}
-    rest = 1.0 - sum(median_shares.values()) - sum(others.values())
     result = {"scenario": str(DEFAULT_SCENARIO.name), "simulated_seconds": args.seconds,
               "realtime_factor": summarize(factors), "mpc_share_of_wall_time": median_shares,
-              "other_systems_share_of_wall_time_profiled": others,
-              "plant_and_framework_share": rest, "counters": failures}
+              "profiled_share_of_wall_time": breakdown, "counters": failures}
     path = write_results("bench_closed_loop", result, args.output)
-    print(f"median real-time factor {result['realtime_factor']['median']:.3f}x; shares: "
-          + ", ".join(f"{n} {100 * v:.1f} %" for n, v in {**median_shares, **others}.items())
-          + f", plant and framework {100 * rest:.1f} %; wrote {path}")
+    print(f"median real-time factor {result['realtime_factor']['median']:.3f}x; MPC solves "
+          + ", ".join(f"{n} {100 * v:.1f} %" for n, v in median_shares.items()) + " of the wall time; under cProfile: "
+          + ", ".join(f"{n} {100 * v:.1f} %" for n, v in breakdown.items()) + f"; wrote {path}")
 
 
 if __name__ == "__main__":
