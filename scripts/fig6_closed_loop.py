@@ -34,13 +34,12 @@ PUSHING = 5.0  # N: a planned force above this is a planned contact (the schedul
 
 
 class Recorder:
-    """Samples the followed plan and the plant along a ScenarioRun (wraps its per-sample hook)."""
+    """Samples the followed plan and the plant along a ScenarioRun (one of its observers)."""
 
     def __init__(self, run: ScenarioRun):
         self.run = run
         self.rows = []
-        self._sample = run._sample
-        run._sample = self.sample
+        run.observers.append(self.sample)
         plant, instance = run.plant, run.instance
         self.hand = plant.GetBodyByName(END_EFFECTOR_BODIES[ARM], instance)
         self.hand_geometries = set(plant.GetCollisionGeometriesForBody(self.hand))
@@ -48,7 +47,6 @@ class Recorder:
         self.radius = collision_sphere_radius(END_EFFECTOR_BODIES[ARM])
 
     def sample(self):
-        self._sample()
         run, context = self.run, self.run.context
         t = context.get_time()
         follower = run.system.plan_follower

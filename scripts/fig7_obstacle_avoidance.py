@@ -31,23 +31,11 @@ ROOT = Path(__file__).resolve().parent.parent
 GOAL_RADIUS = 0.10
 
 
-def _footprint_corners(footprint):
-    hx, hy = footprint.half_extents[0], footprint.half_extents[1]
-    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
-    local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
-    return local @ np.array([[c, s], [-s, c]]) + np.array(footprint.center_xy)
-
-
-def _box_clearance(run: ScenarioRun, name: str) -> float:
-    """Signed distance (m) between the box and the robot's collision geometry now (SceneGraph)."""
-    from pydrake.geometry import QueryObject  # noqa: F401  (the query port's value type)
-
-    world = run.system.world
-    collision, _ = world.obstacle_geometries[name]
-    query = world.scene_graph.get_query_output_port().Eval(world.scene_graph.GetMyContextFromRoot(run.context))
-    robot = {g for b in run.plant.GetBodyIndices(run.instance)
-             for g in run.plant.GetCollisionGeometriesForBody(run.plant.get_body(b))}
-    return min(query.ComputeSignedDistancePairClosestPoints(collision, g).distance for g in robot)
+def _box_clearance(run: ScenarioRun, box, robot) -> float:
+    """Signed distance (m) between the `box` GeometryId and the `robot` GeometryIds now (SceneGraph)."""
+    scene_graph = run.system.world.scene_graph
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(run.context))
+    return min(query.ComputeSignedDistancePairClosestPoints(box, g).distance for g in robot)
 
 
 def simulate(scenario, record_to: Path | None = None):
@@ -57,16 +45,15 @@ def simulate(scenario, record_to: Path | None = None):
         summary = run_scenario(scenario, record_to, progress=False)
         return {"recording": summary.html}, None
     run = ScenarioRun(scenario)
-    name = scenario.obstacles[0].name
+    box, _ = run.system.world.obstacle_geometries[scenario.obstacles[0].name]
+    robot = run.system.world.robot_collision_geometries()
     clearances = []
-    sample = run._sample
 
-    def observed():
-        sample()
+    def observe():
         if run.context.get_time() >= scenario.obstacles[0].appear_time:
-            clearances.append(_box_clearance(run, name))
+            clearances.append(_box_clearance(run, box, robot))
 
-    run._sample = observed
+    run.observers.append(observe)
     summary = run.run()
     times = np.array([t for t, _, _ in run.samples])
     path = np.array([base[:2] for _, base, _ in run.samples])
@@ -105,9 +92,9 @@ def main():
         results["bi_level"]["recording"] = simulate(base, ROOT / "runs" / "fig7")[0]["recording"]
     figure, (top, bottom) = plt.subplots(2, 1, figsize=(8, 7), gridspec_kw={"height_ratios": [2, 1]})
     for wall in base.walls:
-        top.add_patch(Polygon(_footprint_corners(wall.footprint()), color="0.6", label=wall.name))
+        top.add_patch(Polygon(wall.footprint().corners(), color="0.6", label=wall.name))
     for obstacle in base.obstacles:
-        top.add_patch(Polygon(_footprint_corners(obstacle.footprint()), color="tab:red", alpha=0.6,
+        top.add_patch(Polygon(obstacle.footprint().corners(), color="tab:red", alpha=0.6,
                               label=f"{obstacle.name} (appears at {obstacle.appear_time} s)"))
     for label, style in (("bi_level", "-"), ("ball_drive_only", "--")):
         times, path, forces = curves[label]

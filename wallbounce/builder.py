@@ -55,6 +55,11 @@ class World:
     obstacle_geometries: dict[str, tuple]
     environment_names: dict  # collision GeometryId -> wall or obstacle name
 
+    def robot_collision_geometries(self) -> list:
+        """The GeometryIds of every collision geometry on the robot's bodies."""
+        return [g for b in self.plant.GetBodyIndices(self.instance)
+                for g in self.plant.GetCollisionGeometriesForBody(self.plant.get_body(b))]
+
 
 def add_world(builder: DiagramBuilder, scenario) -> World:
     """Adds the plant (scenario.plant config), the shmoobot, walls, obstacles and a visual floor; finalizes."""
@@ -323,8 +328,7 @@ def hide_obstacles_until_they_appear(world: World, root_context: Context, scenar
     scene_graph = world.scene_graph
     sg_context = scene_graph.GetMyMutableContextFromRoot(root_context)
     manager = scene_graph.collision_filter_manager(sg_context)
-    robot = GeometrySet([g for b in world.plant.GetBodyIndices(world.instance)
-                         for g in world.plant.GetCollisionGeometriesForBody(world.plant.get_body(b))])
+    robot = GeometrySet(world.robot_collision_geometries())
     filters = {}
     for obstacle in scenario.obstacles:
         if obstacle.appear_time > 0:

@@ -50,6 +50,13 @@ class BoxFootprint:
             half_extents=(0.5 * length, 0.5 * thickness, 0.5 * height),
         )
 
+    def corners(self, grow: float = 0.0) -> np.ndarray:
+        """The footprint's corners grown by `grow` along both of its axes, (4, 2), world."""
+        hx, hy = self.half_extents[0] + grow, self.half_extents[1] + grow
+        c, s = np.cos(self.yaw), np.sin(self.yaw)
+        local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
+        return local @ np.array([[c, s], [-s, c]]) + np.array(self.center_xy)
+
     def pose(self) -> RigidTransform:
         """X_WB: box frame at the box centre, x along the wall."""
         return RigidTransform(

@@ -156,7 +156,7 @@ class HybridProblem(TrackingProblem):
 def default_params() -> MpcParams:
     """200 Hz, PIQP. Not OSQP: on the hybrid QP's equality-heavy contact rows it needed hundreds of
     iterations or hit its limit; Clarabel and PIQP converge in about a dozen, PIQP's multistage
-    factorisation several times faster (scripts/bench_hybrid_mpc.py --solver)."""
+    factorisation about 2.5 times faster a QP (scripts/bench_hybrid_mpc.py --solver)."""
     return MpcParams(rate=200.0, solver="piqp")
 
 

@@ -30,14 +30,6 @@ class PlannerParams:
     rate: float = 15.0
 
 
-def _corners(footprint: BoxFootprint, grow: float) -> np.ndarray:
-    """The footprint's corners grown by `grow` along both of its axes, (4, 2), world."""
-    hx, hy = footprint.half_extents[0] + grow, footprint.half_extents[1] + grow
-    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
-    local = np.array([[hx, hy], [-hx, hy], [-hx, -hy], [hx, -hy]])
-    return local @ np.array([[c, s], [-s, c]]) + np.array(footprint.center_xy)
-
-
 def _segment_hits_box(a, b, footprint: BoxFootprint, grow: float) -> bool:
     """Whether the segment a-b passes through the open interior of the grown footprint (slab test)."""
     c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
@@ -64,7 +56,7 @@ def shortest_path(start, goal, obstacles: list[BoxFootprint], clearance: float) 
     them are clear. With no clear path, the straight line (the MPC will have to cope)."""
     nodes = [np.asarray(start, float), np.asarray(goal, float)]
     for footprint in obstacles:
-        nodes.extend(_corners(footprint, clearance * 1.05))
+        nodes.extend(footprint.corners(clearance * 1.05))
 
     def clear(i, j):
         return not any(_segment_hits_box(nodes[i], nodes[j], f, clearance) for f in obstacles)

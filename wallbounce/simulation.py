@@ -100,6 +100,9 @@ class ScenarioRun:
         # (2 bools) of the schedule at t, for a bi-level controller (zeros otherwise).
         self.signals: list[tuple] = []
         self.stopped_at: float | None = None
+        # Called with no arguments after each sample (every SAMPLE_PERIOD, and at the start): what a
+        # script records beyond `samples` and `signals`, read from `self.context` there.
+        self.observers: list = []
 
     def _set_obstacle_visible(self, name: str, visible: bool, time_in_recording: float) -> None:
         if self.meshcat is not None:
@@ -136,6 +139,8 @@ class ScenarioRun:
             for name, body in zip(self._probe_names, self._probes):
                 p = self.plant.EvalBodyPoseInWorld(self.plant_context, body).translation()
                 self.min_distance[name] = min(self.min_distance[name], float(env.signed_distance(p)))
+        for observer in self.observers:
+            observer()
 
     def run(self, progress: bool = False) -> RunSummary:
         s = self.scenario

@@ -187,13 +187,13 @@ class ProgramQp:
                               for k in range(N)]
         self._state_bounds = [prog.AddBoundingBoxConstraint(-np.inf * np.ones(nx), np.inf * np.ones(nx), self._dx[k])
                               for k in range(1, N + 1)]
-        self._eye = -np.eye(nx)
+        self._minus_identity = -np.eye(nx)
 
     def solve(self, qp: QpData):
         """(dx (N+1, nx), du (N, nu), status, iterations); dx, du None on failure."""
         for k in range(len(qp.H)):
             self._stage_costs[k].evaluator().UpdateCoefficients(qp.H[k], qp.g[k])
-            self._dynamics[k].evaluator().UpdateCoefficients(np.hstack([qp.dynamics[k], self._eye]),
+            self._dynamics[k].evaluator().UpdateCoefficients(np.hstack([qp.dynamics[k], self._minus_identity]),
                                                              qp.dynamics_rhs[k])
             if self._path:
                 self._path[k].evaluator().UpdateCoefficients(qp.path[k], qp.path_lower[k], qp.path_upper[k])
@@ -215,8 +215,9 @@ class MultistageQp:
     in one block recursion over the knots (as HPIPM does for OCS2) instead of as a general sparse
     matrix. Variables are interleaved [dx_0, du_0, dx_1, du_1, ..., dx_N]; the sparsity pattern
     (dense stage blocks) is fixed at construction, so a step only scatters new values into it and
-    updates the solver's data. Measured on the hybrid MPC's QP (N = 20): about 5x faster than
-    Clarabel for the same solution (scripts/bench_hybrid_mpc.py)."""
+    updates the solver's data. Measured on the hybrid MPC's QPs (N = 20): 4.2 ms of CPU a solve
+    against Clarabel's 10.7 ms for the same minimiser; 8.0 against 13.7 ms a tick
+    (scripts/bench_hybrid_mpc.py --solver)."""
 
     def __init__(self, N: int, nx: int, nu: int, ng: int, options: SqpOptions):
         import piqp  # the real-time path's QP solver; Drake does not wrap it
@@ -227,36 +228,22 @@ class MultistageQp:
         self.num_variables = N * ns + nx
         self._solver = None
         self._options = options
-        stage = lambda k: k * ns  # noqa: E731  (first variable of knot k)
-        # Cost: the stages' dense blocks and the terminal block.
-        rows, cols = [], []
+        # (row, column) indices of every stored entry, as dense blocks: the stages' cost blocks and the
+        # terminal one; the initial state, then per interval [dynamics_k | -I]; the path rows.
+        P_blocks = [_block(k * ns, ns, k * ns, ns) for k in range(N)] + [_block(N * ns, nx, N * ns, nx)]
+        self._P = self._pattern(*_stacked(P_blocks), self.num_variables)
+        A_blocks = [_diagonal(0, 0, nx)]
         for k in range(N):
-            r, c = np.meshgrid(np.arange(ns) + stage(k), np.arange(ns) + stage(k), indexing="ij")
-            rows.append(r.ravel()), cols.append(c.ravel())
-        r, c = np.meshgrid(np.arange(nx) + stage(N), np.arange(nx) + stage(N), indexing="ij")
-        rows.append(r.ravel()), cols.append(c.ravel())
-        self._P = self._pattern(np.concatenate(rows), np.concatenate(cols), self.num_variables)
-        # Equalities: the initial state, then per interval [dynamics_k | -I].
-        rows, cols = [np.arange(nx)], [np.arange(nx)]
-        for k in range(N):
-            r, c = np.meshgrid(np.arange(nx) + nx * (k + 1), np.arange(ns) + stage(k), indexing="ij")
-            rows += [r.ravel(), np.arange(nx) + nx * (k + 1)]
-            cols += [c.ravel(), np.arange(nx) + stage(k + 1)]
+            A_blocks += [_block(nx * (k + 1), nx, k * ns, ns), _diagonal(nx * (k + 1), (k + 1) * ns, nx)]
         self._G = None
         if ng:
             # Path rows appear twice, as equalities (after the dynamics) and as inequalities; each
             # step zeroes the copy that does not apply. PIQP's proximal method accepts the zero rows,
             # and an interior-point method converges poorly on an equality posed as l = g = u.
-            path_rows, path_cols = [], []
-            for k in range(N):
-                r, c = np.meshgrid(np.arange(ng) + ng * k, np.arange(ns) + stage(k), indexing="ij")
-                path_rows.append(r.ravel()), path_cols.append(c.ravel())
-            path_rows, path_cols = np.concatenate(path_rows), np.concatenate(path_cols)
-            rows.append(path_rows + (N + 1) * nx)
-            cols.append(path_cols)
-            self._G = self._pattern(path_rows, path_cols, N * ng)
-        self._A = self._pattern(np.concatenate(rows), np.concatenate(cols), (N + 1) * nx + N * ng)
-        self._minus_eye = np.full((N, nx), -1.0)
+            self._G = self._pattern(*_stacked([_block(ng * k, ng, k * ns, ns) for k in range(N)]), N * ng)
+            A_blocks += [_block((N + 1) * nx + ng * k, ng, k * ns, ns) for k in range(N)]
+        self._A = self._pattern(*_stacked(A_blocks), (N + 1) * nx + N * ng)
+        self._minus_ones = np.full((N, nx), -1.0)  # the -I blocks' entries
         self._x_lower = np.full(self.num_variables, -np.inf)
         self._x_upper = np.full(self.num_variables, np.inf)
         self._u_index = (np.arange(N)[:, None] * ns + nx + np.arange(nu)).ravel()
@@ -283,7 +270,7 @@ class MultistageQp:
         nx, nu, N = self.nx, self.nu, self.N
         P = self._filled(self._P, np.concatenate([qp.H.ravel(), qp.H_N.ravel()]))
         c = np.concatenate([qp.g.ravel(), qp.g_N])
-        a_values = [np.ones(nx), np.concatenate([qp.dynamics.reshape(N, -1), self._minus_eye], axis=1).ravel()]
+        a_values = [np.ones(nx), np.concatenate([qp.dynamics.reshape(N, -1), self._minus_ones], axis=1).ravel()]
         b = [qp.initial, qp.dynamics_rhs.ravel()]
         data = dict(P=P, c=c)
         if self._G is not None:
@@ -328,6 +315,21 @@ class MultistageQp:
         stages = z[:N * ns].reshape(N, ns)
         dx = np.vstack([stages[:, :nx], z[N * ns:][None]])
         return dx, stages[:, nx:].copy(), status.name, iterations
+
+
+def _block(row: int, num_rows: int, column: int, num_columns: int):
+    """(rows, columns) of a dense block's entries, row by row."""
+    r, c = np.meshgrid(np.arange(num_rows) + row, np.arange(num_columns) + column, indexing="ij")
+    return r.ravel(), c.ravel()
+
+
+def _diagonal(row: int, column: int, size: int):
+    """(rows, columns) of a diagonal block's entries."""
+    return np.arange(size) + row, np.arange(size) + column
+
+
+def _stacked(blocks):
+    return np.concatenate([r for r, _ in blocks]), np.concatenate([c for _, c in blocks])
 
 
 QP_SOLVERS = ("osqp", "clarabel", "piqp")
