@@ -1,7 +1,8 @@
 """Time to evaluate the MPC models and all their Jacobians over N knots at once (N = 20 and 50).
 
-For each model function: complex step over all knots in one batch (what the MPCs use), against
-central differences (same batching), and, for the hands' forward kinematics, against AutoDiffXd
+For each model function: complex step over all knots in one batch (what the contact-implicit MPC
+uses), against central differences (same batching), the analytic Jacobians where the hybrid MPC has
+them (SRB dynamics, the hands' forward kinematics), and, for the forward kinematics, AutoDiffXd
 through the MultibodyPlant, knot by knot (the Drake-native alternative). Prints medians (ms) and
 writes docs/benchmarks/bench_models.json.
 Usage: python3 scripts/bench_models.py [--repeats 30] [--output FILE]
@@ -23,6 +24,8 @@ from wallbounce import hybrid_contact, layout, soft_contact, srb
 from wallbounce.contact_params import ContactParams
 from wallbounce.derivatives import complex_step_jacobian
 from wallbounce.environment import BoxFootprint, Environment
+from wallbounce.hybrid_mpc import HybridProblem
+from wallbounce.mpc_common import MpcParams
 from wallbounce.layout import ContactImplicitInput, HybridInput
 from wallbounce.robot import END_EFFECTOR_BODIES, NOMINAL_ARM_POSITIONS, RobotIndices, add_shmoobot
 
@@ -107,12 +110,17 @@ def main():
                                                 max(5, args.repeats // 3)),
             }
         row["hand_positions"]["autodiffxd_plant_ms"] = timed(autodiff_fk(n, x), max(5, args.repeats // 3))
+        row["srb_dynamics"]["analytic_ms"] = timed(lambda: srb.dynamics_jacobians(model, x, u), args.repeats)
+        row["hand_positions"]["analytic_ms"] = timed(lambda: srb.hand_jacobians(model, x), args.repeats)
         # Everything a real-time iteration needs per tick, for each MPC.
         row["ci_tick_all_jacobians_ms"] = timed(lambda: [complex_step_jacobian(functions[k][0], *functions[k][1])
                                                         for k in ("ci_dynamics", "ci_penalties")], args.repeats)
-        row["hybrid_tick_all_jacobians_ms"] = timed(
+        row["hybrid_tick_all_jacobians_complex_step_ms"] = timed(
             lambda: [complex_step_jacobian(functions[k][0], *functions[k][1])
                      for k in ("srb_dynamics", "hybrid_constraints")], args.repeats)
+        problem = HybridProblem(model, environment, params, MpcParams(num_intervals=n, rate=200.0))
+        row["hybrid_tick_all_jacobians_analytic_ms"] = timed(
+            lambda: problem.linearize_path(x, u, problem.dynamics(x, u)), args.repeats)
         results[f"N{n}"] = row
         print(f"N = {n}")
         for name, timings in row.items():

@@ -247,6 +247,39 @@ def test_hybrid_derivatives_match_finite_differences(model):
     np.testing.assert_allclose(J[:, 0, hybrid_contact.GAP, layout.POSITION.start], -1.0, atol=1e-6)
 
 
+def test_hybrid_row_jacobians_match_the_complex_step_beside_faces_edges_and_far_away(model):
+    # Hands beside a rotated box's face, past its vertical edge (where the contact frame turns with
+    # the hand) and above it (no frame), and with no walls at all.
+    rng = np.random.default_rng(18)
+    box = BoxFootprint(center_xy=(1.0, 0.5), yaw=0.4, half_extents=(0.3, 0.2, 0.5))
+    corner = np.array(box.corners(0.0)[0])
+    n = 24
+    hands = np.concatenate([
+        np.column_stack([corner + rng.uniform(-0.15, 0.15, (n // 2, 2)), rng.uniform(0.2, 0.9, n // 2)]),
+        np.column_stack([rng.uniform(0.5, 1.5, (n // 2, 2)), rng.uniform(0.2, 1.3, n // 2)])]).reshape(-1, 2, 3)
+    hands_next = hands + rng.uniform(-0.02, 0.02, hands.shape)
+    forces = rng.uniform(-20, 20, (len(hands), 6))
+    dt = rng.uniform(0.02, 0.06, (len(hands), 1))
+    for environment in (Environment([box]), Environment([])):
+        values, R_p, R_next, R_f = hybrid_contact.rows_and_jacobians(model, PARAMS, environment, hands, hands_next,
+                                                                   forces, dt)
+
+        def rows(p, p_next, f):
+            r = len(p) // len(dt)
+            return hybrid_contact.rows_from_hands(model, PARAMS, environment, p.reshape(-1, 2, 3), p_next.reshape(-1, 2, 3),
+                                                  f, np.repeat(dt, r, axis=0)).reshape(len(p), -1)
+
+        expected, (E_p, E_next, E_f) = complex_step_jacobian(rows, hands.reshape(-1, 6), hands_next.reshape(-1, 6), forces)
+        np.testing.assert_allclose(values.reshape(len(hands), -1), expected, rtol=0, atol=1e-12)
+        for analytic, reference in ((R_p, E_p), (R_next, E_next), (R_f, E_f)):
+            blocks = reference.reshape(len(hands), 2, hybrid_contact.CONSTRAINT_ROWS, 2, 3)
+            np.testing.assert_allclose(analytic, blocks[:, [0, 1], :, [0, 1]].transpose(1, 0, 2, 3), rtol=0, atol=1e-9)
+            assert np.abs(blocks[:, 0, :, 1]).max() == np.abs(blocks[:, 1, :, 0]).max() == 0.0  # arms apart
+    assert np.abs(R_p[..., hybrid_contact.NORMAL, :]).max() == 0.0  # no walls: no frame
+    _, R_p, *_ = hybrid_contact.rows_and_jacobians(model, PARAMS, Environment([box]), hands, hands_next, forces, dt)
+    assert np.abs(R_p[..., hybrid_contact.NORMAL, :]).max() > 1.0  # past the edge, the normal turns with the hand
+
+
 def test_hybrid_rows_chained_through_the_dynamics_match_the_direct_jacobian(model):
     # HybridProblem perturbs only the configuration of both ends and the forces and chains through
     # the dynamics' Jacobians; that must equal differentiating constraint_values as a whole.

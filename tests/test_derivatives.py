@@ -2,7 +2,7 @@
 
 import numpy as np
 
-from wallbounce.derivatives import complex_step_jacobian, held_over_batch
+from wallbounce.derivatives import complex_step_jacobian
 
 
 def _function(x, y):
@@ -23,27 +23,3 @@ def test_jacobians_are_exact_by_hand():
     expected_y[:, 0, 1] = x[:, 0]
     np.testing.assert_allclose(Jx, expected_x, rtol=0, atol=1e-15)
     np.testing.assert_allclose(Jy, expected_y, rtol=0, atol=1e-15)
-
-
-def test_selected_columns_give_the_same_jacobians_and_zeros_elsewhere():
-    rng = np.random.default_rng(1)
-    x, y = rng.normal(size=(5, 3)), rng.normal(size=(5, 2))
-    _, (Jx, Jy) = complex_step_jacobian(_function, x, y)
-    calls = []
-
-    def counted(a, b):
-        calls.append(a.shape[0])
-        return _function(a, b)
-
-    _, (Sx, Sy) = complex_step_jacobian(counted, x, y, columns=[[0, 2], [1]])
-    assert calls == [5 * (1 + 3)]  # the value and three perturbed columns, not five
-    np.testing.assert_array_equal(Sx, Jx)
-    np.testing.assert_array_equal(Sy, Jy)
-    # A column left out is reported as zero even where the function does depend on it.
-    _, (Lx, _) = complex_step_jacobian(_function, x, y, columns=[[2], None])
-    assert np.all(Lx[:, :, 0] == 0) and np.all(Lx[:, 1, 2] == Jx[:, 1, 2])
-
-
-def test_held_over_batch_repeats_knot_major():
-    a = np.array([[1.0], [2.0]])
-    np.testing.assert_array_equal(held_over_batch(a, np.zeros((6, 4))).ravel(), [1, 1, 1, 2, 2, 2])

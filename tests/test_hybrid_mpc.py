@@ -8,7 +8,7 @@ from pydrake.systems.analysis import Simulator
 from wallbounce import hybrid_contact, mpc_common, srb
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import BoxFootprint, Environment
-from wallbounce.hybrid_mpc import HybridMpc, HybridProblem, default_params
+from wallbounce.hybrid_mpc import HybridMpc, HybridProblem, default_params, knots_with_events
 from wallbounce.model_plant import model_in_the_loop, srb_model_plant
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start
 from wallbounce.reference import hold_position
@@ -47,6 +47,21 @@ def fig6(model):
     x, u, info = RealTimeSqp(problem, params.sqp, params.solver).solve_to_convergence(x0, *guess, tolerance=1e-5,
                                                                       max_iterations=400)
     return problem, times, x0, x, u, info
+
+
+def test_events_are_put_on_knots_and_the_others_spread_evenly():
+    uniform = 10.0 + 0.05 * np.arange(21)
+    times = knots_with_events(uniform, [10.33, 10.9, 12.0, 9.0])  # two inside, two outside the horizon
+    assert len(times) == 21 and times[0] == 10.0 and times[-1] == 11.0 and np.all(np.diff(times) > 0)
+    assert times[7] == pytest.approx(10.33) and times[18] == pytest.approx(10.9)  # round(0.33 / 0.05) = 7
+    for a, b in ((0, 7), (7, 18), (18, 20)):  # even spacing between anchors
+        np.testing.assert_allclose(np.diff(times[a:b + 1]), (times[b] - times[a]) / (b - a))
+    # An event less than half a stage ahead goes to knot 1; one sharing a knot with an earlier event
+    # is left off the grid.
+    assert knots_with_events(uniform, [10.005])[1] == pytest.approx(10.005)
+    shared = knots_with_events(uniform, [10.30, 10.31])
+    assert shared[6] == pytest.approx(10.30) and 10.31 not in shared
+    np.testing.assert_allclose(knots_with_events(uniform, []), uniform)
 
 
 def test_fig6_schedule_gives_modes(fig6):
@@ -124,26 +139,27 @@ def _closed_loop(model, params, schedule):
 
 
 def test_one_step_per_tick_keeps_contact_constraints_in_closed_loop(model):
-    """Along a closed-loop run through the contact switch, every tick's plan violates the contact rows
-    by less than 2 mm and 2 cm/s. A tick takes one SQP step, two where the stages' modes changed; the
-    test checks that those are the exception."""
+    """Along a closed-loop run through the touch-down, every tick's plan violates the contact rows by
+    less than 2 mm and 2 cm/s. A tick takes one SQP step; two only where the contact begins within
+    the first two stages (the touch-down reaching the horizon's start)."""
     params = default_params()
     simulator, mpc, context = _closed_loop(model, params, FIG6_SCHEDULE)
     simulator.Initialize()
     worst_gap = worst_speed = 0.0
-    double_steps = 0
-    for k in range(1, 121):  # 0.6 s: the contact closes at 0.35 s
+    double_steps = []
+    for k in range(1, 161):  # 0.8 s: the contact closes at 0.35 s
         simulator.AdvanceTo((k + 0.5) / params.rate)
         memory = mpc.memory(context)
         assert memory.last_info.iterations in (1, 2)
-        double_steps += memory.last_info.iterations == 2
+        if memory.last_info.iterations == 2:
+            double_steps.append(context.get_time())
         assert memory.statistics[mpc_common.STAT_STATUS] == mpc_common.STATUS_SOLVED
         plan = memory.plan
         violation = mpc.problem.violations(plan.states, plan.inputs[:-1])
         worst_gap = max(worst_gap, violation[..., hybrid_contact.GAP].max())
         worst_speed = max(worst_speed, violation[..., hybrid_contact.VELOCITY].max())
     assert worst_gap < 2e-3 and worst_speed < 2e-2, (worst_gap, worst_speed)
-    assert 1 <= double_steps <= 12, double_steps
+    assert 1 <= len(double_steps) <= 3 and all(0.25 <= t <= 0.36 for t in double_steps), double_steps
 
 
 def test_leaf_system_ports_and_draft_warm_start(model):

@@ -8,8 +8,9 @@ from wallbounce.trajectory_optimization import MultistageQp, ProgramQp, QpData, 
 N, NX, NU, NG = 6, 3, 2, 4
 
 
-def _random_qp(seed: int) -> QpData:
-    """A strictly convex QP built around a feasible point, with every kind of path row."""
+def _random_qp(seed: int, unused_input: int | None = None) -> QpData:
+    """A strictly convex QP built around a feasible point, with every kind of path row; with
+    `unused_input`, that input enters no dynamics row."""
     rng = np.random.default_rng(seed)
     ns = NX + NU
     M = rng.normal(size=(N, ns, ns))
@@ -17,6 +18,8 @@ def _random_qp(seed: int) -> QpData:
     du = rng.uniform(-0.4, 0.4, (N, NU))
     z = np.concatenate([dx[:-1], du], axis=1)
     dynamics = rng.normal(size=(N, NX, ns)) * 0.5
+    if unused_input is not None:
+        dynamics[:, :, NX + unused_input] = 0.0
     path = rng.normal(size=(N, NG, ns))
     rows = np.einsum("kij,kj->ki", path, z)
     path_lower = np.full((N, NG), -np.inf)
@@ -72,3 +75,17 @@ def test_an_infeasible_qp_is_reported_not_returned():
     dx, du, status, _ = MultistageQp(N, NX, NU, NG, SqpOptions()).solve(qp)
     assert dx is None and du is None
     assert status != "PIQP_SOLVED"
+
+
+def test_a_nonzero_outside_the_pattern_grows_it_and_sets_the_solver_up_again():
+    sparse = _random_qp(6, unused_input=NU - 1)
+    backend = MultistageQp(N, NX, NU, NG, SqpOptions())
+    assert backend.solve(sparse)[0] is not None
+    solver = backend._solver
+    assert backend.solve(sparse)[0] is not None and backend._solver is solver  # same pattern: updated
+    dense = _random_qp(7)
+    dx, du, _, _ = backend.solve(dense)
+    assert backend._solver is not solver
+    expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(dense)
+    np.testing.assert_allclose(dx, expected[0], atol=1e-5)
+    np.testing.assert_allclose(du, expected[1], atol=1e-5)

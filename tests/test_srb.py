@@ -216,6 +216,16 @@ def test_kinematics_derivatives_match_finite_differences(model):
     assert_matches_finite_differences(lambda xx: srb.base_velocity(model, xx), [x])
 
 
+def test_analytic_hand_jacobians_match_the_complex_step(model):
+    rng = np.random.default_rng(17)
+    x = random_states(rng, 20)
+    hands, J = srb.hand_jacobians(model, x)
+    hands_cs, (J_cs,) = complex_step_jacobian(lambda xx: srb.hand_positions(model, xx).reshape(len(xx), -1), x)
+    np.testing.assert_allclose(hands.reshape(20, -1), hands_cs, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(J.reshape(20, 6, -1), J_cs, rtol=0, atol=1e-12)
+    assert np.abs(J[:, :, :, layout.EULER]).max() > 0.1 and np.abs(J[:, :, :, layout.ARM_POSITIONS]).max() > 0.1
+
+
 def test_cross_matches_numpy_with_broadcasting_and_complex_values():
     rng = np.random.default_rng(16)
     a = rng.normal(size=(7, 2, 3)) + 1j * rng.normal(size=(7, 2, 3))

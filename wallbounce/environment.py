@@ -120,6 +120,10 @@ class Environment:
             normal[closer] = g[closer]
         return distance, normal
 
+    def signed_distance_and_normal(self, points_W) -> tuple[np.ndarray, np.ndarray]:
+        """(D (n,), ∇D (n, 3)) for points (n, 3): `signed_distance` and `normal` in one pass."""
+        return self._nearest(points_W)
+
     def signed_distance(self, points_W) -> np.ndarray | float:
         """D(p) in metres; shape () for one point, (n,) for many."""
         distance, _ = self._nearest(points_W)

@@ -23,6 +23,7 @@ import numpy as np
 
 from wallbounce import layout, srb
 from wallbounce.contact_params import ContactParams
+from wallbounce.derivatives import complex_step_jacobian
 from wallbounce.environment import E_Z, Environment
 from wallbounce.layout import HybridInput
 from wallbounce.soft_contact import gaps_at
@@ -55,9 +56,19 @@ def rows_from_hands(model: srb.SrbParameters, params: ContactParams, environment
     through the forward kinematics' and the dynamics'."""
     _, e_n, e_t = gaps_at(model, environment, hands)
     gap, _, _ = gaps_at(model, environment, hands_next)
-    velocity = (hands_next - hands) / np.reshape(dt, (-1, 1, 1)) if np.ndim(dt) else (hands_next - hands) / dt
+    return _rows(params, e_n, e_t, gap, (hands_next - hands) * _per_stage(1.0 / np.asarray(dt), 3),
+                 forces.reshape(-1, layout.NUM_ARMS, 3))
+
+
+def _per_stage(a, ndim):
+    """A number, or per-stage values (n, 1), shaped to broadcast against (n, 2, ...) of `ndim` dims."""
+    return np.reshape(a, (-1,) + (1,) * (ndim - 1)) if np.ndim(a) else a
+
+
+def _rows(params: ContactParams, e_n, e_t, gap, velocity, force):
+    """The CONSTRAINT_ROWS rows (n, 2, 12) from the contact frame (n, 2, 3) at the hands, the gap at the
+    next knot (n, 2), the hands' velocity over the stage and their forces (n, 2, 3)."""
     velocity_frame = np.stack([np.sum(velocity * e_n, -1), np.sum(velocity * e_t, -1), velocity @ E_Z], -1)
-    force = forces.reshape(-1, layout.NUM_ARMS, 3)
     normal = np.sum(force * e_n, axis=-1)
     tangent = np.sum(force * e_t, axis=-1)
     vertical = force @ E_Z
@@ -74,10 +85,53 @@ def rows_from_hands(model: srb.SrbParameters, params: ContactParams, environment
     ], axis=-1)
 
 
-# The state columns the hands' positions depend on: ball position, body angles, arm joints.
-CONFIGURATION_COLUMNS = np.r_[np.arange(layout.STATE_SIZE)[layout.POSITION], np.arange(layout.STATE_SIZE)[layout.EULER],
-                              np.arange(layout.STATE_SIZE)[layout.ARM_POSITIONS]]
-FORCE_COLUMNS = np.arange(HybridInput.SIZE)[HybridInput.CONTACT_FORCE]
+def rows_and_jacobians(model: srb.SrbParameters, params: ContactParams, environment: Environment,
+                       hands: np.ndarray, hands_next: np.ndarray, forces: np.ndarray, dt):
+    """`rows_from_hands` (n, 2, 12) and its Jacobians, each (n, 2, 12, 3): with respect to the arm's own
+    hand centre, its hand centre at the next knot and its force (an arm's rows depend on nothing of
+    the other arm's). The rows are bilinear in the contact frame and the velocity or force; the
+    frame's own derivative (nonzero only beside a wall's edge) is taken by complex step, and the gap's
+    is the walls' SDF gradient."""
+    n = hands.shape[0]
+    points = hands.reshape(-1, 3)
+
+    def normal_at(p):
+        _, e_n, _ = environment.contact_frame(p)
+        return np.where(np.isnan(e_n.real), 0.0, e_n)
+
+    e_n, (de_n,) = complex_step_jacobian(normal_at, points)
+    e_n, de_n = e_n.reshape(n, layout.NUM_ARMS, 3), de_n.reshape(n, layout.NUM_ARMS, 3, 3)
+    e_t = np.stack([e_n[..., 1], -e_n[..., 0], np.zeros_like(e_n[..., 0])], -1)  # e_n x e_z
+    de_t = np.zeros_like(de_n)
+    de_t[..., 0, :], de_t[..., 1, :] = de_n[..., 1, :], -de_n[..., 0, :]
+    distance, gradient = environment.signed_distance_and_normal(hands_next.reshape(-1, 3))
+    gap = distance.reshape(n, layout.NUM_ARMS) - model.arms.hand_radius
+    gradient = np.where(np.isfinite(gradient), gradient, 0.0).reshape(n, layout.NUM_ARMS, 3)
+    inverse_dt = _per_stage(1.0 / np.asarray(dt, float), 4)
+    velocity = (hands_next - hands) * _per_stage(1.0 / np.asarray(dt, float), 3)
+    force = forces.reshape(n, layout.NUM_ARMS, 3)
+    values = _rows(params, e_n, e_t, gap, velocity, force)
+
+    frame = np.stack([e_n, e_t, np.broadcast_to(E_Z, e_n.shape)], -2)  # rows e_n, e_t, e_z
+    v_dn, v_dt = (velocity[..., None, :] @ de_n)[..., 0, :], (velocity[..., None, :] @ de_t)[..., 0, :]
+    f_dn, f_dt = (force[..., None, :] @ de_n)[..., 0, :], (force[..., None, :] @ de_t)[..., 0, :]
+    mu = params.mu
+    R_p = np.zeros((n, layout.NUM_ARMS, CONSTRAINT_ROWS, 3))
+    R_p[..., VELOCITY, :] = -frame * inverse_dt
+    R_p[..., 0, :] += v_dn
+    R_p[..., 1, :] += v_dt
+    R_p[..., NORMAL, :] = f_dn
+    R_p[..., 5, :], R_p[..., 6, :] = f_dt - mu * f_dn, -f_dt - mu * f_dn
+    R_p[..., 7, :] = R_p[..., 8, :] = -mu * f_dn
+    R_next = np.zeros_like(R_p)
+    R_next[..., VELOCITY, :] = frame * inverse_dt
+    R_next[..., GAP, :] = np.where(np.isinf(gap)[..., None], 0.0, gradient)
+    R_f = np.zeros_like(R_p)
+    R_f[..., NORMAL, :] = e_n
+    R_f[..., 5, :], R_f[..., 6, :] = e_t - mu * e_n, -e_t - mu * e_n
+    R_f[..., 7, :], R_f[..., 8, :] = E_Z - mu * e_n, -E_Z - mu * e_n
+    R_f[..., FORCE, :] = np.eye(3)
+    return values, R_p, R_next, R_f
 
 
 def bounds(closed: bool, params: ContactParams) -> tuple[np.ndarray, np.ndarray]:

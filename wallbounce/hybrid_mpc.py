@@ -21,7 +21,6 @@ from pydrake.common.value import AbstractValue
 
 from wallbounce import hybrid_contact, layout, srb
 from wallbounce.contact_params import ContactParams
-from wallbounce.derivatives import complex_step_jacobian, held_over_batch
 from wallbounce.environment import Environment
 from wallbounce.layout import ContactImplicitInput, HybridInput
 from wallbounce.mpc_common import MpcParams, MpcSystem, TrackingProblem
@@ -96,31 +95,21 @@ class HybridProblem(TrackingProblem):
 
     def _chained_rows(self, x, u, dynamics, stages):
         """The contact rows g(FK(x), FK(F(x, u)), f_c) and their Jacobians by the chain rule through
-        the forward kinematics' and the dynamics' (F, dF/dx, dF/du): each complex-step batch then
-        perturbs only what its function depends on (the configuration for FK; the hand positions
-        and forces for the rows), and the dynamics are not evaluated again."""
+        the forward kinematics' and the dynamics' (F, dF/dx, dF/du), all analytic
+        (srb.hand_jacobians, hybrid_contact.rows_and_jacobians): the dynamics are not evaluated again."""
         F, A, B = dynamics
         n = x.shape[0]
         dt = self._dts[self.stage_rows(stages, n)]
-        model, contact, environment = self.model, self.contact, self.environment
-        config, forces = hybrid_contact.CONFIGURATION_COLUMNS, hybrid_contact.FORCE_COLUMNS
-
-        def hands(xx):
-            return srb.hand_positions(model, xx).reshape(xx.shape[0], -1)
-
-        P, (P_x,) = complex_step_jacobian(hands, x, columns=[config])
-        P_next, (P_next_x,) = complex_step_jacobian(hands, F, columns=[config])
-
-        def rows(p, p_next, f):
-            return hybrid_contact.rows_from_hands(model, contact, environment, p.reshape(-1, layout.NUM_ARMS, 3),
-                                                  p_next.reshape(-1, layout.NUM_ARMS, 3), f,
-                                                  held_over_batch(dt, p)).reshape(p.shape[0], -1)
-
-        g, (R_p, R_next, R_f) = complex_step_jacobian(rows, P, P_next, u[:, forces])
-        through_next = R_next @ P_next_x  # d rows / d x_{k+1}
+        P, P_x = srb.hand_jacobians(self.model, x)
+        P_next, P_next_x = srb.hand_jacobians(self.model, F)
+        g, R_p, R_next, R_f = hybrid_contact.rows_and_jacobians(
+            self.model, self.contact, self.environment, P, P_next, u[:, HybridInput.CONTACT_FORCE], dt)
+        rows = self.num_path_constraints
+        through_next = (R_next @ P_next_x).reshape(n, rows, -1)  # d rows / d x_{k+1}
         G_u = through_next @ B
-        G_u[:, :, forces] += R_f
-        return g, R_p @ P_x + through_next @ A, G_u
+        for arm in range(layout.NUM_ARMS):
+            G_u[:, arm * ROWS:(arm + 1) * ROWS, HybridInput.contact_force(arm)] += R_f[:, arm]
+        return g.reshape(n, rows), (R_p @ P_x).reshape(n, rows, -1) + through_next @ A, G_u
 
     def path_bounds(self):
         lower = np.empty((self.num_intervals, self.num_path_constraints))
@@ -206,11 +195,12 @@ class HybridMpc(MpcSystem):
         return fallback
 
     def solve(self, x0, states, inputs, memory, converge=False, iterations=None):
-        """One SQP step per tick; one more on a tick whose stages changed mode (a contact beginning or
-        ending at the horizon's start), where a single step left the hand millimetres off the wall.
-        A failed solve from the draft is retried from the fallback guess."""
-        changed = memory.modes is not None and not np.array_equal(memory.modes, self.problem.modes)
-        memory.modes = self.problem.modes.copy()
+        """One SQP step per tick; one more on a tick where a contact begins or ends within the first
+        TOUCH_DOWN_STAGES stages, where a single step left the hand millimetres off the wall. A failed
+        solve from the draft is retried from the fallback guess."""
+        leading = self.problem.modes[:TOUCH_DOWN_STAGES]
+        changed = memory.leading_modes is not None and not np.array_equal(memory.leading_modes, leading)
+        memory.leading_modes = leading.copy()
         fallback, memory.fallback_guess = memory.fallback_guess, None
         if changed and self._sqp is not None and iterations is None:
             iterations = self._sqp.options.iterations + 1
@@ -225,12 +215,19 @@ class HybridMpc(MpcSystem):
         return make_hybrid_plan(self.problem, times, states, inputs)
 
 
+# A contact beginning or ending within this many stages of the horizon's start gets a second SQP step.
+TOUCH_DOWN_STAGES = 2
+
+
 def knots_with_events(times: np.ndarray, events) -> np.ndarray:
     """Uniform knot `times` warped so that each event inside the horizon falls on a knot.
 
     Event i goes to knot j_i = round((e_i - t_0) / dt) (kept interior and increasing; an event that
     would share a knot with an earlier one is left off the grid), and the knots between are spread
-    evenly, so stage lengths change smoothly as the horizon slides past an event.
+    evenly, so stage lengths change smoothly as the horizon slides past an event. An event less than
+    dt / 2 ahead goes to knot 1: left off the grid, the first stage would take one mode for all of it,
+    and a contact force would be planned before the hand reaches the wall (measured: the bi-level
+    disturbance run then fell).
     """
     times = np.asarray(times, float)
     n = len(times) - 1

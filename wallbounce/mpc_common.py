@@ -151,7 +151,7 @@ class MpcMemory:
     last_info: StepInfo | None = None
     last_x0: np.ndarray | None = None  # the state the last solve started from
     schedule: object = None  # the hybrid MPC: the contact schedule of the last solve
-    modes: np.ndarray | None = None  # the hybrid MPC: the stages' contact modes of the last solve
+    leading_modes: np.ndarray | None = None  # the hybrid MPC: the first stages' modes at the last solve
     fallback_guess: tuple | None = None  # the hybrid MPC: the guess to retry from within a tick
 
 

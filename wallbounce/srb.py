@@ -148,8 +148,9 @@ def cross(a, b):
     more than the arithmetic on the MPCs' small batches."""
     a0, a1, a2 = a[..., 0], a[..., 1], a[..., 2]
     b0, b1, b2 = b[..., 0], b[..., 1], b[..., 2]
-    out = np.empty(np.broadcast_shapes(a.shape, b.shape), dtype=np.result_type(a, b))
-    out[..., 0] = a1 * b2 - a2 * b1
+    first = a1 * b2 - a2 * b1
+    out = np.empty((*first.shape, 3), dtype=first.dtype)
+    out[..., 0] = first
     out[..., 1] = a2 * b0 - a0 * b2
     out[..., 2] = a0 * b1 - a1 * b0
     return out
@@ -157,31 +158,33 @@ def cross(a, b):
 
 def _skew(v):
     """[v]x for v (..., 3)."""
-    zero = np.zeros_like(v[..., 0])
-    return np.stack([np.stack([zero, -v[..., 2], v[..., 1]], -1),
-                     np.stack([v[..., 2], zero, -v[..., 0]], -1),
-                     np.stack([-v[..., 1], v[..., 0], zero], -1)], -2)
+    out = np.zeros((*v.shape, 3), dtype=v.dtype)
+    out[..., 0, 1], out[..., 0, 2], out[..., 1, 2] = -v[..., 2], v[..., 1], -v[..., 0]
+    out[..., 1, 0], out[..., 2, 0], out[..., 2, 1] = v[..., 2], -v[..., 1], v[..., 0]
+    return out
 
 
 def rotation_zyx(euler: np.ndarray) -> np.ndarray:
     """R_WB (n, 3, 3) = Rz(psi) Ry(theta) Rx(phi) for euler (n, 3) = [psi, theta, phi]."""
     c, s = np.cos(euler), np.sin(euler)
     cz, cy, cx, sz, sy, sx = c[:, 0], c[:, 1], c[:, 2], s[:, 0], s[:, 1], s[:, 2]
-    return np.stack([
-        np.stack([cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx], -1),
-        np.stack([sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx], -1),
-        np.stack([-sy, cy * sx, cy * cx], -1)], -2)
+    R = np.empty((euler.shape[0], 3, 3), dtype=c.dtype)
+    R[:, 0, 0], R[:, 0, 1], R[:, 0, 2] = cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx
+    R[:, 1, 0], R[:, 1, 1], R[:, 1, 2] = sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx
+    R[:, 2, 0], R[:, 2, 1], R[:, 2, 2] = -sy, cy * sx, cy * cx
+    return R
 
 
 def euler_rate_map(euler: np.ndarray) -> np.ndarray:
     """W (n, 3, 3) with omega_W = W [psi_dot, theta_dot, phi_dot] for ZYX Euler angles."""
     psi, theta = euler[:, 0], euler[:, 1]
     c_psi, s_psi, c_th, s_th = np.cos(psi), np.sin(psi), np.cos(theta), np.sin(theta)
-    zero, one = np.zeros_like(psi), np.ones_like(psi)
     # Columns: e_z; Rz e_y; Rz Ry e_x.
-    return np.stack([np.stack([zero, -s_psi, c_psi * c_th], -1),
-                     np.stack([zero, c_psi, s_psi * c_th], -1),
-                     np.stack([one, zero, -s_th], -1)], -2)
+    W = np.zeros((euler.shape[0], 3, 3), dtype=c_psi.dtype)
+    W[:, 2, 0] = 1.0
+    W[:, 0, 1], W[:, 1, 1] = -s_psi, c_psi
+    W[:, 0, 2], W[:, 1, 2], W[:, 2, 2] = c_psi * c_th, s_psi * c_th, -s_th
+    return W
 
 
 # --- kinematics ---------------------------------------------------------------------------------------
@@ -213,21 +216,21 @@ class Kinematics:
         euler = x[:, layout.EULER]
         self.R = rotation_zyx(euler)
         self.W = euler_rate_map(euler)
-        self._base_velocity = None
-        self._arms = {}
 
-    @property
+    @functools.cached_property
+    def momentum_matrix(self):
+        """A_b (n, 5, 5), see `momentum_matrix`."""
+        return _momentum_matrix(self.params, self.R, self.W)
+
+    @functools.cached_property
     def base_velocity(self):
-        if self._base_velocity is None:
-            A = _momentum_matrix(self.params, self.R, self.W)
-            self._base_velocity = np.linalg.solve(A, self.x[:, layout.BASE_MOMENTUM][..., None])[..., 0]
-        return self._base_velocity
+        return np.linalg.solve(self.momentum_matrix, self.x[:, layout.BASE_MOMENTUM][..., None])[..., 0]
 
-    @property
+    @functools.cached_property
     def omega(self):
         return (self.W @ self.base_velocity[:, 2:5, None])[..., 0]
 
-    @property
+    @functools.cached_property
     def ball_velocity(self):
         v = self.base_velocity
         return np.concatenate([v[:, 0:2], np.zeros_like(v[:, :1])], 1)
@@ -237,38 +240,38 @@ class Kinematics:
         p = self.x[:, layout.POSITION]
         return np.concatenate([p, np.full_like(p[:, :1], self.params.ball_radius)], 1)
 
-    def _rotate(self, arm: int, joint: int, v):
-        """R(axis, q) v for the batch (Rodrigues on vectors: two constant matrix products)."""
+    @functools.cached_property
+    def _joint_rotations(self):
+        """R(axis, q) of every joint (n, 2, 3, 3, 3), [knot, arm, joint]: Rodrigues, I + s K + (1 - c) K^2."""
         k = self.params.arms
-        angle = self.x[:, layout.ARM_POSITIONS.start + 3 * arm + joint][:, None]
-        return (v + np.sin(angle) * (v @ k.skews[arm, joint].T)
-                + (1.0 - np.cos(angle)) * (v @ k.skews_squared[arm, joint].T))
+        q = self.x[:, layout.ARM_POSITIONS].reshape(-1, layout.NUM_ARMS, 3)[..., None, None]
+        return np.eye(3) + np.sin(q) * k.skews + (1.0 - np.cos(q)) * k.skews_squared
 
-    def arm(self, arm: int):
-        """(a, y1, y2): hand centre a (n, 3) in body frame, and the partial chains below the shoulder
-        y1 = R1 (e + R2 w), y2 = e + R2 w that its derivatives reuse."""
-        if arm not in self._arms:
-            k = self.params.arms
-            n = self.x.shape[0]
-            y2 = k.elbow[arm] + self._rotate(arm, 2, np.broadcast_to(k.wrist[arm], (n, 3)))
-            y1 = self._rotate(arm, 1, y2)
-            self._arms[arm] = (k.shoulder[arm] + self._rotate(arm, 0, y1), y1, y2)
-        return self._arms[arm]
-
-    def arm_jacobian(self, arm: int):
-        """da/dq (n, 3, 3) in body frame, columns: the arm's three joints."""
+    @functools.cached_property
+    def _arms(self):
+        """(a, y1, y2, R0, R01) for both arms: hand centres a (n, 2, 3) in body frame, the partial chains
+        below the shoulder y1 = R1 (e + R2 w), y2 = e + R2 w, and the shoulder's rotations R0, R0 R1."""
         k = self.params.arms
-        _, y1, y2 = self.arm(arm)
-        K = k.skews[arm]
-        n = self.x.shape[0]
-        d0 = self._rotate(arm, 0, y1 @ K[0].T)
-        d1 = self._rotate(arm, 0, self._rotate(arm, 1, y2 @ K[1].T))
-        d2 = self._rotate(arm, 0, self._rotate(arm, 1, self._rotate(arm, 2, np.broadcast_to(K[2] @ k.wrist[arm], (n, 3)))))
+        R = self._joint_rotations
+        R0, R1, R2 = R[:, :, 0], R[:, :, 1], R[:, :, 2]
+        y2 = k.elbow + (R2 @ k.wrist[..., None])[..., 0]
+        y1 = (R1 @ y2[..., None])[..., 0]
+        return k.shoulder + (R0 @ y1[..., None])[..., 0], y1, y2, R0, R0 @ R1
+
+    @functools.cached_property
+    def arm_jacobians(self):
+        """da/dq (n, 2, 3, 3) in body frame, [knot, arm, xyz, joint]."""
+        k = self.params.arms
+        _, y1, y2, R0, R01 = self._arms
+        axes = k.axes  # (2, 3 joints, 3)
+        d0 = (R0 @ cross(axes[:, 0], y1)[..., None])[..., 0]
+        d1 = (R01 @ cross(axes[:, 1], y2)[..., None])[..., 0]
+        d2 = (R01 @ (self._joint_rotations[:, :, 2] @ cross(axes[:, 2], k.wrist)[..., None]))[..., 0]
         return np.stack([d0, d1, d2], -1)
 
     @functools.cached_property
     def _hand_offsets(self):
-        return np.stack([(self.R @ self.arm(i)[0][..., None])[..., 0] for i in range(layout.NUM_ARMS)], 1)
+        return (self.R[:, None] @ self._arms[0][..., None])[..., 0]
 
     def hand_offsets(self):
         """Hand centres relative to the ball centre, world, (n, 2, 3)."""
@@ -276,11 +279,9 @@ class Kinematics:
 
     def hand_velocities(self, v_j):
         offsets = self.hand_offsets()
-        out = []
-        for i in range(layout.NUM_ARMS):
-            adot_W = (self.R @ (self.arm_jacobian(i) @ v_j[:, 3 * i: 3 * i + 3, None]))[..., 0]
-            out.append(self.ball_velocity + cross(self.omega, offsets[:, i]) + adot_W)
-        return np.stack(out, 1)
+        adot = (self.arm_jacobians @ v_j.reshape(-1, layout.NUM_ARMS, 3, 1))[..., 0]
+        adot_W = (self.R[:, None] @ adot[..., None])[..., 0]
+        return self.ball_velocity[:, None] + cross(self.omega[:, None], offsets) + adot_W
 
 
 def base_velocity(params: SrbParameters, x: np.ndarray) -> np.ndarray:
@@ -359,18 +360,92 @@ def input_matrix(params: SrbParameters, x: np.ndarray, kinematics: Kinematics | 
     return B
 
 
-# The dynamics do not depend on where the ball is (translation invariance): no perturbation there.
-_DYNAMICS_STATE_COLUMNS = np.setdiff1d(np.arange(layout.STATE_SIZE), np.arange(layout.STATE_SIZE)[layout.POSITION])
+def _euler_rate_map_derivatives(euler: np.ndarray) -> np.ndarray:
+    """dW/de_j (n, 3, 3, 3), [knot, j, row, column]: W depends on yaw and pitch only."""
+    psi, theta = euler[:, 0], euler[:, 1]
+    c_psi, s_psi, c_th, s_th = np.cos(psi), np.sin(psi), np.cos(theta), np.sin(theta)
+    dW = np.zeros((euler.shape[0], 3, 3, 3))
+    dW[:, 0, 0, 1], dW[:, 0, 1, 1] = -c_psi, -s_psi
+    dW[:, 0, 0, 2], dW[:, 0, 1, 2] = -s_psi * c_th, c_psi * c_th
+    dW[:, 1, 0, 2], dW[:, 1, 1, 2], dW[:, 1, 2, 2] = -c_psi * s_th, -s_psi * s_th, -c_th
+    return dW
+
+
+def hand_jacobians(params: SrbParameters, x: np.ndarray, kinematics: Kinematics | None = None):
+    """(FK (n, 2, 3), dFK/dx (n, 2, 3, 16)) of `hand_positions`, analytically: a hand is the ball
+    centre plus R a_i(q_i); dR/de_j = [W_j]x R (W_j the j-th column of the Euler-rate map, since
+    Rdot = [omega]x R with omega = W edot), so the Euler columns are W_j x (R a_i)."""
+    k = kinematics or Kinematics(params, x)
+    offsets = k.hand_offsets()
+    J = np.zeros((x.shape[0], layout.NUM_ARMS, 3, layout.STATE_SIZE))
+    J[:, :, 0, layout.POSITION.start] = J[:, :, 1, layout.POSITION.start + 1] = 1.0
+    W_columns = np.swapaxes(k.W, 1, 2)  # [knot, j, xyz]
+    J[:, :, :, layout.EULER] = np.swapaxes(cross(W_columns[:, None, :, :], offsets[:, :, None, :]), 2, 3)
+    arm_jacobians_W = k.R[:, None] @ k.arm_jacobians
+    for arm in range(layout.NUM_ARMS):
+        columns = slice(layout.ARM_POSITIONS.start + 3 * arm, layout.ARM_POSITIONS.start + 3 * arm + 3)
+        J[:, arm, :, columns] = arm_jacobians_W[:, arm]
+    return k.ball_centre[:, None, :] + offsets, J
 
 
 def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray):
-    """(f (n, 16), df/dx (n, 16, 16), df/du (n, 16, 15)): df/dx by complex step (wallbounce.derivatives)
-    over the columns f depends on, df/du exactly from `input_matrix`."""
-    from wallbounce.derivatives import complex_step_jacobian, held_over_batch
+    """(f (n, 16), df/dx (n, 16, 16), df/du (n, 16, 15)), analytically (tests/test_srb.py checks them
+    against the complex step of `dynamics`).
 
-    value, (A,) = complex_step_jacobian(lambda xx: dynamics(params, xx, held_over_batch(u, xx)), x,
-                                        columns=[_DYNAMICS_STATE_COLUMNS])
-    return value, A, input_matrix(params, x)
+    df/du is `input_matrix` (f is affine in u). Of df/dx only the angular-momentum rows l_dot and the
+    base-pose rows qdot_b = v = A_b^-1 h_b are nonzero, through h_b (dv/dh = A_b^-1), the Euler angles
+    (dv/de_j = -A_b^-1 (dA_b/de_j) v, and R, W, r_com in l_dot: dR/de_j = [W_j]x R) and the arm joints
+    (the moment arms of the hand forces).
+    """
+    k = Kinematics(params, x)
+    n = x.shape[0]
+    m = params.upper_mass
+    f = dynamics(params, x, u, k)
+    R, W, v = k.R, k.W, k.base_velocity
+    omega, v_ball, offsets = k.omega, k.ball_velocity, k.hand_offsets()
+    edot = v[:, 2:5]
+    r = R @ params.com_B
+    I_P = R @ params.inertia_B @ np.swapaxes(R, 1, 2)
+    forces = u[:, HybridInput.CONTACT_FORCE].reshape(n, layout.NUM_ARMS, 3)
+    gravity = np.array([0.0, 0.0, m * params.gravity])
+    A_inv = np.linalg.inv(k.momentum_matrix)
+    # d l_dot / d v (v held in the Coriolis term -m v_ball x (omega x r), omega = W edot).
+    D_v = np.empty((n, 3, 5))
+    D_v[:, :, 0:2] = m * _skew(cross(omega, r))[:, :, 0:2]
+    D_v[:, :, 2:5] = m * (_skew(v_ball) @ _skew(r) @ W)
+    # Per Euler angle j (axis 1): W_j, dW/de_j edot, d r / d e_j.
+    W_j = np.swapaxes(W, 1, 2)
+    omega_j = _euler_rate_map_derivatives(x[:, layout.EULER]) @ edot[:, None, :, None]
+    omega_j = omega_j[..., 0]
+    r_j = cross(W_j, r[:, None])
+    I_omega = (I_P @ omega[..., None])[..., 0]
+    # (dA_b/de_j) v, with A_b v = [M v_xy + m (omega x r)_xy; m r x v_ball + I_P omega].
+    dA_v = np.empty((n, 3, 5))
+    dA_v[:, :, 0:2] = m * (cross(omega_j, r[:, None]) + cross(omega[:, None], r_j))[:, :, 0:2]
+    dA_v[:, :, 2:5] = (m * cross(r_j, v_ball[:, None]) + cross(W_j, I_omega[:, None])
+                       - (I_P[:, None] @ cross(W_j, omega[:, None])[..., None])[..., 0]
+                       + (I_P[:, None] @ omega_j[..., None])[..., 0])
+    dv_de = -(A_inv[:, None] @ dA_v[..., None])[..., 0]  # (n, j, 5)
+    # The yaw-torque axis n = N / N_z with N = W_1 x W_2.
+    dW = _euler_rate_map_derivatives(x[:, layout.EULER])
+    N = cross(W[:, :, 1], W[:, :, 2])
+    dN = cross(dW[:, :, :, 1], W[:, None, :, 2]) + cross(W[:, None, :, 1], dW[:, :, :, 2])
+    axis = N / N[:, 2:3]
+    d_axis = (dN - axis[:, None] * dN[:, :, 2:3]) / N[:, None, 2:3]
+    explicit = (cross(cross(W_j[:, :, None], offsets[:, None]), forces[:, None]).sum(2)
+                + cross(r_j, gravity) + u[:, None, HybridInput.IMBD.start + 2, None] * d_axis
+                - m * cross(v_ball[:, None], cross(omega_j, r[:, None]) + cross(omega[:, None], r_j)))
+    A = np.zeros((n, layout.STATE_SIZE, layout.STATE_SIZE))
+    angular, pose = layout.ANGULAR_MOMENTUM, layout.BASE_POSE
+    A[:, angular, layout.BASE_MOMENTUM] = D_v @ A_inv
+    A[:, pose, layout.BASE_MOMENTUM] = A_inv
+    A[:, angular, layout.EULER] = np.swapaxes(explicit + (D_v[:, None] @ dv_de[..., None])[..., 0], 1, 2)
+    A[:, pose, layout.EULER] = np.swapaxes(dv_de, 1, 2)
+    moment_arms = -_skew(forces) @ (R[:, None] @ k.arm_jacobians)  # d(a x f)/da = -[f]x
+    for arm in range(layout.NUM_ARMS):
+        columns = slice(layout.ARM_POSITIONS.start + 3 * arm, layout.ARM_POSITIONS.start + 3 * arm + 3)
+        A[:, angular, columns] = moment_arms[:, arm]
+    return f, A, input_matrix(params, x, k)
 
 
 def discrete_dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray, dt: float):

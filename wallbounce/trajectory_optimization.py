@@ -111,6 +111,9 @@ class SqpOptions:
     # primal residual at 1.3e-7 that Clarabel solved.
     piqp_eps_abs: float = 1e-6
     piqp_eps_rel: float = 1e-7
+    # At PIQP's default 1e-4 it declared feasible contact QPs infeasible (Clarabel solved them, and
+    # PIQP itself at 1e-8 in 11 iterations): most of the failed ticks of a bi-level closed loop.
+    piqp_eps_infeasible: float = 1e-8
     piqp_max_iter: int = 100
 
 
@@ -213,11 +216,13 @@ class ProgramQp:
 class MultistageQp:
     """The QP handed to PIQP with its multistage KKT solver, which factors the stage-banded KKT system
     in one block recursion over the knots (as HPIPM does for OCS2) instead of as a general sparse
-    matrix. Variables are interleaved [dx_0, du_0, dx_1, du_1, ..., dx_N]; the sparsity pattern
-    (dense stage blocks) is fixed at construction, so a step only scatters new values into it and
-    updates the solver's data. Measured on the hybrid MPC's QPs (N = 20): 4.2 ms of CPU a solve
-    against Clarabel's 10.7 ms for the same minimiser; 8.0 against 13.7 ms a tick
-    (scripts/bench_hybrid_mpc.py --solver)."""
+    matrix. Variables are interleaved [dx_0, du_0, dx_1, du_1, ..., dx_N].
+
+    The sparsity pattern is the union of the nonzeros seen so far in each kind of stage block (cost,
+    dynamics, path rows; the cost's upper triangle, which is all PIQP reads): a step scatters new
+    values into it and updates the solver's data, and only a QP with a nonzero outside the pattern
+    sets the solver up again, on the grown pattern. The models' Jacobians are analytic, so their
+    structural zeros are exact and the pattern settles within the first contact switches."""
 
     def __init__(self, N: int, nx: int, nu: int, ng: int, options: SqpOptions):
         import piqp  # the real-time path's QP solver; Drake does not wrap it
@@ -228,26 +233,50 @@ class MultistageQp:
         self.num_variables = N * ns + nx
         self._solver = None
         self._options = options
-        # (row, column) indices of every stored entry, as dense blocks: the stages' cost blocks and the
-        # terminal one; the initial state, then per interval [dynamics_k | -I]; the path rows.
-        P_blocks = [_block(k * ns, ns, k * ns, ns) for k in range(N)] + [_block(N * ns, nx, N * ns, nx)]
-        self._P = self._pattern(*_stacked(P_blocks), self.num_variables)
-        A_blocks = [_diagonal(0, 0, nx)]
-        for k in range(N):
-            A_blocks += [_block(nx * (k + 1), nx, k * ns, ns), _diagonal(nx * (k + 1), (k + 1) * ns, nx)]
-        self._G = None
-        if ng:
-            # Path rows appear twice, as equalities (after the dynamics) and as inequalities; each
-            # step zeroes the copy that does not apply. PIQP's proximal method accepts the zero rows,
-            # and an interior-point method converges poorly on an equality posed as l = g = u.
-            self._G = self._pattern(*_stacked([_block(ng * k, ng, k * ns, ns) for k in range(N)]), N * ng)
-            A_blocks += [_block((N + 1) * nx + ng * k, ng, k * ns, ns) for k in range(N)]
-        self._A = self._pattern(*_stacked(A_blocks), (N + 1) * nx + N * ng)
-        self._minus_ones = np.full((N, nx), -1.0)  # the -I blocks' entries
+        # The diagonals always: PIQP's proximal terms live there.
+        self._masks = {"H": np.eye(ns, dtype=bool), "H_N": np.eye(nx, dtype=bool),
+                       "dynamics": np.zeros((nx, ns), bool), "path": np.zeros((ng, ns), bool)}
         self._x_lower = np.full(self.num_variables, -np.inf)
         self._x_upper = np.full(self.num_variables, np.inf)
         self._u_index = (np.arange(N)[:, None] * ns + nx + np.arange(nu)).ravel()
         self._x_index = ((np.arange(N)[:, None] + 1) * ns + np.arange(nx)).ravel()
+
+    def _grow(self, qp: QpData) -> bool:
+        """Adds the QP's nonzeros to the masks; True when any mask grew."""
+        grew = False
+        blocks = {"H": np.triu(np.any(qp.H != 0, axis=0)), "H_N": np.triu(qp.H_N != 0),
+                  "dynamics": np.any(qp.dynamics != 0, axis=0)}
+        if self.ng:
+            blocks["path"] = np.any(qp.path != 0, axis=0)
+        for name, nonzero in blocks.items():
+            if np.any(nonzero & ~self._masks[name]):
+                self._masks[name] = self._masks[name] | nonzero
+                grew = True
+        return grew
+
+    def _set_patterns(self):
+        N, nx, ng, ns = self.N, self.nx, self.ng, self.nx + self.nu
+        self._entries = {name: np.nonzero(mask) for name, mask in self._masks.items()}
+        (hr, hc), (tr, tc) = self._entries["H"], self._entries["H_N"]
+        dr, dc = self._entries["dynamics"]
+        pr, pc = self._entries["path"]
+        stages = np.arange(N)[:, None]
+        self._P = self._pattern(np.concatenate([(stages * ns + hr).ravel(), N * ns + tr]),
+                                np.concatenate([(stages * ns + hc).ravel(), N * ns + tc]), self.num_variables)
+        # A: the initial state, per interval [dynamics_k | -I], then (below) the path rows' equality copies.
+        diagonal = np.arange(nx)
+        a_rows = [diagonal, np.concatenate([nx * (stages + 1) + dr, nx * (stages + 1) + diagonal], 1).ravel()]
+        a_cols = [diagonal, np.concatenate([stages * ns + dc, (stages + 1) * ns + diagonal], 1).ravel()]
+        self._G = None
+        if ng:
+            # Path rows appear twice, as equalities and as inequalities; each step zeroes the copy that
+            # does not apply. PIQP's proximal method accepts the zero rows, and an interior-point
+            # method converges poorly on an equality posed as l = g = u.
+            self._G = self._pattern((stages * ng + pr).ravel(), (stages * ns + pc).ravel(), N * ng)
+            a_rows.append(((N + 1) * nx + stages * ng + pr).ravel())
+            a_cols.append((stages * ns + pc).ravel())
+        self._A = self._pattern(np.concatenate(a_rows), np.concatenate(a_cols), (N + 1) * nx + N * ng)
+        self._minus_ones = np.full((N, nx), -1.0)  # the -I blocks' entries
 
     def _pattern(self, rows, cols, num_rows):
         """A CSC matrix holding the pattern, and the permutation from values listed in (rows, cols)
@@ -268,22 +297,29 @@ class MultistageQp:
 
     def solve(self, qp: QpData):
         nx, nu, N = self.nx, self.nu, self.N
-        P = self._filled(self._P, np.concatenate([qp.H.ravel(), qp.H_N.ravel()]))
+        if self._grow(qp) or self._solver is None:
+            self._set_patterns()
+            self._solver = None
+        (hr, hc), (tr, tc) = self._entries["H"], self._entries["H_N"]
+        dr, dc = self._entries["dynamics"]
+        P = self._filled(self._P, np.concatenate([qp.H[:, hr, hc].ravel(), qp.H_N[tr, tc]]))
         c = np.concatenate([qp.g.ravel(), qp.g_N])
-        a_values = [np.ones(nx), np.concatenate([qp.dynamics.reshape(N, -1), self._minus_ones], axis=1).ravel()]
+        a_values = [np.ones(nx), np.concatenate([qp.dynamics[:, dr, dc], self._minus_ones], axis=1).ravel()]
         b = [qp.initial, qp.dynamics_rhs.ravel()]
         data = dict(P=P, c=c)
         if self._G is not None:
-            lower, upper = qp.path_lower.ravel().copy(), qp.path_upper.ravel().copy()
-            rows = qp.path.reshape(-1, nx + nu)
+            pr, pc = self._entries["path"]
+            lower, upper = qp.path_lower.copy(), qp.path_upper.copy()
             equality = lower == upper
             # Rows free on both sides, and equalities (posed in A), are left out of G by zeroing them
             # with bounds [-1, 1] (always met): the pattern stays fixed, and PIQP has no unbounded rows.
             inactive = equality | (np.isinf(lower) & np.isinf(upper))
-            a_values.append(np.where(equality[:, None], rows, 0.0).ravel())
-            b.append(np.where(equality, lower, 0.0))
+            entries = qp.path[:, pr, pc]
+            a_values.append(np.where(equality[:, pr], entries, 0.0).ravel())
+            b.append(np.where(equality, lower, 0.0).ravel())
             lower[inactive], upper[inactive] = -1.0, 1.0
-            data.update(G=self._filled(self._G, np.where(inactive[:, None], 0.0, rows).ravel()), h_l=lower, h_u=upper)
+            data.update(G=self._filled(self._G, np.where(inactive[:, pr], 0.0, entries).ravel()),
+                        h_l=lower.ravel(), h_u=upper.ravel())
         data.update(A=self._filled(self._A, np.concatenate(a_values)), b=np.concatenate(b))
         self._x_lower[self._u_index], self._x_upper[self._u_index] = qp.u_lower.ravel(), qp.u_upper.ravel()
         self._x_lower[self._x_index], self._x_upper[self._x_index] = qp.x_lower.ravel(), qp.x_upper.ravel()
@@ -295,6 +331,7 @@ class MultistageQp:
             settings.eps_abs = self._options.piqp_eps_abs
             settings.eps_rel = self._options.piqp_eps_rel
             settings.max_iter = self._options.piqp_max_iter
+            settings.eps_primal_inf = settings.eps_dual_inf = self._options.piqp_eps_infeasible
             # Near the SQP's fixed point the steps and their objective go to zero and PIQP's
             # duality-gap test stalls (gap 1e-5..1e-8 with residuals at 1e-10): residuals decide.
             settings.check_duality_gap = False
@@ -315,21 +352,6 @@ class MultistageQp:
         stages = z[:N * ns].reshape(N, ns)
         dx = np.vstack([stages[:, :nx], z[N * ns:][None]])
         return dx, stages[:, nx:].copy(), status.name, iterations
-
-
-def _block(row: int, num_rows: int, column: int, num_columns: int):
-    """(rows, columns) of a dense block's entries, row by row."""
-    r, c = np.meshgrid(np.arange(num_rows) + row, np.arange(num_columns) + column, indexing="ij")
-    return r.ravel(), c.ravel()
-
-
-def _diagonal(row: int, column: int, size: int):
-    """(rows, columns) of a diagonal block's entries."""
-    return np.arange(size) + row, np.arange(size) + column
-
-
-def _stacked(blocks):
-    return np.concatenate([r for r, _ in blocks]), np.concatenate([c for _, c in blocks])
 
 
 QP_SOLVERS = ("osqp", "clarabel", "piqp")
@@ -443,7 +465,8 @@ class RealTimeSqp:
         u_lower, u_upper = p.input_bounds()
         x_lower, x_upper = p.state_bounds()
         return QpData(
-            H=np.einsum("kri,krj->kij", J, J) + rho * np.eye(nx + nu), g=np.einsum("kri,kr->ki", J, r),
+            # matmul, not einsum: einsum's unoptimised contraction took 0.8 ms of a 1 ms qp_data here.
+            H=np.swapaxes(J, 1, 2) @ J + rho * np.eye(nx + nu), g=(r[:, None, :] @ J)[:, 0],
             H_N=J_terminal.T @ J_terminal + rho * np.eye(nx), g_N=J_terminal.T @ r_terminal,
             initial=(x0 - x[0]) / sx,
             dynamics=np.concatenate([A * sx * row, B * su * row], axis=2), dynamics_rhs=(x[1:] - F) / sx,
