@@ -1,5 +1,7 @@
-"""The bi-level controller (paper Fig. 4) against the MultibodyPlant: the disturbance-rejection set-up."""
+"""The bi-level controller (paper Fig. 4) against the MultibodyPlant: the disturbance-rejection set-up,
+shoved three times in a row as in the paper's Fig. 5 (issue 6)."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -9,14 +11,17 @@ from wallbounce import mpc_common
 from wallbounce.scenario import DIAGRAMS_DIR, load_scenario
 from wallbounce.simulation import ScenarioRun
 
-DURATION = 4.0
+PUSH_TIMES = (0.5, 4.0, 7.5)  # as scripts/fig5_disturbance_rejection.py
+SETTLE = 3.0  # s after each shove by which the robot is to be back near its start
+DURATION = PUSH_TIMES[-1] + SETTLE + 0.05
 
 
-def _shove(arm_contacts: bool):
+def _shove(arm_contacts: bool, push_times=PUSH_TIMES):
     scenario = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
-    scenario.duration = DURATION
+    scenario.duration = push_times[-1] + SETTLE + 0.05
     scenario.visualization.meshcat = False
     scenario.arm_contacts = arm_contacts
+    scenario.pushes = [dataclasses.replace(scenario.pushes[0], start=t) for t in push_times]
     # Plans take effect a fixed 20 ms after their tick (about the measured solve times), so that the
     # run does not depend on how busy the machine is.
     scenario.latency.contact_implicit = scenario.latency.hybrid = 0.02
@@ -30,24 +35,35 @@ def shoved():
     return _shove(arm_contacts=True)
 
 
+def _window(run, start, end):
+    times = np.array([t for t, _, _ in run.samples])
+    return (times >= start) & (times <= end)
+
+
 def test_pushes_off_the_wall_without_falling_or_penetrating(shoved):
     run, summary = shoved
     assert not summary.fell and summary.max_lean_deg < 20.0
     assert "front_wall" in summary.max_contact_force_pair and any("end_effector" in n for n in summary.max_contact_force_pair)
-    # The force the arms are asked for peaks in the tens of newtons, as the paper saw (about 20 N); the
-    # plant's own contact force also holds the impact of the hand arriving, a brief spike.
-    assert 10.0 < summary.max_commanded_hand_force < 100.0
+    # The force the arms are asked for peaks in the tens of newtons after every shove, as the paper saw
+    # (about 20 N); the plant's own contact force also holds the impact of the hand arriving, a spike.
+    forces = np.array([f.max() for _, f, _ in run.signals])
+    for start in PUSH_TIMES:
+        assert 10.0 < forces[_window(run, start, start + SETTLE)].max() < 100.0, start
     hand_radius = 0.03
     for hand in ("left_end_effector", "right_end_effector"):
         assert summary.min_wall_distance[hand] - hand_radius > -0.01  # never 1 cm into the wall
     assert summary.min_wall_distance["ball"] > 0.076
 
 
-def test_returns_towards_its_start(shoved):
-    run, summary = shoved
-    positions = np.array([base[0] for _, base, _ in run.samples])
-    assert positions.max() > 0.15  # the shove moved it towards the wall
-    assert abs(summary.final_position[0]) < 0.1  # back within 10 cm of its start, 3 s after the push
+def test_returns_towards_its_start_after_each_shove(shoved):
+    run, _ = shoved
+    times = np.array([t for t, _, _ in run.samples])
+    positions = np.array([base[:2] for _, base, _ in run.samples])
+    start = np.array(run.scenario.initial.position)
+    for push in PUSH_TIMES:
+        assert positions[_window(run, push, push + SETTLE), 0].max() > 0.15  # it moved towards the wall
+        later = np.argmax(times >= push + SETTLE)
+        assert np.linalg.norm(positions[later] - start) < 0.1, push  # back within 10 cm, 3 s after
 
 
 def test_both_mpcs_run_at_their_rates(shoved):
@@ -68,11 +84,12 @@ def test_both_mpcs_run_at_their_rates(shoved):
 
 def test_without_arm_contacts_the_same_shove_ends_against_the_wall(shoved):
     """The baseline (the same controller planning without walls: ball drive only) meets the wall with
-    its body, or at least goes further, where the arms pushed off."""
-    _, with_arms = shoved
-    run, baseline = _shove(arm_contacts=False)
+    its body, or at least goes further, where the arms pushed off (the first shove)."""
+    with_arms, _ = shoved
+    run, baseline = _shove(arm_contacts=False, push_times=PUSH_TIMES[:1])
     body_hit = "shmoobot::column_collision" in baseline.max_contact_force_pair
-    with_arms_peak = max(base[0] for _, base, _ in shoved[0].samples)
+    first = _window(with_arms, PUSH_TIMES[0], PUSH_TIMES[0] + SETTLE)
+    with_arms_peak = max(base[0] for (_, base, _), inside in zip(with_arms.samples, first) if inside)
     baseline_peak = max(base[0] for _, base, _ in run.samples)
     assert body_hit or baseline_peak > with_arms_peak + 0.02, (baseline, baseline_peak, with_arms_peak)
     assert baseline.max_commanded_hand_force < 1.0  # it never asked the arms for anything

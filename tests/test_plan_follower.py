@@ -45,8 +45,8 @@ def _follower(model, plan, t, x=None):
 def test_ports(model):
     follower = PlanFollower(model)
     assert [follower.get_input_port(i).get_name() for i in range(2)] == ["plan", "x"]
-    sizes = {follower.get_output_port(i).get_name(): follower.get_output_port(i).size() for i in range(3)}
-    assert sizes == {"desired_state": DESIRED_SIZE, "desired_arm_positions": 6, "contact_force": 6}
+    sizes = {follower.get_output_port(i).get_name(): follower.get_output_port(i).size() for i in range(4)}
+    assert sizes == {"desired_state": DESIRED_SIZE, "desired_arm_positions": 6, "contact_force": 6, "ball_force": 2}
 
 
 def test_desired_values_from_the_plan_hand_solved(model):
@@ -75,6 +75,18 @@ def test_contact_force_is_held_over_each_stage_for_either_mpcs_plan(model):
         np.testing.assert_allclose(ramped.held_contact_force_at(0.45), ramp[4])
 
 
+def test_ball_force_is_the_plans_drive_force_held_over_each_stage(model):
+    # Both MPCs' inputs start with f_IMBD (fx, fy, tau_z); between knots the earlier knot's holds.
+    plan = moving_plan(model)
+    for width in (15, 13):
+        inputs = np.zeros((11, width))
+        inputs[:, 0], inputs[:, 1], inputs[:, 2] = np.arange(11.0), -2.0, 9.0
+        ramped = Plan(times=plan.times, states=plan.states, inputs=inputs, contact_forces=plan.contact_forces,
+                      normal_forces=np.zeros((11, 2)), hand_positions=np.zeros((11, 2, 3)))
+        follower, context = _follower(model, ramped, 0.45)
+        np.testing.assert_allclose(follower.GetOutputPort("ball_force").Eval(context), [4.0, -2.0])
+
+
 def test_com_lean_of_a_pitched_body(model):
     """Pitched by theta with the CoM on the body axis, the lean is theta forward."""
     lean = com_lean(np.array([0.7, 0.1, 0.0]), np.array([0.0, 0.0, 0.45]))
@@ -97,6 +109,7 @@ def test_fallback_stands_still_with_arms_nominal(model, case):
     np.testing.assert_allclose(follower.GetOutputPort("desired_state").Eval(context), standing_still([4.0, -1.0], 0.2))
     np.testing.assert_allclose(follower.GetOutputPort("desired_arm_positions").Eval(context), NOMINAL_ARM_POSITIONS)
     np.testing.assert_array_equal(follower.GetOutputPort("contact_force").Eval(context), np.zeros(6))
+    np.testing.assert_array_equal(follower.GetOutputPort("ball_force").Eval(context), np.zeros(2))
 
 
 def test_latency_releases_each_plan_after_its_solve_time(model):

@@ -71,7 +71,13 @@ def test_planner_system_plans_and_replans_when_an_obstacle_appears(model):
     np.testing.assert_array_equal(first.states, before.states)
     np.testing.assert_allclose(first.states[:, layout.POSITION.start + 1], 0.0, atol=1e-9)  # straight
     np.testing.assert_allclose(first.states[-1, layout.POSITION], [3, 0], atol=1e-3)
-    # Momentum of the upright robot at the planned speed.
+    # Balanced (the CoM above the ball, so standing still is an equilibrium of the MPCs' model), with
+    # the momentum of that pose at the planned speed.
+    com = srb.rotation_zyx(first.states[:, layout.EULER]) @ model.com_B
+    np.testing.assert_allclose(com[:, :2], 0.0, atol=1e-12)
+    assert first.states[0, layout.PITCH] < -0.03  # the arms' nominal pose puts the CoM ahead of the axis
+    qdot = srb.base_velocity(model, first.states)
+    np.testing.assert_allclose(qdot[:, 2:], 0.0, atol=1e-12)
     v = np.diff(first.states[:, layout.POSITION.start]) / np.diff(first.times)
     assert np.abs(v).max() == pytest.approx(0.5, abs=0.02)
     np.testing.assert_allclose(first.states[:, layout.ARM_POSITIONS], np.tile(NOMINAL_ARM_POSITIONS, (len(first.times), 1)))

@@ -2,8 +2,9 @@
 
 The paper used an external planner (VII-D); this one is simple but real: the shortest path from the
 robot to the goal on the visibility graph of the obstacles' footprints grown by a clearance margin,
-walked at the commanded speed with a trapezoidal speed profile, as full SRB states (upright, arms at
-their nominal pose, momenta of the upright robot moving at the planned velocity).
+walked at the commanded speed with a trapezoidal speed profile, as full SRB states (balanced: the
+centre of mass above the ball; arms at their nominal pose; momenta of the balanced robot moving at the
+planned velocity).
 """
 
 import dataclasses
@@ -115,6 +116,31 @@ def time_parametrize(waypoints: np.ndarray, speed: float, acceleration: float, s
     return times, positions, direction * speeds[:, None]
 
 
+def balanced_lean(model: srb.SrbParameters) -> tuple[float, float]:
+    """Body pitch and roll (rad) that put the SRB's centre of mass (arms nominal) above the ball centre.
+
+    The arms' nominal pose puts the CoM 1.7 cm ahead of the body axis, so the upright body is not an
+    equilibrium: a reference at zero pitch asks the MPCs for a lean that gravity turns into a push
+    towards +x, and they trade it against the position error (the robot crept 4 cm forwards standing
+    still and took seconds to come back after a shove).
+    """
+    cx, cy, cz = model.com_B
+    roll = float(np.arctan2(cy, cz))  # Rx(roll) takes the CoM onto the x-z plane ...
+    pitch = float(np.arctan2(-cx, np.hypot(cy, cz)))  # ... and Ry(pitch) onto the vertical
+    return pitch, roll
+
+
+def balanced_states(model: srb.SrbParameters, positions_xy, velocities_xy, yaw: float) -> np.ndarray:
+    """As `srb.upright_states`, at the `balanced_lean` and with the momenta of that lean."""
+    states = srb.upright_states(model, positions_xy, velocities_xy, yaw)
+    states[:, layout.PITCH], states[:, layout.ROLL] = balanced_lean(model)
+    qdot = np.zeros((len(states), 5))
+    qdot[:, :2] = velocities_xy
+    states[:, layout.BASE_MOMENTUM] = np.einsum(
+        "kij,kj->ki", srb.momentum_matrix(model, states[:, layout.EULER]), qdot)
+    return states
+
+
 class ReferencePlanner(LeafSystem):
     """Goal to full-state reference trajectory (paper Fig. 4 "path planner"), replanned whenever the
     set of obstacles present changes (an obstacle appearing, VII-D).
@@ -122,8 +148,9 @@ class ReferencePlanner(LeafSystem):
     Input port:
       x (16): the MPC state (wallbounce.layout): where the robot is when (re)planning.
     Output port:
-      reference (abstract Reference): states at `sample_period` along the path, absolute time; upright,
-        at the goal yaw, arms nominal, momenta those of the upright robot at the planned velocity.
+      reference (abstract Reference): states at `sample_period` along the path, absolute time; balanced
+        (`balanced_lean`), at the goal yaw, arms nominal, momenta those of the balanced robot at the
+        planned velocity.
     Abstract state: the current Reference and the names of the obstacles it avoids.
     `obstacles` are (name, BoxFootprint, appear_time); walls (BoxFootprints) are always avoided.
     """
@@ -158,7 +185,7 @@ class ReferencePlanner(LeafSystem):
         start_speed = float(max(velocity @ heading / heading_norm, 0.0)) if heading_norm > 1e-9 else 0.0
         times, positions, velocities = time_parametrize(waypoints, self.params.speed, self.params.acceleration,
                                                         start_speed, self.params.sample_period)
-        states = srb.upright_states(self._model, positions, velocities, self._yaw)
+        states = balanced_states(self._model, positions, velocities, self._yaw)
         if len(times) == 1:
             return Reference(np.array([time]), states)
         return Reference(time + times, states)
