@@ -5,7 +5,8 @@ without arm contacts (ball drive only), both given the same rerouted reference.
 Per run it records the ball's path, the commanded hand forces and the clearance between the robot's
 collision geometry and the box, and prints and saves: whether the robot reached the goal (within
 10 cm) and when, whether it fell, its closest approach to the box, whether the box or the wall was
-touched by the body, and the largest wall force asked of the arms (did it push the wall?). Writes
+touched by the body, the largest wall force asked of the arms (did it push the wall?) and how far
+it ran on after the box appeared before it was 0.3 m aside (the distance the swerve needed). Writes
 docs/figures/fig7_obstacle_avoidance.png (paths over the walls and the box) and .json; with
 --record, also a Meshcat recording of the bi-level run (runs/fig7/recording.html).
 Usage: python3 scripts/fig7_obstacle_avoidance.py [--output-dir DIR] [--record]
@@ -29,6 +30,7 @@ from wallbounce.simulation import ScenarioRun, run_scenario  # noqa: E402
 
 ROOT = Path(__file__).resolve().parent.parent
 GOAL_RADIUS = 0.10
+SWERVE = 0.3  # m aside, for the distance a swerve needs
 
 
 def _box_clearance(run: ScenarioRun, box, robot) -> float:
@@ -60,6 +62,10 @@ def simulate(scenario, record_to: Path | None = None):
     forces = np.array([f for _, f, _ in run.signals])
     goal = scenario.goal_position()
     at_goal = np.linalg.norm(path - goal, axis=1) < GOAL_RADIUS
+    # How far the robot ran on towards the box, after it appeared, before it was SWERVE m aside.
+    appear = np.argmax(times >= scenario.obstacles[0].appear_time)
+    aside = np.flatnonzero(np.abs(path[appear:, 1] - path[appear, 1]) >= SWERVE)
+    swerve_distance = float(path[appear + aside[0], 0] - path[appear, 0]) if len(aside) else None
     numbers = {
         "arm_contacts": scenario.arm_contacts,
         "fell": summary.fell, "stopped_at": summary.stopped_at,
@@ -70,6 +76,7 @@ def simulate(scenario, record_to: Path | None = None):
         "largest_contact_pair": summary.max_contact_force_pair,
         "max_commanded_hand_force_N": summary.max_commanded_hand_force,
         "min_lateral_position_m": float(path[:, 1].min()),
+        f"forward_distance_to_swerve_{SWERVE}_m": swerve_distance,
         "mpc": summary.mpc,
     }
     return numbers, (times, path, forces)

@@ -46,7 +46,7 @@ def test_ports(model):
     follower = PlanFollower(model)
     assert [follower.get_input_port(i).get_name() for i in range(2)] == ["plan", "x"]
     sizes = {follower.get_output_port(i).get_name(): follower.get_output_port(i).size() for i in range(4)}
-    assert sizes == {"desired_state": DESIRED_SIZE, "desired_arm_positions": 6, "contact_force": 6, "ball_force": 2}
+    assert sizes == {"desired_state": DESIRED_SIZE, "desired_arm_positions": 6, "contact_force": 6, "drive_force": 3}
 
 
 def test_desired_values_from_the_plan_hand_solved(model):
@@ -75,7 +75,7 @@ def test_contact_force_is_held_over_each_stage_for_either_mpcs_plan(model):
         np.testing.assert_allclose(ramped.held_contact_force_at(0.45), ramp[4])
 
 
-def test_ball_force_is_the_plans_drive_force_held_over_each_stage(model):
+def test_drive_force_is_the_plans_f_imbd_held_over_each_stage(model):
     # Both MPCs' inputs start with f_IMBD (fx, fy, tau_z); between knots the earlier knot's holds.
     plan = moving_plan(model)
     for width in (15, 13):
@@ -84,7 +84,7 @@ def test_ball_force_is_the_plans_drive_force_held_over_each_stage(model):
         ramped = Plan(times=plan.times, states=plan.states, inputs=inputs, contact_forces=plan.contact_forces,
                       normal_forces=np.zeros((11, 2)), hand_positions=np.zeros((11, 2, 3)))
         follower, context = _follower(model, ramped, 0.45)
-        np.testing.assert_allclose(follower.GetOutputPort("ball_force").Eval(context), [4.0, -2.0])
+        np.testing.assert_allclose(follower.GetOutputPort("drive_force").Eval(context), [4.0, -2.0, 9.0])
 
 
 def test_com_lean_of_a_pitched_body(model):
@@ -109,7 +109,7 @@ def test_fallback_stands_still_with_arms_nominal(model, case):
     np.testing.assert_allclose(follower.GetOutputPort("desired_state").Eval(context), standing_still([4.0, -1.0], 0.2))
     np.testing.assert_allclose(follower.GetOutputPort("desired_arm_positions").Eval(context), NOMINAL_ARM_POSITIONS)
     np.testing.assert_array_equal(follower.GetOutputPort("contact_force").Eval(context), np.zeros(6))
-    np.testing.assert_array_equal(follower.GetOutputPort("ball_force").Eval(context), np.zeros(2))
+    np.testing.assert_array_equal(follower.GetOutputPort("drive_force").Eval(context), np.zeros(3))
 
 
 def test_latency_releases_each_plan_after_its_solve_time(model):

@@ -49,6 +49,20 @@ def test_detour_around_a_box_keeps_the_clearance():
     assert _segment_hits_box([0, 0], [3, 0], box, 0.3)
 
 
+def test_walls_and_obstacles_have_their_own_clearances():
+    """Driving 0.35 m from a wall (within arm's reach) with a box ahead that meets the wall: the path
+    keeps the wall's small clearance and goes round the box on the far side with the obstacles' larger
+    one. With the obstacles' clearance for the wall too, the start is inside it: no clear path."""
+    wall = BoxFootprint.from_segment([-1.0, 0.4], [5.0, 0.4], 0.1, 2.0)
+    box = BoxFootprint(center_xy=(1.6, 0.0), yaw=0.0, half_extents=(0.15, 0.35, 0.4))
+    path = shortest_path([0, 0], [3, 0], [wall, box], [0.2, 0.45])
+    assert len(path) > 2
+    for a, b in zip(path, path[1:]):
+        assert not _segment_hits_box(a, b, box, 0.45) and not _segment_hits_box(a, b, wall, 0.2)
+    assert path[:, 1].min() < -0.35 - 0.45
+    np.testing.assert_allclose(shortest_path([0, 0], [3, 0], [wall, box], 0.45), [[0, 0], [3, 0]])
+
+
 def test_segment_box_test_hand_solved():
     box = BoxFootprint(center_xy=(0.0, 0.0), yaw=0.0, half_extents=(1.0, 1.0, 1.0))
     assert _segment_hits_box([-3, 0], [3, 0], box, 0.0)

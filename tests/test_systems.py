@@ -175,7 +175,7 @@ def test_body_controller_ports(shmoobot):
     controller, _ = _body_controller(shmoobot)
     _, _, indices = shmoobot
     inputs, outputs = _port_sizes(controller)
-    assert inputs == {"plant_state": indices.nq + indices.nv, "desired_state": DESIRED_SIZE, "ball_force": 2}
+    assert inputs == {"plant_state": indices.nq + indices.nv, "desired_state": DESIRED_SIZE, "drive_force": 3}
     assert outputs == {"ball_torque": 2, "yaw_torque": 1}
 
 
@@ -215,14 +215,16 @@ def test_body_controller_lean_and_rate_terms(shmoobot):
 @pytest.mark.parametrize("share", [0.0, 0.5, 1.0])
 def test_body_controller_feeds_the_plans_drive_force_forward(shmoobot, share):
     """Balanced at the target, a plan's drive force (12, -5) N on the ball becomes the drive torque
-    r (5, 12) N m (MouseBallDrive's map), scaled by `force_feedforward`."""
+    r (5, 12) N m (MouseBallDrive's map), and its yaw torque 2 N m the yaw torque, scaled by
+    `force_feedforward`."""
     _, _, indices = shmoobot
     controller, context = _body_controller(shmoobot, dataclasses.replace(SIMPLE_GAINS, force_feedforward=share))
     controller.GetInputPort("plant_state").FixValue(context, _state(indices, arm_q=np.zeros(6)))
-    controller.GetInputPort("ball_force").FixValue(context, [12.0, -5.0])
+    controller.GetInputPort("drive_force").FixValue(context, [12.0, -5.0, 2.0])
     r = indices.ball_radius
     np.testing.assert_allclose(controller.GetOutputPort("ball_torque").Eval(context),
                                share * r * np.array([5.0, 12.0]), atol=1e-12)
+    np.testing.assert_allclose(controller.GetOutputPort("yaw_torque").Eval(context), [share * 2.0], atol=1e-12)
 
 
 def test_body_controller_yaw_pid_wraps(shmoobot):

@@ -57,8 +57,8 @@ class BodyControllerParams:
     max_yaw_torque: float = 6.0  # N m
     max_integral: float = 0.5  # bound on each integrated error (m s or rad s): anti-windup
     update_period: float = 0.001  # s, the integrators' update period
-    # Share (0 to 1) of the plan's drive force (`ball_force` input) added to the feedback as drive
-    # torque. Without it the balance loop only sees how far the robot is from a plan that started
+    # Share (0 to 1) of the plan's drive force and yaw torque (`drive_force` input) added to the
+    # feedback. Without it the balance loop only sees how far the robot is from a plan that started
     # from where it was a solve ago: a plan that asks for a hard brake is then barely followed.
     force_feedforward: float = 0.0
 
@@ -71,8 +71,8 @@ class BodyController(LeafSystem):
       desired_state (10): [p_xy (m, world), v_xy (m/s, world), CoM lean forward (pitch sense) and
         right (roll sense) in the heading frame (rad), their rates (rad/s), yaw (rad), yaw rate (rad/s)]. Unconnected: stand still at the origin,
         upright, yaw 0 (use `standing_still` for another spot).
-      ball_force (2): a plan's horizontal drive force on the ball (world, N), fed forward scaled by
-        `force_feedforward`. Unconnected: none.
+      drive_force (3): a plan's f_IMBD: horizontal drive force on the ball (world, N) and yaw torque
+        (N m), fed forward scaled by `force_feedforward`. Unconnected: none.
     Output ports:
       ball_torque (2): drive torque on the ball about world x, y, N m (feeds MouseBallDrive).
       yaw_torque (1): torque of the yaw actuator, N m.
@@ -92,7 +92,7 @@ class BodyController(LeafSystem):
         self.guard = NonFiniteGuard("BodyController")
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._desired = self.DeclareVectorInputPort("desired_state", DESIRED_SIZE)
-        self._ball_force = self.DeclareVectorInputPort("ball_force", 2)
+        self._drive_force = self.DeclareVectorInputPort("drive_force", 3)
         self._integral = self.DeclareDiscreteState(3)
         self.DeclarePeriodicDiscreteUpdateEvent(self.params.update_period, 0.0, self._integrate)
         self._command = declare_object_cache(
@@ -154,12 +154,13 @@ class BodyController(LeafSystem):
         tau_H = p.lean_gain * (lean - lean_command) + p.lean_rate_gain * lean_rate_error
         tau_H = np.array([tau_H[1], tau_H[0]])  # (about x_H from roll, about y_H from pitch)
         ball_torque = R_WH @ tau_H
-        if p.force_feedforward and self._ball_force.HasValue(context):
-            # The drive's force (fx, fy) on the ball is the torque r (-fy, fx) (MouseBallDrive).
-            fx, fy = self._ball_force.Eval(context)
-            ball_torque = ball_torque + p.force_feedforward * self._indices.ball_radius * np.array([-fy, fx])
-        ball_torque = np.clip(ball_torque, -p.max_ball_torque, p.max_ball_torque)
         yaw = p.yaw_gain * yaw_error + p.yaw_integral_gain * integral[2] + p.yaw_rate_gain * yaw_rate_error
+        if p.force_feedforward and self._drive_force.HasValue(context):
+            # The drive's force (fx, fy) on the ball is the torque r (-fy, fx) (MouseBallDrive).
+            fx, fy, tau_z = self._drive_force.Eval(context)
+            ball_torque = ball_torque + p.force_feedforward * self._indices.ball_radius * np.array([-fy, fx])
+            yaw += p.force_feedforward * tau_z
+        ball_torque = np.clip(ball_torque, -p.max_ball_torque, p.max_ball_torque)
         yaw_torque = np.clip([yaw], -p.max_yaw_torque, p.max_yaw_torque)
         if self.guard.check(ball_torque=ball_torque, yaw_torque=yaw_torque):  # finite inputs can overflow
             command.ball_torque, command.yaw_torque = ball_torque, yaw_torque

@@ -315,7 +315,7 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
     builder.Connect(follower.GetOutputPort("desired_state"), body.GetInputPort("desired_state"))
     builder.Connect(follower.GetOutputPort("desired_arm_positions"), arms.GetInputPort("desired_arm_positions"))
     builder.Connect(follower.GetOutputPort("contact_force"), arms.GetInputPort("contact_force"))
-    builder.Connect(follower.GetOutputPort("ball_force"), body.GetInputPort("ball_force"))
+    builder.Connect(follower.GetOutputPort("drive_force"), body.GetInputPort("drive_force"))
     return {"planner": planner, "contact_implicit_mpc": ci, "schedule_extractor": extractor,
             "hybrid_mpc": hybrid, "plan_follower": follower}
 

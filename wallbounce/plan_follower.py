@@ -35,8 +35,8 @@ class PlanFollower(LeafSystem):
         yaw, yaw rate) from the plan's state at t.
       desired_arm_positions (6): the plan's q_j at t, rad.
       contact_force (6): the plan's wall force on each hand at t, held over each stage (world, N).
-      ball_force (2): the plan's drive force on the ball at t (its input's f_IMBD x, y), held over
-        each stage (world, N).
+      drive_force (3): the plan's f_IMBD at t (its input's drive force on the ball, world N, and yaw
+        torque, N m), held over each stage.
     With no plan covering t (none yet, or one that ended more than `stale_after` s ago), or a
     non-finite one, the outputs are the safe fallback: stand where x is, arms nominal, no force.
     """
@@ -53,7 +53,7 @@ class PlanFollower(LeafSystem):
         declare_cached_vector_output(self, "desired_state", DESIRED_SIZE, self._values, "state")
         declare_cached_vector_output(self, "desired_arm_positions", 6, self._values, "arm_positions")
         declare_cached_vector_output(self, "contact_force", 6, self._values, "contact_force")
-        declare_cached_vector_output(self, "ball_force", 2, self._values, "ball_force")
+        declare_cached_vector_output(self, "drive_force", 3, self._values, "drive_force")
 
     def _usable_plan(self, context) -> Plan | None:
         plan = self._plan.Eval(context) if self._plan.HasValue(context) else None
@@ -73,7 +73,7 @@ class PlanFollower(LeafSystem):
             values.state = standing_still(position, yaw)
             values.arm_positions = NOMINAL_ARM_POSITIONS.copy()
             values.contact_force = np.zeros(6)
-            values.ball_force = np.zeros(2)
+            values.drive_force = np.zeros(3)
             return
         t = context.get_time()
         x = plan.state_at(t)
@@ -88,7 +88,7 @@ class PlanFollower(LeafSystem):
         values.state = desired
         values.arm_positions = x[layout.ARM_POSITIONS]
         values.contact_force = plan.held_contact_force_at(t).ravel()
-        values.ball_force = plan.input_at(t)[layout.HybridInput.IMBD][:2]  # both MPCs' inputs start with it
+        values.drive_force = plan.input_at(t)[layout.HybridInput.IMBD]  # both MPCs' inputs start with it
 
 
 class _Desired:
@@ -98,7 +98,7 @@ class _Desired:
         self.state = np.zeros(DESIRED_SIZE)
         self.arm_positions = NOMINAL_ARM_POSITIONS.copy()
         self.contact_force = np.zeros(6)
-        self.ball_force = np.zeros(2)
+        self.drive_force = np.zeros(3)
 
 
 class PlanLatency(LeafSystem):

@@ -21,12 +21,18 @@ from wallbounce.reference import Reference
 
 @dataclasses.dataclass
 class PlannerParams:
-    """Commanded speed (m/s) and acceleration (m/s^2), clearance from obstacles' footprints (m, body
-    radius plus margin), sampling of the reference (s) and how often to look for new obstacles (Hz)."""
+    """Commanded speed (m/s) and acceleration (m/s^2), clearance from obstacles' and from walls'
+    footprints (m), sampling of the reference (s) and how often to look for new obstacles (Hz).
+
+    Obstacles' clearance covers the body and the hands (nominally 0.37 m ahead of the ball centre
+    and 0.29 m to its sides) plus a margin; walls' only the body, since the robot is to drive within
+    arm's reach of a wall to push off it (paper VII-D).
+    """
 
     speed: float = 0.5
     acceleration: float = 1.0
     clearance: float = 0.3
+    wall_clearance: float = 0.3
     sample_period: float = 0.05
     rate: float = 15.0
 
@@ -51,16 +57,18 @@ def _segment_hits_box(a, b, footprint: BoxFootprint, grow: float) -> bool:
     return True
 
 
-def shortest_path(start, goal, obstacles: list[BoxFootprint], clearance: float) -> np.ndarray:
-    """Waypoints (k, 2) from start to goal around the obstacles grown by `clearance` (visibility graph,
-    Dijkstra). Corners are grown a little more than the obstacles are tested, so that paths through
-    them are clear. With no clear path, the straight line (the MPC will have to cope)."""
+def shortest_path(start, goal, obstacles: list[BoxFootprint], clearance) -> np.ndarray:
+    """Waypoints (k, 2) from start to goal around the obstacles grown by `clearance` (m: one for all,
+    or one per obstacle) (visibility graph, Dijkstra). Corners are grown a little more than the
+    obstacles are tested, so that paths through them are clear. With no clear path, the straight line
+    (the MPC will have to cope)."""
+    grown = list(zip(obstacles, np.broadcast_to(np.asarray(clearance, float), (len(obstacles),))))
     nodes = [np.asarray(start, float), np.asarray(goal, float)]
-    for footprint in obstacles:
-        nodes.extend(footprint.corners(clearance * 1.05))
+    for footprint, margin in grown:
+        nodes.extend(footprint.corners(margin * 1.05))
 
     def clear(i, j):
-        return not any(_segment_hits_box(nodes[i], nodes[j], f, clearance) for f in obstacles)
+        return not any(_segment_hits_box(nodes[i], nodes[j], f, margin) for f, margin in grown)
 
     distances = {0: 0.0}
     previous = {}
@@ -176,13 +184,18 @@ class ReferencePlanner(LeafSystem):
 
     def plan(self, x: np.ndarray, time: float, present: tuple[str, ...]) -> Reference:
         """A reference from state x at `time` avoiding the walls and the present obstacles."""
-        footprints = self._walls + [f for name, f, _ in self._obstacles if name in present]
+        obstacles = [f for name, f, _ in self._obstacles if name in present]
+        clearances = [self.params.wall_clearance] * len(self._walls) + [self.params.clearance] * len(obstacles)
         start = x[layout.POSITION]
         velocity = srb.base_velocity(self._model, x[None])[0, :2]
-        waypoints = shortest_path(start, self._goal, footprints, self.params.clearance)
+        waypoints = shortest_path(start, self._goal, self._walls + obstacles, clearances)
         heading = waypoints[1] - waypoints[0] if len(waypoints) > 1 else np.zeros(2)
         heading_norm = np.linalg.norm(heading)
-        start_speed = float(max(velocity @ heading / heading_norm, 0.0)) if heading_norm > 1e-9 else 0.0
+        # A detour keeps the robot's speed (up to the commanded one) and turns it onto the new path:
+        # a sudden obstacle asks for a swerve, not a stop and restart. Only a path back the way it came
+        # (heading more than 90 degrees off) starts from rest.
+        forward = heading_norm > 1e-9 and velocity @ heading > 0.0
+        start_speed = float(min(np.linalg.norm(velocity), self.params.speed)) if forward else 0.0
         times, positions, velocities = time_parametrize(waypoints, self.params.speed, self.params.acceleration,
                                                         start_speed, self.params.sample_period)
         states = balanced_states(self._model, positions, velocities, self._yaw)
