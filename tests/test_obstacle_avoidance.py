@@ -1,0 +1,61 @@
+"""Paper VII-D (Fig. 7) in closed loop: a box appears in the path beside a wall (issue 6). The bi-level
+controller pushes off the wall to swerve round it and reaches the goal without touching it; the ball
+drive alone, given the same reference, touches the box or needs a longer run-up to swerve."""
+
+import numpy as np
+import pytest
+
+from wallbounce.scenario import DIAGRAMS_DIR, load_scenario
+from wallbounce.simulation import ScenarioRun
+
+GOAL_RADIUS = 0.1
+SWERVE = 0.3  # m aside, as scripts/fig7_obstacle_avoidance.py
+
+
+def _avoid(arm_contacts: bool):
+    scenario = load_scenario(DIAGRAMS_DIR / "obstacle_avoidance.yaml")
+    scenario.visualization.meshcat = False
+    scenario.arm_contacts = arm_contacts
+    run = ScenarioRun(scenario)
+    world = run.system.world
+    box, _ = world.obstacle_geometries["box"]
+    robot = world.robot_collision_geometries()
+    clearances = []
+
+    def observe():
+        if run.context.get_time() >= scenario.obstacles[0].appear_time:
+            query = world.scene_graph.get_query_output_port().Eval(world.scene_graph.GetMyContextFromRoot(run.context))
+            clearances.append(min(query.ComputeSignedDistancePairClosestPoints(box, g).distance for g in robot))
+
+    run.observers.append(observe)
+    summary = run.run()
+    times = np.array([t for t, _, _ in run.samples])
+    path = np.array([base[:2] for _, base, _ in run.samples])
+    appear = np.argmax(times >= scenario.obstacles[0].appear_time)
+    aside = np.flatnonzero(np.abs(path[appear:, 1] - path[appear, 1]) >= SWERVE)
+    assert len(aside), "never swerved"
+    swerve_distance = path[appear + aside[0], 0] - path[appear, 0]
+    return summary, path, min(clearances), swerve_distance
+
+
+@pytest.fixture(scope="module")
+def with_arms():
+    return _avoid(arm_contacts=True)
+
+
+def test_reaches_the_goal_round_the_box_pushing_off_the_wall(with_arms):
+    summary, path, clearance, _ = with_arms
+    assert not summary.fell
+    assert np.linalg.norm(path[-1] - load_scenario(DIAGRAMS_DIR / "obstacle_avoidance.yaml").goal_position()) < GOAL_RADIUS
+    assert clearance > 0.0  # never touched the box
+    assert summary.max_contact_force_pair[0] == "shmoobot::left_end_effector_collision"
+    assert "side_wall" in summary.max_contact_force_pair  # the hand met the wall ...
+    assert 10.0 < summary.max_commanded_hand_force < 100.0  # ... and pushed it
+    assert summary.mpc["hybrid_mpc"]["failures"] <= 0.05 * summary.mpc["hybrid_mpc"]["ticks"]
+
+
+def test_ball_drive_alone_touches_the_box_or_needs_a_longer_run_up(with_arms):
+    _, _, _, arms_distance = with_arms
+    baseline, _, clearance, distance = _avoid(arm_contacts=False)
+    assert baseline.max_commanded_hand_force < 1.0
+    assert clearance <= 0.0 or distance > arms_distance + 0.03, (clearance, distance, arms_distance)
