@@ -1,5 +1,8 @@
 """PlanFollower and PlanLatency: plans into desired values, plans released after their solve time."""
 
+import copy
+import dataclasses
+
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
@@ -92,7 +95,9 @@ def test_fallback_stands_still_with_arms_nominal(model, case):
     t = 2.0 if case == "stale" else 0.5
     if case == "nan":
         plan = moving_plan(model)
-        plan.states[3, 0] = np.nan
+        states = plan.states.copy()
+        states[3, 0] = np.nan
+        plan = dataclasses.replace(plan, states=states)
     follower, context = _follower(model, plan, t, x)
     np.testing.assert_allclose(follower.GetOutputPort("desired_state").Eval(context), standing_still([4.0, -1.0], 0.2))
     np.testing.assert_allclose(follower.GetOutputPort("desired_arm_positions").Eval(context), NOMINAL_ARM_POSITIONS)
@@ -124,3 +129,17 @@ def test_latency_releases_each_plan_after_its_solve_time(model):
     fixed.GetInputPort("plan").FixValue(fixed_context, AbstractValue.Make(first))
     Simulator(fixed, fixed_context).AdvanceTo(0.001)
     assert fixed.get_output_port().Eval(fixed_context) == first
+
+
+def test_a_plan_is_an_immutable_value_shared_by_its_copies(model):
+    # Drake deep-copies PlanLatency's state around each of its updates; the plans in it are shared.
+    states = moving_plan(model).states.copy()
+    plan = dataclasses.replace(moving_plan(model), states=states)
+    original = states.copy()
+    states[0, 0] = 99.0  # the plan kept its own copy
+    np.testing.assert_array_equal(plan.states, original)
+    with pytest.raises(ValueError):
+        plan.states[0, 0] = 99.0
+    assert copy.deepcopy(plan) is plan
+    value = AbstractValue.Make((((0.02, plan),), plan, 0.0))
+    assert value.Clone().get_value()[1] is plan

@@ -15,6 +15,8 @@ class Plan:
     the next (the last row repeats for holding); contact_forces (K, 2, 3) world N, per arm;
     normal_forces (K, 2) N, per arm; hand_positions (K, 2, 3) world m.
     States, forces and hand positions interpolate linearly between knots, inputs hold.
+    A plan is never changed once made: it keeps read-only copies of the arrays it is given, so a deep
+    copy of it can be the plan itself.
     """
 
     times: np.ndarray
@@ -25,6 +27,10 @@ class Plan:
     hand_positions: np.ndarray
 
     def __post_init__(self):
+        for field in dataclasses.fields(self):
+            array = np.array(getattr(self, field.name))
+            array.setflags(write=False)
+            object.__setattr__(self, field.name, array)
         k = len(self.times)
         shapes = {"states": (k, 16), "contact_forces": (k, 2, 3), "normal_forces": (k, 2),
                   "hand_positions": (k, 2, 3)}
@@ -90,6 +96,13 @@ class Plan:
 
     def hand_position_at(self, t: float) -> np.ndarray:
         return self._linear.value(self._clamp(t))[24:30, 0].reshape(2, 3)
+
+    def __deepcopy__(self, memo) -> "Plan":
+        # Drake clones a Python abstract state by deep copy, before and after every unrestricted update
+        # of its system: PlanLatency's state holds plans and updates every step, and copying their
+        # arrays and interpolant cost about 0.3 ms a step. Sharing the immutable value costs nothing and
+        # keeps the interpolant built once per plan.
+        return self
 
     def __eq__(self, other) -> bool:
         if not isinstance(other, Plan):
