@@ -95,6 +95,21 @@ def test_momentum_matrix_matches_plant(model, locked):
         np.testing.assert_allclose(A @ v_b, locked.momentum(q_b, v_b, NOMINAL_ARM_POSITIONS), atol=1e-10)
 
 
+def test_one_state_functions_match_the_batched_ones_and_the_plant(model, locked):
+    rng = np.random.default_rng(17)
+    x = random_states(rng, 20)
+    qdot = srb.base_velocity(model, x)
+    for i in range(len(x)):
+        np.testing.assert_allclose(srb.rotation_zyx_one(x[i, layout.EULER]),
+                                   srb.rotation_zyx(x[i:i + 1, layout.EULER])[0], rtol=0, atol=1e-15)
+        np.testing.assert_allclose(srb.base_velocity_one(model, x[i]), qdot[i], rtol=0, atol=1e-12)
+    for _ in range(10):  # the plant's momenta of a known base velocity give that velocity back
+        q_b, v_b = _random_base(rng)
+        h = locked.momentum(q_b, v_b, NOMINAL_ARM_POSITIONS)
+        np.testing.assert_allclose(srb.base_velocity_one(model, _srb_state(q_b, h, NOMINAL_ARM_POSITIONS)), v_b,
+                                   rtol=0, atol=1e-10)
+
+
 def test_momentum_rates_match_plant(model, locked):
     """With arms locked at the nominal pose, d h_b / dt of the SRB equals the plant's, for random
     states, drive forces and hand forces (the plant's rate by central differences along its own

@@ -69,6 +69,11 @@ class Plan:
             return PiecewisePolynomial(samples)
         return PiecewisePolynomial.FirstOrderHold(self.times, samples)
 
+    @functools.cached_property
+    def is_finite(self) -> bool:
+        """Whether all its states and inputs are finite."""
+        return bool(np.all(np.isfinite(self.states)) and np.all(np.isfinite(self.inputs)))
+
     def _clamp(self, t: float) -> float:
         return min(max(t, self.start_time), self.end_time)
 

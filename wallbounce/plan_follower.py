@@ -1,6 +1,8 @@
 """From the hybrid MPC's plan to the low-level controllers' desired values (paper Fig. 4), with the
 plan's solve latency modelled."""
 
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
@@ -17,11 +19,10 @@ from wallbounce.robot import NOMINAL_ARM_POSITIONS
 def com_lean(euler: np.ndarray, com_B: np.ndarray) -> np.ndarray:
     """The CoM's lean (forward, right) in the heading frame, rad, for ZYX angles (3,): BodyController's
     lean, from a body orientation instead of a plant state."""
-    R = srb.rotation_zyx(euler[None])[0]
-    com = R @ com_B
-    c, s = np.cos(euler[0]), np.sin(euler[0])
-    forward, left = c * com[0] + s * com[1], -s * com[0] + c * com[1]
-    return np.array([np.arctan2(forward, com[2]), -np.arctan2(left, com[2])])
+    x, y, z = (srb.rotation_zyx_one(euler) @ com_B).tolist()
+    c, s = math.cos(euler[0]), math.sin(euler[0])
+    forward, left = c * x + s * y, -s * x + c * y
+    return np.array([math.atan2(forward, z), -math.atan2(left, z)])
 
 
 class PlanFollower(LeafSystem):
@@ -57,7 +58,7 @@ class PlanFollower(LeafSystem):
         t = context.get_time()
         if plan is None or plan.num_knots == 0 or t > plan.end_time + self._stale_after:
             return None
-        if not (np.all(np.isfinite(plan.states)) and np.all(np.isfinite(plan.inputs))):
+        if not plan.is_finite:
             return None
         return plan
 
@@ -73,7 +74,7 @@ class PlanFollower(LeafSystem):
             return
         t = context.get_time()
         x = plan.state_at(t)
-        qdot = srb.base_velocity(self._model, x[None])[0]
+        qdot = srb.base_velocity_one(self._model, x)
         desired = np.zeros(DESIRED_SIZE)
         desired[D_POSITION] = x[layout.POSITION]
         desired[D_VELOCITY] = qdot[:2]
