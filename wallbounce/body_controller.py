@@ -12,6 +12,7 @@ offset for the integrator to work off. Lean rates are the body's pitch and roll 
 
 
 import dataclasses
+import math
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
@@ -86,6 +87,8 @@ class BodyController(LeafSystem):
         self.guard = NonFiniteGuard("BodyController")
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._desired = self.DeclareVectorInputPort("desired_state", DESIRED_SIZE)
+        self._base_q = self._indices.base_q
+        self._base_v = self._indices.nq + self._indices.base_v  # in the plant state
         self._integral = self.DeclareDiscreteState(3)
         self.DeclarePeriodicDiscreteUpdateEvent(self.params.update_period, 0.0, self._integrate)
         self._command = declare_object_cache(
@@ -99,58 +102,87 @@ class BodyController(LeafSystem):
             return self._desired.Eval(context)
         return standing_still()
 
-    def _errors(self, context):
-        """Heading-frame errors: (position (2), velocity (2), lean (2), lean rate (2), yaw, yaw rate)."""
-        idx = self._indices
-        state = self._state.Eval(context)
-        q, v = state[: idx.nq][idx.base_q], state[idx.nq:][idx.base_v]
-        desired = self._desired_value(context)
-        yaw = q[2]
-        c, s = np.cos(yaw), np.sin(yaw)
-        R_WH = np.array([[c, -s], [s, c]])
-        position_error = R_WH.T @ (desired[D_POSITION] - q[:2])
-        velocity_error = R_WH.T @ (desired[D_VELOCITY] - v[:2])
-        self._plant.SetPositions(self._context, state[: idx.nq])
-        com_W = self._plant.CalcCenterOfMassPositionInWorld(self._context, [self._instance])
-        com_H = np.array([*(R_WH.T @ (com_W[:2] - q[:2])), com_W[2] - idx.ball_radius])
-        lean = np.array([np.arctan2(com_H[0], com_H[2]), -np.arctan2(com_H[1], com_H[2])])
-        lean_rate = v[3:5]
-        yaw_error = np.arctan2(np.sin(desired[D_YAW] - yaw), np.cos(desired[D_YAW] - yaw))
-        return (position_error, velocity_error, lean - desired[D_LEAN], lean_rate - desired[D_LEAN_RATE],
-                yaw_error, desired[D_YAW_RATE] - v[2], R_WH, lean, desired)
+    def _finite_inputs(self, context):
+        """(plant state, desired state), or None when either is not finite."""
+        state, desired = self._state.Eval(context), self._desired_value(context)
+        return (state, desired) if self.guard.check(plant_state=state, desired=desired) else None
+
+    # Floats rather than numpy below: on 2-vectors numpy's per-call overhead was most of this
+    # controller's cost (53 -> 24 us a command).
+    def _tracking_errors(self, q_b, desired):
+        """(cos yaw, sin yaw, heading-frame position error (forward, left; m), wrapped yaw error (rad))."""
+        x, y, yaw = q_b[:3]
+        c, s = math.cos(yaw), math.sin(yaw)
+        yaw_error = desired[D_YAW] - yaw
+        return (c, s, to_heading(c, s, desired[D_POSITION.start] - x, desired[D_POSITION.start + 1] - y),
+                math.atan2(math.sin(yaw_error), math.cos(yaw_error)))
+
+    def _lean(self, state, c, s, x, y):
+        """The CoM's lean (forward, right; rad) about the ball centre, in the heading frame."""
+        self._plant.SetPositions(self._context, state[: self._indices.nq])
+        com_x, com_y, com_z = self._plant.CalcCenterOfMassPositionInWorld(self._context, [self._instance]).tolist()
+        return heading_frame_lean(*to_heading(c, s, com_x - x, com_y - y), com_z - self._indices.ball_radius)
 
     def _integrate(self, context, discrete_state):
-        if not self.guard.check(plant_state=self._state.Eval(context), desired=self._desired_value(context)):
+        inputs = self._finite_inputs(context)
+        if inputs is None:
             return
-        position_error, _, _, _, yaw_error, *_ = self._errors(context)
+        state, desired = inputs
+        _, _, position_error, yaw_error = self._tracking_errors(state[self._base_q].tolist(), desired.tolist())
         p = self.params
-        integral = context.get_discrete_state(self._integral).get_value().copy()
-        integral[:2] += p.update_period * position_error
-        integral[2] += p.update_period * yaw_error
+        integral = context.get_discrete_state(self._integral).get_value()
+        integral = integral + p.update_period * np.array([*position_error, yaw_error])
         discrete_state.set_value(self._integral, np.clip(integral, -p.max_integral, p.max_integral))
 
     def _calc_command(self, context, command):
         command.ball_torque = np.zeros(2)
         command.yaw_torque = np.zeros(1)
-        if not self.guard.check(plant_state=self._state.Eval(context), desired=self._desired_value(context)):
+        inputs = self._finite_inputs(context)
+        if inputs is None:
             return
         p = self.params
-        (position_error, velocity_error, _, lean_rate_error, yaw_error, yaw_rate_error,
-         R_WH, lean, desired) = self._errors(context)
-        integral = context.get_discrete_state(self._integral).get_value()
+        state, desired = inputs
+        q_b, desired = state[self._base_q].tolist(), desired.tolist()
+        v_x, v_y, yaw_rate, pitch_rate, roll_rate = state[self._base_v].tolist()
+        c, s, (forward_error, left_error), yaw_error = self._tracking_errors(q_b, desired)
+        forward_velocity_error, left_velocity_error = to_heading(
+            c, s, desired[D_VELOCITY.start] - v_x, desired[D_VELOCITY.start + 1] - v_y)
+        lean_forward, lean_right = self._lean(state, c, s, q_b[0], q_b[1])
+        integral = context.get_discrete_state(self._integral).get_value().tolist()
         # Outer PID: forward lean (pitch) drives the ball forward; leaning left (-roll) drives it left.
-        correction = (p.position_gain * position_error + p.velocity_gain * velocity_error
-                      + p.position_integral_gain * integral[:2])
-        lean_command = desired[D_LEAN] + np.clip(
-            np.array([correction[0], -correction[1]]), -p.max_lean_command, p.max_lean_command)
+        correction_forward = (p.position_gain * forward_error + p.velocity_gain * forward_velocity_error
+                              + p.position_integral_gain * integral[0])
+        correction_left = (p.position_gain * left_error + p.velocity_gain * left_velocity_error
+                           + p.position_integral_gain * integral[1])
+        command_forward = desired[D_LEAN.start] + _clip(correction_forward, p.max_lean_command)
+        command_right = desired[D_LEAN.start + 1] + _clip(-correction_left, p.max_lean_command)
         # Inner PD: torque about +y_H rolls the ball forward, about +x_H rolls it to the right.
-        tau_H = p.lean_gain * (lean - lean_command) + p.lean_rate_gain * lean_rate_error
-        tau_H = np.array([tau_H[1], tau_H[0]])  # (about x_H from roll, about y_H from pitch)
-        ball_torque = np.clip(R_WH @ tau_H, -p.max_ball_torque, p.max_ball_torque)
-        yaw = p.yaw_gain * yaw_error + p.yaw_integral_gain * integral[2] + p.yaw_rate_gain * yaw_rate_error
-        yaw_torque = np.clip([yaw], -p.max_yaw_torque, p.max_yaw_torque)
+        tau_y = (p.lean_gain * (lean_forward - command_forward)
+                 + p.lean_rate_gain * (pitch_rate - desired[D_LEAN_RATE.start]))
+        tau_x = (p.lean_gain * (lean_right - command_right)
+                 + p.lean_rate_gain * (roll_rate - desired[D_LEAN_RATE.start + 1]))
+        ball_torque = np.array([_clip(c * tau_x - s * tau_y, p.max_ball_torque),  # R_WH (tau_x, tau_y)
+                                _clip(s * tau_x + c * tau_y, p.max_ball_torque)])
+        yaw = (p.yaw_gain * yaw_error + p.yaw_integral_gain * integral[2]
+               + p.yaw_rate_gain * (desired[D_YAW_RATE] - yaw_rate))
+        yaw_torque = np.array([_clip(yaw, p.max_yaw_torque)])
         if self.guard.check(ball_torque=ball_torque, yaw_torque=yaw_torque):  # finite inputs can overflow
             command.ball_torque, command.yaw_torque = ball_torque, yaw_torque
+
+
+def heading_frame_lean(forward: float, left: float, up: float) -> tuple[float, float]:
+    """The lean (forward in the pitch sense, right in the roll sense; rad) of a CoM at (forward, left,
+    up) from the ball centre, heading frame, m."""
+    return math.atan2(forward, up), -math.atan2(left, up)
+
+
+def to_heading(c: float, s: float, x: float, y: float) -> tuple[float, float]:
+    """World (x, y) in the heading frame of the yaw with cosine c and sine s: R_WH^T (x, y)."""
+    return c * x + s * y, -s * x + c * y
+
+
+def _clip(value: float, limit: float) -> float:
+    return min(max(value, -limit), limit)
 
 
 class _Command:

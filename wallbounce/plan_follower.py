@@ -9,7 +9,7 @@ from pydrake.systems.framework import LeafSystem
 
 from wallbounce import layout, srb
 from wallbounce.body_controller import (D_LEAN, D_LEAN_RATE, D_POSITION, D_VELOCITY, D_YAW, D_YAW_RATE,
-                                        DESIRED_SIZE, standing_still)
+                                        DESIRED_SIZE, heading_frame_lean, standing_still, to_heading)
 from wallbounce.cache import declare_cached_vector_output, declare_object_cache
 from wallbounce.mpc_common import STAT_SOLVE_TIME
 from wallbounce.plan import Plan
@@ -20,9 +20,7 @@ def com_lean(euler: np.ndarray, com_B: np.ndarray) -> np.ndarray:
     """The CoM's lean (forward, right) in the heading frame, rad, for ZYX angles (3,): BodyController's
     lean, from a body orientation instead of a plant state."""
     x, y, z = (srb.rotation_zyx_one(euler) @ com_B).tolist()
-    c, s = math.cos(euler[0]), math.sin(euler[0])
-    forward, left = c * x + s * y, -s * x + c * y
-    return np.array([math.atan2(forward, z), -math.atan2(left, z)])
+    return np.array(heading_frame_lean(*to_heading(math.cos(euler[0]), math.sin(euler[0]), x, y), z))
 
 
 class PlanFollower(LeafSystem):

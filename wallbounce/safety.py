@@ -22,7 +22,7 @@ class NonFiniteGuard:
         self._in_fault = False
 
     def check(self, **inputs: np.ndarray) -> bool:
-        bad = [name for name, value in inputs.items() if not np.all(np.isfinite(value))]
+        bad = [name for name, value in inputs.items() if not np.isfinite(value).all()]
         if not bad:
             if self._in_fault:
                 _log.warning("%s: inputs finite again after %d rejected evaluations", self.owner, self.count)
