@@ -72,17 +72,17 @@ class ArmController(LeafSystem):
         reference_q[idx.arm_q] = desired
         plant.SetPositions(self._reference_context, reference_q)
         R_WB = self._body_frame.CalcPoseInWorld(self._context).rotation().matrix()
-        K, D = np.diag(self.params.stiffness), np.diag(self.params.damping)
-        v = state[idx.nq:]
-        torque = np.zeros(idx.nv)
-        for arm, hand in enumerate(self._hand_frames):
-            p_BH = hand.CalcPose(self._context, self._body_frame).translation()
-            p_BH_ref = hand.CalcPose(self._reference_context, self._body_frame).translation()
-            J_BH = plant.CalcJacobianTranslationalVelocity(
-                self._context, JacobianWrtVariable.kV, hand, np.zeros(3), self._body_frame, self._body_frame)
-            f_imp = K @ (p_BH_ref - p_BH) - D @ (J_BH @ v)
-            f_c = R_WB.T @ force_W[3 * arm: 3 * arm + 3]
-            torque += J_BH.T @ (f_imp - f_c)
+        # Both arms at once, arm-major: p (2, 3), J (2, 3, nv), body frame.
+        body = self._body_frame
+        p_BH = np.array([hand.CalcPose(self._context, body).translation() for hand in self._hand_frames])
+        p_BH_ref = np.array([hand.CalcPose(self._reference_context, body).translation()
+                             for hand in self._hand_frames])
+        J_BH = np.array([plant.CalcJacobianTranslationalVelocity(
+            self._context, JacobianWrtVariable.kV, hand, np.zeros(3), body, body) for hand in self._hand_frames])
+        f_imp = (np.asarray(self.params.stiffness) * (p_BH_ref - p_BH)
+                 - np.asarray(self.params.damping) * (J_BH @ state[idx.nq:]))
+        f_c = np.reshape(force_W, (2, 3)) @ R_WB  # each row R_WB^T f_W
+        torque = (f_imp - f_c).ravel() @ J_BH.reshape(6, idx.nv)
         if self.params.compensate_gravity:
             torque -= plant.CalcGravityGeneralizedForces(self._context)
         arm_torque = np.clip(torque[idx.arm_v], -self._effort_limits, self._effort_limits)
