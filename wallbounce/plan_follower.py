@@ -1,6 +1,7 @@
 """From the hybrid MPC's plan to the low-level controllers' desired values (paper Fig. 4), with the
 plan's solve latency modelled."""
 
+import dataclasses
 import math
 
 import numpy as np
@@ -103,8 +104,8 @@ class PlanLatency(LeafSystem):
       statistics (8): that MPC's statistics (the solve time, s, of its latest tick).
     Output port:
       delayed_plan (abstract Plan): the newest plan whose release time has passed.
-    Abstract state: (plans waiting with their release times, the plan released, the newest plan's start
-    time: a plan is new when it starts later). Checked every `period`.
+    Abstract state: a _Released (plans waiting with their release times, the plan released, the newest
+    plan's start time: a plan is new when it starts later). Checked every `period`.
     `fixed_latency` (s), when set, replaces the measured solve time.
     """
 
@@ -113,12 +114,15 @@ class PlanLatency(LeafSystem):
         self._fixed = fixed_latency
         self._plan = self.DeclareAbstractInputPort("plan", AbstractValue.Make(Plan.empty()))
         self._statistics = self.DeclareVectorInputPort("statistics", 8)
-        self._state = self.DeclareAbstractState(AbstractValue.Make(((), Plan.empty(), -np.inf)))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(_Released()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
-        self.DeclareAbstractOutputPort("delayed_plan", lambda: AbstractValue.Make(Plan.empty()), self._output)
+        # The output changes with the state only: not recomputed as time advances between updates.
+        self.DeclareAbstractOutputPort("delayed_plan", lambda: AbstractValue.Make(Plan.empty()), self._output,
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._state)})
 
     def _update(self, context, state):
-        waiting, released, newest = context.get_abstract_state(self._state).get_value()
+        previous = context.get_abstract_state(self._state).get_value()
+        waiting, released, newest = previous.waiting, previous.released, previous.newest
         plan = self._plan.Eval(context)
         if plan.num_knots and plan.start_time > newest:
             newest = plan.start_time
@@ -129,7 +133,20 @@ class PlanLatency(LeafSystem):
         if due:
             released = due[-1]
         waiting = tuple((release, p) for release, p in waiting if release > now + 1e-12)
-        state.get_mutable_abstract_state(self._state).set_value((waiting, released, newest))
+        state.get_mutable_abstract_state(self._state).set_value(_Released(waiting, released, newest))
 
     def _output(self, context, output):
-        output.set_value(context.get_abstract_state(self._state).get_value()[1])
+        output.set_value(context.get_abstract_state(self._state).get_value().released)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Released:
+    """PlanLatency's abstract state. A value, as its plans are: Drake's copies of it around every
+    update share it instead of deep-copying the plans' tuples (11 us a copy, four copies a step)."""
+
+    waiting: tuple = ()  # ((release time (s), plan), ...), oldest first
+    released: Plan = dataclasses.field(default_factory=Plan.empty)
+    newest: float = -np.inf  # start time of the newest plan seen, s
+
+    def __deepcopy__(self, memo) -> "_Released":
+        return self
