@@ -1,13 +1,16 @@
 """From the hybrid MPC's plan to the low-level controllers' desired values (paper Fig. 4), with the
 plan's solve latency modelled."""
 
+import dataclasses
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from wallbounce import layout, srb
 from wallbounce.body_controller import (D_LEAN, D_LEAN_RATE, D_POSITION, D_VELOCITY, D_YAW, D_YAW_RATE,
-                                        DESIRED_SIZE, standing_still)
+                                        DESIRED_SIZE, heading_frame_lean, standing_still, to_heading)
 from wallbounce.cache import declare_cached_vector_output, declare_object_cache
 from wallbounce.mpc_common import STAT_SOLVE_TIME
 from wallbounce.plan import Plan
@@ -17,11 +20,8 @@ from wallbounce.robot import NOMINAL_ARM_POSITIONS
 def com_lean(euler: np.ndarray, com_B: np.ndarray) -> np.ndarray:
     """The CoM's lean (forward, right) in the heading frame, rad, for ZYX angles (3,): BodyController's
     lean, from a body orientation instead of a plant state."""
-    R = srb.rotation_zyx(euler[None])[0]
-    com = R @ com_B
-    c, s = np.cos(euler[0]), np.sin(euler[0])
-    forward, left = c * com[0] + s * com[1], -s * com[0] + c * com[1]
-    return np.array([np.arctan2(forward, com[2]), -np.arctan2(left, com[2])])
+    x, y, z = (srb.rotation_zyx_one(euler) @ com_B).tolist()
+    return np.array(heading_frame_lean(*to_heading(math.cos(euler[0]), math.sin(euler[0]), x, y), z))
 
 
 class PlanFollower(LeafSystem):
@@ -60,7 +60,7 @@ class PlanFollower(LeafSystem):
         t = context.get_time()
         if plan is None or plan.num_knots == 0 or t > plan.end_time + self._stale_after:
             return None
-        if not (np.all(np.isfinite(plan.states)) and np.all(np.isfinite(plan.inputs))):
+        if not plan.is_finite:
             return None
         return plan
 
@@ -77,7 +77,7 @@ class PlanFollower(LeafSystem):
             return
         t = context.get_time()
         x = plan.state_at(t)
-        qdot = srb.base_velocity(self._model, x[None])[0]
+        qdot = srb.base_velocity_one(self._model, x)
         desired = np.zeros(DESIRED_SIZE)
         desired[D_POSITION] = x[layout.POSITION]
         desired[D_VELOCITY] = qdot[:2]
@@ -110,8 +110,8 @@ class PlanLatency(LeafSystem):
       statistics (8): that MPC's statistics (the solve time, s, of its latest tick).
     Output port:
       delayed_plan (abstract Plan): the newest plan whose release time has passed.
-    Abstract state: (plans waiting with their release times, the plan released, the newest plan's start
-    time: a plan is new when it starts later). Checked every `period`.
+    Abstract state: a _Released (plans waiting with their release times, the plan released, the newest
+    plan's start time: a plan is new when it starts later). Checked every `period`.
     `fixed_latency` (s), when set, replaces the measured solve time.
     """
 
@@ -120,12 +120,15 @@ class PlanLatency(LeafSystem):
         self._fixed = fixed_latency
         self._plan = self.DeclareAbstractInputPort("plan", AbstractValue.Make(Plan.empty()))
         self._statistics = self.DeclareVectorInputPort("statistics", 8)
-        self._state = self.DeclareAbstractState(AbstractValue.Make(((), Plan.empty(), -np.inf)))
+        self._state = self.DeclareAbstractState(AbstractValue.Make(_Released()))
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, 0.0, self._update)
-        self.DeclareAbstractOutputPort("delayed_plan", lambda: AbstractValue.Make(Plan.empty()), self._output)
+        # The output changes with the state only: not recomputed as time advances between updates.
+        self.DeclareAbstractOutputPort("delayed_plan", lambda: AbstractValue.Make(Plan.empty()), self._output,
+                                       prerequisites_of_calc={self.abstract_state_ticket(self._state)})
 
     def _update(self, context, state):
-        waiting, released, newest = context.get_abstract_state(self._state).get_value()
+        previous = context.get_abstract_state(self._state).get_value()
+        waiting, released, newest = previous.waiting, previous.released, previous.newest
         plan = self._plan.Eval(context)
         if plan.num_knots and plan.start_time > newest:
             newest = plan.start_time
@@ -136,7 +139,20 @@ class PlanLatency(LeafSystem):
         if due:
             released = due[-1]
         waiting = tuple((release, p) for release, p in waiting if release > now + 1e-12)
-        state.get_mutable_abstract_state(self._state).set_value((waiting, released, newest))
+        state.get_mutable_abstract_state(self._state).set_value(_Released(waiting, released, newest))
 
     def _output(self, context, output):
-        output.set_value(context.get_abstract_state(self._state).get_value()[1])
+        output.set_value(context.get_abstract_state(self._state).get_value().released)
+
+
+@dataclasses.dataclass(frozen=True)
+class _Released:
+    """PlanLatency's abstract state. A value, as its plans are: Drake's copies of it around every
+    update share it instead of deep-copying the plans' tuples (11 us a copy, four copies a step)."""
+
+    waiting: tuple = ()  # ((release time (s), plan), ...), oldest first
+    released: Plan = dataclasses.field(default_factory=Plan.empty)
+    newest: float = -np.inf  # start time of the newest plan seen, s
+
+    def __deepcopy__(self, memo) -> "_Released":
+        return self
