@@ -194,3 +194,24 @@ def test_failure_rules_match_the_contact_implicit_mpc(model):
     output = mpc.GetOutputPort("plan").Eval(context)
     assert output.inputs.shape == (11, 15)
     np.testing.assert_array_equal(output.contact_forces.reshape(11, 6), output.inputs[:, 3:9])
+
+
+def test_memory_copies_share_values_and_a_tick_leaves_earlier_copies_alone(model):
+    import copy
+
+    mpc = HybridMpc(model, WALL, CONTACT, MpcParams(rate=200.0, solver="piqp", num_intervals=10))
+    context = mpc.CreateDefaultContext()
+    mpc.GetInputPort("x").FixValue(context, moving_state(model, 0.3))
+    mpc.GetInputPort("reference").FixValue(context, AbstractValue.Make(REFERENCE))
+    simulator = Simulator(mpc, context)
+    simulator.Initialize()
+    before = mpc.memory(context)
+    clone = context.Clone()
+    assert mpc.memory(clone).plan is before.plan  # shared, not copied
+    statistics, plan = before.statistics.copy(), before.plan
+    simulator.AdvanceTo(2.5 / 200)
+    after = mpc.memory(context)
+    assert after.ticks == before.ticks + 2 and after.plan is not plan
+    assert mpc.memory(clone).ticks == before.ticks and mpc.memory(clone).plan is plan
+    np.testing.assert_array_equal(before.statistics, statistics)
+    assert copy.deepcopy(after) is not after and copy.deepcopy(after).plan is after.plan

@@ -140,7 +140,8 @@ STATUS_SOLVED, STATUS_FAILED, STATUS_REJECTED = 0, 1, 2
 
 @dataclasses.dataclass
 class MpcMemory:
-    """The MPC system's abstract state: the current plan and the counters."""
+    """The MPC system's abstract state: the current plan and the counters. A tick replaces fields of
+    its own copy and never changes an array or plan in place, so copies may share them."""
 
     plan: Plan | None = None
     statistics: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(STATISTICS_SIZE))
@@ -153,6 +154,11 @@ class MpcMemory:
     schedule: object = None  # the hybrid MPC: the contact schedule of the last solve
     leading_modes: np.ndarray | None = None  # the hybrid MPC: the first stages' modes at the last solve
     fallback_guess: tuple | None = None  # the hybrid MPC: the guess to retry from within a tick
+
+    def __deepcopy__(self, memo) -> "MpcMemory":
+        # Drake clones a Python abstract state by deep copy around every unrestricted update; a deep
+        # copy of the plan, schedule and guesses cost 50-120 us a tick, and sharing them is safe.
+        return dataclasses.replace(self)
 
 
 class MpcSystem(LeafSystem):
