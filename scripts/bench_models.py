@@ -120,7 +120,7 @@ def main():
                      for k in ("srb_dynamics", "hybrid_constraints")], args.repeats)
         problem = HybridProblem(model, environment, params, MpcParams(num_intervals=n, rate=200.0))
         row["hybrid_tick_all_jacobians_analytic_ms"] = timed(
-            lambda: problem.linearize_path(x, u, problem.dynamics(x, u)), args.repeats)
+            lambda: problem.linearize(x, u), args.repeats)
         results[f"N{n}"] = row
         print(f"N = {n}")
         for name, timings in row.items():

@@ -89,3 +89,22 @@ def test_a_nonzero_outside_the_pattern_grows_it_and_sets_the_solver_up_again():
     expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(dense)
     np.testing.assert_allclose(dx, expected[0], atol=1e-5)
     np.testing.assert_allclose(du, expected[1], atol=1e-5)
+
+
+def test_binding_rows_fill_slots_that_grow_when_a_stage_needs_more():
+    qp = _random_qp(8)  # per stage: one equality row, two inequality rows, one free row
+    backend = MultistageQp(N, NX, NU, NG, SqpOptions(), slots=(1, 1))
+    dx, du, _, _ = backend.solve(qp)
+    assert backend._slots == [1, 2]
+    assert backend._G[0].shape[0] == 2 * N and backend._A[0].shape[0] == (N + 1) * NX + N
+    expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(qp)
+    np.testing.assert_allclose(dx, expected[0], atol=1e-5)
+    np.testing.assert_allclose(du, expected[1], atol=1e-5)
+    # Fewer binding rows on a later step leave slots empty (zero rows), without a new set-up.
+    solver = backend._solver
+    looser = _random_qp(8)
+    looser.path_lower[:, 2], looser.path_upper[:, 2] = -np.inf, np.inf
+    dx, du, _, _ = backend.solve(looser)
+    assert backend._solver is solver
+    expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(looser)
+    np.testing.assert_allclose(du, expected[1], atol=1e-4)

@@ -76,12 +76,12 @@ class ContactImplicitProblem(TrackingProblem):
                              Ju[:, nx:]], axis=1)
         return r, rx, ru
 
-    def linearize(self, x, u, stages=None):
-        """Dynamics and stage residuals with their Jacobians from one complex-step batch."""
+    def linearize(self, x, u):
+        """Dynamics and stage residuals with their Jacobians from one complex-step batch (no path rows)."""
         value, Jx, Ju = self._linearize(x, u)
         nx = self.num_states
         dynamics = (x + self.dt * value[:, :nx], np.eye(nx) + self.dt * Jx[:, :nx], self.dt * Ju[:, :nx])
-        return dynamics, self._stage(x, u, value, Jx, Ju, stages)
+        return dynamics, self._stage(x, u, value, Jx, Ju, None), None
 
     def evaluate(self, x, u, stages=None):
         value = self._model(x, u)

@@ -149,6 +149,16 @@ def bounds(closed: bool, params: ContactParams) -> tuple[np.ndarray, np.ndarray]
     return lower, upper
 
 
+def binding_rows(params: ContactParams) -> tuple[int, int]:
+    """The most rows of one arm that are equalities, and that are finite inequalities, in one mode."""
+    counts = []
+    for closed in (False, True):
+        lower, upper = bounds(closed, params)
+        equality = lower == upper
+        counts.append((int(equality.sum()), int((~equality & ~(np.isinf(lower) & np.isinf(upper))).sum())))
+    return max(c[0] for c in counts), max(c[1] for c in counts)
+
+
 def violation(values: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:
     """How far each row lies outside its bounds (0 inside), same shape as values."""
     return np.maximum(lower - values, 0.0) + np.maximum(values - upper, 0.0)

@@ -52,6 +52,7 @@ class HybridProblem(TrackingProblem):
         self._input_weights[HybridInput.JOINT_VELOCITY] = 1 / params.weights.joint_velocity
         self._input_bounds = hybrid_contact.input_bounds(model)
         self._mode_bounds = {closed: hybrid_contact.bounds(closed, contact) for closed in (False, True)}
+        self.path_slots = tuple(layout.NUM_ARMS * n for n in hybrid_contact.binding_rows(contact))
         self.modes = np.zeros((N, layout.NUM_ARMS), bool)
         self._dts = np.full((N, 1), self.dt)
         # Constant Jacobians of the (linear) tracking residuals.
@@ -65,8 +66,8 @@ class HybridProblem(TrackingProblem):
         self._dts = np.diff(knot_times)[:, None]
         self.modes = schedule.modes_at(0.5 * (knot_times[:-1] + knot_times[1:]))
 
-    def dynamics(self, x, u, stages=None):
-        f, A, B = srb.dynamics_jacobians(self.model, x, u)
+    def dynamics(self, x, u, stages=None, kinematics=None):
+        f, A, B = srb.dynamics_jacobians(self.model, x, u, kinematics)
         dt = self._dts[self.stage_rows(stages, x.shape[0])]
         return x + dt * f, np.eye(self.num_states) + dt[..., None] * A, dt[..., None] * B
 
@@ -88,19 +89,23 @@ class HybridProblem(TrackingProblem):
             x.shape[0], -1)
 
     def path_constraints(self, x, u, stages=None):
-        return self._chained_rows(x, u, self.dynamics(x, u, stages), stages)
+        kinematics = srb.Kinematics(self.model, x)
+        return self._chained_rows(x, u, self.dynamics(x, u, stages, kinematics), stages, kinematics)
 
-    def linearize_path(self, x, u, dynamics):
-        return self._chained_rows(x, u, dynamics, None)
+    def linearize(self, x, u):
+        """Dynamics, tracking residuals and contact rows with one evaluation of the kinematics at x."""
+        kinematics = srb.Kinematics(self.model, x)
+        dynamics = self.dynamics(x, u, None, kinematics)
+        return dynamics, self.stage_residuals(x, u), self._chained_rows(x, u, dynamics, None, kinematics)
 
-    def _chained_rows(self, x, u, dynamics, stages):
+    def _chained_rows(self, x, u, dynamics, stages, kinematics):
         """The contact rows g(FK(x), FK(F(x, u)), f_c) and their Jacobians by the chain rule through
         the forward kinematics' and the dynamics' (F, dF/dx, dF/du), all analytic
         (srb.hand_jacobians, hybrid_contact.rows_and_jacobians): the dynamics are not evaluated again."""
         F, A, B = dynamics
         n = x.shape[0]
         dt = self._dts[self.stage_rows(stages, n)]
-        P, P_x = srb.hand_jacobians(self.model, x)
+        P, P_x = srb.hand_jacobians(self.model, x, kinematics)
         P_next, P_next_x = srb.hand_jacobians(self.model, F)
         g, R_p, R_next, R_f = hybrid_contact.rows_and_jacobians(
             self.model, self.contact, self.environment, P, P_next, u[:, HybridInput.CONTACT_FORCE], dt)

@@ -389,7 +389,7 @@ def hand_jacobians(params: SrbParameters, x: np.ndarray, kinematics: Kinematics 
     return k.ball_centre[:, None, :] + offsets, J
 
 
-def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray):
+def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray, kinematics: Kinematics | None = None):
     """(f (n, 16), df/dx (n, 16, 16), df/du (n, 16, 15)), analytically (tests/test_srb.py checks them
     against the complex step of `dynamics`).
 
@@ -398,7 +398,7 @@ def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray):
     (dv/de_j = -A_b^-1 (dA_b/de_j) v, and R, W, r_com in l_dot: dR/de_j = [W_j]x R) and the arm joints
     (the moment arms of the hand forces).
     """
-    k = Kinematics(params, x)
+    k = kinematics or Kinematics(params, x)
     n = x.shape[0]
     m = params.upper_mass
     f = dynamics(params, x, u, k)

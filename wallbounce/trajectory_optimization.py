@@ -41,6 +41,9 @@ class TrajectoryProblem:
     state_scale: np.ndarray
     input_scale: np.ndarray
     path_scale: np.ndarray | None = None  # (ng,) typical magnitude of each path-constraint row
+    # The most path rows of one stage that can be equalities and that can be (finite) inequalities at
+    # once, over all the stage's modes: sizes the multistage QP's row slots (None: ng each).
+    path_slots: tuple[int, int] | None = None
 
     def dynamics(self, x, u, stages=None):
         """(F (N, nx), dF/dx (N, nx, nx), dF/du (N, nx, nu))."""
@@ -58,11 +61,6 @@ class TrajectoryProblem:
         """(g (N, ng), dg/dx, dg/du); only called when num_path_constraints > 0."""
         raise NotImplementedError
 
-    def linearize_path(self, x, u, dynamics):
-        """path_constraints(x, u) for all stages, given `dynamics` = self.dynamics(x, u) at the same
-        point; override to chain the path rows' Jacobians through the dynamics' ones."""
-        return self.path_constraints(x, u)
-
     def path_bounds(self):
         """(lower (N, ng), upper (N, ng))."""
         raise NotImplementedError
@@ -75,9 +73,11 @@ class TrajectoryProblem:
         """(lower (nx,), upper (nx,)), applied to x_1..x_N."""
         raise NotImplementedError
 
-    def linearize(self, x, u, stages=None):
-        """(dynamics(x, u), stage_residuals(x, u)); override to share work between the two."""
-        return self.dynamics(x, u, stages), self.stage_residuals(x, u, stages)
+    def linearize(self, x, u):
+        """(dynamics(x, u), stage_residuals(x, u), path_constraints(x, u) or None without path rows)
+        over all stages; override to share work between them."""
+        path = self.path_constraints(x, u) if self.num_path_constraints else None
+        return self.dynamics(x, u), self.stage_residuals(x, u), path
 
     def evaluate(self, x, u, stages=None):
         """(F (N, nx), r (N, nr)) without derivatives; override with a cheaper value-only path."""
@@ -219,12 +219,18 @@ class MultistageQp:
     matrix. Variables are interleaved [dx_0, du_0, dx_1, du_1, ..., dx_N].
 
     The sparsity pattern is the union of the nonzeros seen so far in each kind of stage block (cost,
-    dynamics, path rows; the cost's upper triangle, which is all PIQP reads): a step scatters new
-    values into it and updates the solver's data, and only a QP with a nonzero outside the pattern
-    sets the solver up again, on the grown pattern. The models' Jacobians are analytic, so their
-    structural zeros are exact and the pattern settles within the first contact switches."""
+    dynamics, path rows; the cost's upper triangle, which is all PIQP reads). The path rows that
+    bind, equalities and inequalities apart, fill a few row slots per stage (a row free on both sides
+    takes none): as many as the most any stage has needed so far. A step scatters new values into the
+    pattern and updates the solver's data; only a QP with a nonzero outside it, or more binding rows
+    than slots, sets the solver up again, on the grown pattern. The models' Jacobians are analytic, so
+    their structural zeros are exact and the pattern settles within the first contact switches.
+    Measured on the hybrid MPC's QPs (N = 20): unused rows, even zeroed, cost PIQP as much as used
+    ones, and posing all 24 contact rows of a stage twice took twice the time of the slots."""
 
-    def __init__(self, N: int, nx: int, nu: int, ng: int, options: SqpOptions):
+    def __init__(self, N: int, nx: int, nu: int, ng: int, options: SqpOptions,
+                 slots: tuple[int, int] | None = None):
+        """`slots`: equality and inequality path rows per stage to start with (default: ng each)."""
         import piqp  # the real-time path's QP solver; Drake does not wrap it
 
         self._piqp = piqp
@@ -235,19 +241,24 @@ class MultistageQp:
         self._options = options
         # The diagonals always: PIQP's proximal terms live there.
         self._masks = {"H": np.eye(ns, dtype=bool), "H_N": np.eye(nx, dtype=bool),
-                       "dynamics": np.zeros((nx, ns), bool), "path": np.zeros((ng, ns), bool)}
+                       "dynamics": np.zeros((nx, ns), bool), "path": np.zeros(ns, bool)}
+        self._slots = list(slots if slots is not None else (ng, ng))  # equality, inequality rows a stage
         self._x_lower = np.full(self.num_variables, -np.inf)
         self._x_upper = np.full(self.num_variables, np.inf)
         self._u_index = (np.arange(N)[:, None] * ns + nx + np.arange(nu)).ravel()
         self._x_index = ((np.arange(N)[:, None] + 1) * ns + np.arange(nx)).ravel()
 
-    def _grow(self, qp: QpData) -> bool:
-        """Adds the QP's nonzeros to the masks; True when any mask grew."""
+    def _grow(self, qp: QpData, equality, inequality) -> bool:
+        """Adds the QP's nonzeros to the masks and its binding rows to the slots; True when any grew."""
         grew = False
         blocks = {"H": np.triu(np.any(qp.H != 0, axis=0)), "H_N": np.triu(qp.H_N != 0),
                   "dynamics": np.any(qp.dynamics != 0, axis=0)}
         if self.ng:
-            blocks["path"] = np.any(qp.path != 0, axis=0)
+            blocks["path"] = np.any(qp.path != 0, axis=(0, 1))  # the columns any row touches
+            for i, binding in enumerate((equality, inequality)):
+                needed = int(binding.sum(axis=1).max())
+                if needed > self._slots[i]:
+                    self._slots[i], grew = needed, True
         for name, nonzero in blocks.items():
             if np.any(nonzero & ~self._masks[name]):
                 self._masks[name] = self._masks[name] | nonzero
@@ -255,27 +266,29 @@ class MultistageQp:
         return grew
 
     def _set_patterns(self):
-        N, nx, ng, ns = self.N, self.nx, self.ng, self.nx + self.nu
+        N, nx, ns = self.N, self.nx, self.nx + self.nu
         self._entries = {name: np.nonzero(mask) for name, mask in self._masks.items()}
         (hr, hc), (tr, tc) = self._entries["H"], self._entries["H_N"]
         dr, dc = self._entries["dynamics"]
-        pr, pc = self._entries["path"]
+        (pc,) = self._entries["path"]
         stages = np.arange(N)[:, None]
         self._P = self._pattern(np.concatenate([(stages * ns + hr).ravel(), N * ns + tr]),
                                 np.concatenate([(stages * ns + hc).ravel(), N * ns + tc]), self.num_variables)
-        # A: the initial state, per interval [dynamics_k | -I], then (below) the path rows' equality copies.
+
+        def slot_rows(first_row, slots):
+            """(rows, cols) of `slots` dense path rows per stage from `first_row` on."""
+            rows = first_row + stages[:, :, None] * slots + np.arange(slots)[None, :, None] + 0 * pc
+            return rows.ravel(), np.broadcast_to(stages[:, :, None] * ns + pc, rows.shape).ravel()
+
+        # A: the initial state, per interval [dynamics_k | -I], then the binding equality path rows.
+        equalities, inequalities = self._slots
         diagonal = np.arange(nx)
         a_rows = [diagonal, np.concatenate([nx * (stages + 1) + dr, nx * (stages + 1) + diagonal], 1).ravel()]
         a_cols = [diagonal, np.concatenate([stages * ns + dc, (stages + 1) * ns + diagonal], 1).ravel()]
-        self._G = None
-        if ng:
-            # Path rows appear twice, as equalities and as inequalities; each step zeroes the copy that
-            # does not apply. PIQP's proximal method accepts the zero rows, and an interior-point
-            # method converges poorly on an equality posed as l = g = u.
-            self._G = self._pattern((stages * ng + pr).ravel(), (stages * ns + pc).ravel(), N * ng)
-            a_rows.append(((N + 1) * nx + stages * ng + pr).ravel())
-            a_cols.append((stages * ns + pc).ravel())
-        self._A = self._pattern(np.concatenate(a_rows), np.concatenate(a_cols), (N + 1) * nx + N * ng)
+        rows, cols = slot_rows((N + 1) * nx, equalities)
+        self._A = self._pattern(np.concatenate([*a_rows, rows]), np.concatenate([*a_cols, cols]),
+                                (N + 1) * nx + N * equalities)
+        self._G = self._pattern(*slot_rows(0, inequalities), N * inequalities) if inequalities else None
         self._minus_ones = np.full((N, nx), -1.0)  # the -I blocks' entries
 
     def _pattern(self, rows, cols, num_rows):
@@ -295,9 +308,27 @@ class MultistageQp:
         matrix.data[:] = values[permutation]
         return matrix
 
+    @staticmethod
+    def _gather(qp: QpData, binding, slots: int, columns):
+        """The binding rows of each stage packed into `slots` (N, slots, len(columns)), their lower and
+        upper bounds (N, slots), and which slots hold a row (N, slots)."""
+        order = np.argsort(~binding, axis=1, kind="stable")[:, :slots]
+        used = np.take_along_axis(binding, order, axis=1)
+        rows = np.take_along_axis(qp.path, order[:, :, None], axis=1)[:, :, columns]
+        rows[~used] = 0.0
+        lower = np.take_along_axis(qp.path_lower, order, axis=1)
+        upper = np.take_along_axis(qp.path_upper, order, axis=1)
+        return rows, lower, upper, used
+
     def solve(self, qp: QpData):
         nx, nu, N = self.nx, self.nu, self.N
-        if self._grow(qp) or self._solver is None:
+        equality = inequality = None
+        if self.ng:
+            lower, upper = qp.path_lower, qp.path_upper
+            # Equalities are posed in A: an interior-point method converges poorly on l = g = u.
+            equality = lower == upper
+            inequality = ~equality & ~(np.isinf(lower) & np.isinf(upper))
+        if self._grow(qp, equality, inequality) or self._solver is None:
             self._set_patterns()
             self._solver = None
         (hr, hc), (tr, tc) = self._entries["H"], self._entries["H_N"]
@@ -307,19 +338,17 @@ class MultistageQp:
         a_values = [np.ones(nx), np.concatenate([qp.dynamics[:, dr, dc], self._minus_ones], axis=1).ravel()]
         b = [qp.initial, qp.dynamics_rhs.ravel()]
         data = dict(P=P, c=c)
-        if self._G is not None:
-            pr, pc = self._entries["path"]
-            lower, upper = qp.path_lower.copy(), qp.path_upper.copy()
-            equality = lower == upper
-            # Rows free on both sides, and equalities (posed in A), are left out of G by zeroing them
-            # with bounds [-1, 1] (always met): the pattern stays fixed, and PIQP has no unbounded rows.
-            inactive = equality | (np.isinf(lower) & np.isinf(upper))
-            entries = qp.path[:, pr, pc]
-            a_values.append(np.where(equality[:, pr], entries, 0.0).ravel())
-            b.append(np.where(equality, lower, 0.0).ravel())
-            lower[inactive], upper[inactive] = -1.0, 1.0
-            data.update(G=self._filled(self._G, np.where(inactive[:, pr], 0.0, entries).ravel()),
-                        h_l=lower.ravel(), h_u=upper.ravel())
+        equalities, inequalities = self._slots
+        (columns,) = self._entries["path"]
+        if equalities:
+            rows, value, _, used = self._gather(qp, equality, equalities, columns)
+            a_values.append(rows.ravel())
+            b.append(np.where(used, value, 0.0).ravel())
+        if inequalities:
+            # An unused slot is a zero row with bounds [-1, 1] (always met, and no unbounded rows).
+            rows, row_lower, row_upper, used = self._gather(qp, inequality, inequalities, columns)
+            data.update(G=self._filled(self._G, rows.ravel()), h_l=np.where(used, row_lower, -1.0).ravel(),
+                        h_u=np.where(used, row_upper, 1.0).ravel())
         data.update(A=self._filled(self._A, np.concatenate(a_values)), b=np.concatenate(b))
         self._x_lower[self._u_index], self._x_upper[self._u_index] = qp.u_lower.ravel(), qp.u_upper.ravel()
         self._x_lower[self._x_index], self._x_upper[self._x_index] = qp.x_lower.ravel(), qp.x_upper.ravel()
@@ -370,7 +399,8 @@ class RealTimeSqp:
         self.solver_name = solver
         N, nx, nu, ng = p.num_intervals, p.num_states, p.num_inputs, p.num_path_constraints
         self._sx, self._su = np.asarray(p.state_scale, float), np.asarray(p.input_scale, float)
-        self.qp = MultistageQp(N, nx, nu, ng, o) if solver == "piqp" else ProgramQp(N, nx, nu, ng, solver, o)
+        self.qp = MultistageQp(N, nx, nu, ng, o, p.path_slots) if solver == "piqp" else \
+            ProgramQp(N, nx, nu, ng, solver, o)
 
     def step(self, x0: np.ndarray, x_guess: np.ndarray, u_guess: np.ndarray, proximal_weight: float | None = None,
              iterations: int | None = None):
@@ -447,7 +477,7 @@ class RealTimeSqp:
         p = self.problem
         sx, su = self._sx, self._su
         nx, nu = p.num_states, p.num_inputs
-        dynamics, (r, Jx, Ju) = p.linearize(x[:-1], u)
+        dynamics, (r, Jx, Ju), path_rows = p.linearize(x[:-1], u)
         F, A, B = dynamics
         J = np.concatenate([Jx * sx, Ju * su], axis=2)  # (N, nr, nx + nu), scaled columns
         r_terminal, J_terminal = p.terminal_residuals(x[-1])
@@ -457,7 +487,7 @@ class RealTimeSqp:
         row = 1.0 / sx[:, None]
         path = path_lower = path_upper = None
         if p.num_path_constraints:
-            G, Gx, Gu = p.linearize_path(x[:-1], u, dynamics)
+            G, Gx, Gu = path_rows
             lower, upper = p.path_bounds()
             w = 1.0 / (p.path_scale if p.path_scale is not None else np.ones(p.num_path_constraints))
             path = np.concatenate([Gx * sx, Gu * su], axis=2) * w[:, None]
