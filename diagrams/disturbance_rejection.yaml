@@ -18,10 +18,6 @@ pushes:
     magnitude: 60.0
     direction_deg: 0.0
     height: 0.7
-# The balance loop adds the plan's drive force and yaw torque to its feedback: it follows the plan's
-# brake after a push-off instead of only its state a solve later (scripts/fig5_disturbance_rejection.py).
-body_controller:
-  force_feedforward: 1.0
 # Each plan takes effect 20 ms after its tick: about the solve times measured on a 2-core machine
 # (scripts/bench_ci_mpc.py, bench_hybrid_mpc.py), fixed so that the run does not depend on how busy
 # the machine is. Negative values use the solve time measured on each tick instead.

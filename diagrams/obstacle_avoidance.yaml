@@ -30,8 +30,6 @@ planner:
   acceleration: 0.5
   clearance: 0.45
   wall_clearance: 0.2
-body_controller:
-  force_feedforward: 1.0
 # A swerve's push is short: the draft asks for it over about 0.15 s (a 0.5 s minimum dropped it), and
 # the contact-implicit MPC needs three SQP steps a tick to find the wall within that time (with one
 # its draft never pushed harder than 2 N).

@@ -115,3 +115,23 @@ def test_contact_implicit_controller_follows_the_draft_without_the_hybrid_mpc():
     assert statistics[mpc_common.STAT_TICK] == pytest.approx(1 + math.floor(0.3 * 15), abs=1)
     follower = run.system.plan_follower
     assert np.all(np.isfinite(follower.GetOutputPort("desired_state").Eval(follower.GetMyContextFromRoot(run.context))))
+
+
+def test_brakes_on_the_wall_ahead_without_falling():
+    """The paper's VII-B set-up in closed loop (diagrams/contact_model.yaml): at 0.6 m/s towards a wall
+    0.7 m ahead, the bi-level controller stops on it with a push in the tens of newtons, its hands
+    never 1 cm into the wall; ball drive alone stops too, but closer to the wall (measured: 3.5 cm)."""
+    results = {}
+    for arm_contacts in (True, False):
+        scenario = load_scenario(DIAGRAMS_DIR / "contact_model.yaml")
+        scenario.visualization.meshcat = False
+        scenario.arm_contacts = arm_contacts
+        results[arm_contacts] = ScenarioRun(scenario).run()
+    summary = results[True]
+    assert not summary.fell and summary.max_lean_deg < 20.0, summary
+    assert 10.0 < summary.max_commanded_hand_force < 100.0
+    for hand in ("left_end_effector", "right_end_effector"):
+        assert summary.min_wall_distance[hand] - 0.03 > -0.01
+    assert summary.mpc["hybrid_mpc"]["failures"] <= 0.02 * summary.mpc["hybrid_mpc"]["ticks"], summary.mpc
+    baseline = results[False]
+    assert baseline.fell or baseline.min_wall_distance["ball"] < summary.min_wall_distance["ball"] - 0.01, baseline

@@ -212,19 +212,18 @@ def test_body_controller_lean_and_rate_terms(shmoobot):
     np.testing.assert_allclose(controller.GetOutputPort("ball_torque").Eval(context), [0.0, expected], atol=1e-9)
 
 
-@pytest.mark.parametrize("share", [0.0, 0.5, 1.0])
-def test_body_controller_feeds_the_plans_drive_force_forward(shmoobot, share):
+def test_body_controller_feeds_the_plans_drive_force_forward(shmoobot):
     """Balanced at the target, a plan's drive force (12, -5) N on the ball becomes the drive torque
-    r (5, 12) N m (MouseBallDrive's map), and its yaw torque 2 N m the yaw torque, scaled by
-    `force_feedforward`."""
+    r (5, 12) N m (MouseBallDrive's map), and its yaw torque 2 N m the yaw torque; unconnected, none."""
     _, _, indices = shmoobot
-    controller, context = _body_controller(shmoobot, dataclasses.replace(SIMPLE_GAINS, force_feedforward=share))
+    controller, context = _body_controller(shmoobot)
     controller.GetInputPort("plant_state").FixValue(context, _state(indices, arm_q=np.zeros(6)))
+    np.testing.assert_allclose(controller.GetOutputPort("ball_torque").Eval(context), [0.0, 0.0], atol=1e-12)
     controller.GetInputPort("drive_force").FixValue(context, [12.0, -5.0, 2.0])
     r = indices.ball_radius
     np.testing.assert_allclose(controller.GetOutputPort("ball_torque").Eval(context),
-                               share * r * np.array([5.0, 12.0]), atol=1e-12)
-    np.testing.assert_allclose(controller.GetOutputPort("yaw_torque").Eval(context), [share * 2.0], atol=1e-12)
+                               r * np.array([5.0, 12.0]), atol=1e-12)
+    np.testing.assert_allclose(controller.GetOutputPort("yaw_torque").Eval(context), [2.0], atol=1e-12)
 
 
 def test_body_controller_yaw_pid_wraps(shmoobot):

@@ -58,10 +58,6 @@ class BodyControllerParams:
     max_yaw_torque: float = 6.0  # N m
     max_integral: float = 0.5  # bound on each integrated error (m s or rad s): anti-windup
     update_period: float = 0.001  # s, the integrators' update period
-    # Share (0 to 1) of the plan's drive force and yaw torque (`drive_force` input) added to the
-    # feedback. Without it the balance loop only sees how far the robot is from a plan that started
-    # from where it was a solve ago: a plan that asks for a hard brake is then barely followed.
-    force_feedforward: float = 0.0
 
 
 class BodyController(LeafSystem):
@@ -73,7 +69,9 @@ class BodyController(LeafSystem):
         right (roll sense) in the heading frame (rad), their rates (rad/s), yaw (rad), yaw rate (rad/s)]. Unconnected: stand still at the origin,
         upright, yaw 0 (use `standing_still` for another spot).
       drive_force (3): a plan's f_IMBD: horizontal drive force on the ball (world, N) and yaw torque
-        (N m), fed forward scaled by `force_feedforward`. Unconnected: none.
+        (N m), added to the feedback (without it the loop only sees how far the robot is from a plan
+        that started where it was a solve ago, and barely follows a plan's hard brake). Unconnected:
+        none.
     Output ports:
       ball_torque (2): drive torque on the ball about world x, y, N m (feeds MouseBallDrive).
       yaw_torque (1): torque of the yaw actuator, N m.
@@ -171,13 +169,13 @@ class BodyController(LeafSystem):
         torque_x, torque_y = c * tau_x - s * tau_y, s * tau_x + c * tau_y  # R_WH (tau_x, tau_y)
         yaw = (p.yaw_gain * yaw_error + p.yaw_integral_gain * integral[2]
                + p.yaw_rate_gain * (desired[D_YAW_RATE] - yaw_rate))
-        if p.force_feedforward and self._drive_force.HasValue(context):
+        if self._drive_force.HasValue(context):
             # The drive's force (fx, fy) on the ball is the torque r (-fy, fx) (MouseBallDrive).
             fx, fy, tau_z = self._drive_force.Eval(context)
             radius = self._indices.ball_radius
-            torque_x -= p.force_feedforward * radius * fy
-            torque_y += p.force_feedforward * radius * fx
-            yaw += p.force_feedforward * tau_z
+            torque_x -= radius * fy
+            torque_y += radius * fx
+            yaw += tau_z
         ball_torque = np.array([_clip(torque_x, p.max_ball_torque), _clip(torque_y, p.max_ball_torque)])
         yaw_torque = np.array([_clip(yaw, p.max_yaw_torque)])
         if self.guard.check(ball_torque=ball_torque, yaw_torque=yaw_torque):  # finite inputs can overflow
