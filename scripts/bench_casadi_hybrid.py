@@ -25,8 +25,8 @@ from bench_hybrid_mpc import REFERENCE, SCHEDULE, closed_loop  # noqa: E402
 
 from wallbounce import hybrid_contact, layout, srb  # noqa: E402
 from wallbounce.contact_params import ContactParams  # noqa: E402
-from wallbounce.hybrid_mpc import HybridProblem  # noqa: E402
-from wallbounce.mpc_common import MpcParams, reference_states  # noqa: E402
+from wallbounce.hybrid_mpc import HybridProblem, default_params  # noqa: E402
+from wallbounce.mpc_common import reference_states  # noqa: E402
 
 FACE_X = 0.7
 
@@ -138,7 +138,7 @@ def main():
     parser.add_argument("--output", type=Path)
     args = parser.parse_args()
     model, environment, contact = wall_ahead_world()
-    params = MpcParams(num_intervals=20, rate=200.0, solver="clarabel")
+    params = default_params()  # the hybrid MPC's own: N = 20 at 200 Hz, PIQP
     records = closed_loop(model, environment, contact, params, args.ticks)
     cm = CasadiModel(model)
     problem = HybridProblem(model, environment, contact, params)

@@ -4,8 +4,9 @@ against the same controller without arm contacts (ball drive only).
 Plots, over time: the commanded hand force, the magnitude of the robot's acceleration, the contact
 mode sequence; and prints and saves per push the peak deceleration, the closest approach to the wall,
 whether the robot fell or met the wall with its body, and how far from its start it is 3 s after the
-push. Writes docs/figures/fig5_disturbance_rejection.png and .json.
-Usage: python3 scripts/fig5_disturbance_rejection.py [--output-dir DIR] [--latency 0.02]
+push. Writes docs/figures/fig5_disturbance_rejection.png and .json; with
+--record, also a Meshcat recording of the bi-level run (runs/fig5/recording.html).
+Usage: python3 scripts/fig5_disturbance_rejection.py [--output-dir DIR] [--latency 0.02] [--record]
 """
 
 import argparse
@@ -23,7 +24,9 @@ import numpy as np  # noqa: E402
 from wallbounce.scenario import DIAGRAMS_DIR, Push, load_scenario  # noqa: E402
 from wallbounce.simulation import ScenarioRun  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figure_common import ROOT, record  # noqa: E402
+
 PUSH_TIMES = (0.5, 4.0, 7.5)
 
 
@@ -58,6 +61,7 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--output-dir", type=Path, default=ROOT / "docs" / "figures")
     parser.add_argument("--latency", type=float, default=0.02, help="fixed plan latency, s (negative: measured)")
+    parser.add_argument("--record", action="store_true", help="also record the bi-level run in Meshcat (HTML)")
     args = parser.parse_args()
     base = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
     base.duration = PUSH_TIMES[-1] + 3.5
@@ -72,6 +76,8 @@ def main():
         scenario.arm_contacts = arm_contacts
         results[label], curves[label] = simulate(scenario)
         print(label, json.dumps(results[label], indent=1), flush=True)
+    if args.record:
+        results["bi_level"]["recording"] = record(base, "fig5")
     figure, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     times, forces, acceleration, modes = curves["bi_level"]
     axes[0].plot(times, forces[:, 0], label="left arm")

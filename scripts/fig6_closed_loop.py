@@ -10,7 +10,8 @@ saves: the plans' largest penetration, their largest hand speed along the wall w
 long before the hand reaches the wall their force sets in; and the plant's largest hand penetration,
 slip speed in contact and contact force, and whether the robot fell or its body met the wall.
 Writes docs/figures/fig6_closed_loop.png and .json.
-Usage: python3 scripts/fig6_closed_loop.py [--output-dir DIR]
+With --record, also a Meshcat recording of the bi-level run (runs/fig6/recording.html).
+Usage: python3 scripts/fig6_closed_loop.py [--output-dir DIR] [--record]
 """
 
 import argparse
@@ -28,7 +29,9 @@ from wallbounce.robot import END_EFFECTOR_BODIES, collision_sphere_radius  # noq
 from wallbounce.scenario import DIAGRAMS_DIR, load_scenario  # noqa: E402
 from wallbounce.simulation import ScenarioRun  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figure_common import ROOT, record  # noqa: E402
+
 ARM = 0  # the left hand (both arms act alike in this symmetric set-up)
 PUSHING = 5.0  # N: a planned force above this is a planned contact (the schedule extractor's threshold)
 
@@ -114,11 +117,14 @@ def simulate(controller: str):
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--output-dir", type=Path, default=ROOT / "docs" / "figures")
+    parser.add_argument("--record", action="store_true", help="also record the bi-level run in Meshcat (HTML)")
     args = parser.parse_args()
     results, curves = {}, {}
     for label, controller in (("ci_mpc_alone", "contact_implicit"), ("bi_level", "bilevel")):
         results[label], curves[label] = simulate(controller)
         print(label, json.dumps(results[label], indent=1), flush=True)
+    if args.record:
+        results["bi_level"]["recording"] = record(load_scenario(DIAGRAMS_DIR / "contact_model.yaml"), "fig6")
     figure, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)
     for label, style in (("ci_mpc_alone", "-"), ("bi_level", "--")):
         t, planned_gap, planned_slip, planned_force, gap, slip, force = curves[label].T

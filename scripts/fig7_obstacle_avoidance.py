@@ -26,9 +26,11 @@ import numpy as np  # noqa: E402
 from matplotlib.patches import Polygon  # noqa: E402
 
 from wallbounce.scenario import DIAGRAMS_DIR, load_scenario  # noqa: E402
-from wallbounce.simulation import ScenarioRun, run_scenario  # noqa: E402
+from wallbounce.simulation import ScenarioRun  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from figure_common import ROOT, record  # noqa: E402
+
 GOAL_RADIUS = 0.10
 SWERVE = 0.3  # m aside, for the distance a swerve needs
 
@@ -40,12 +42,7 @@ def _box_clearance(run: ScenarioRun, box, robot) -> float:
     return min(query.ComputeSignedDistancePairClosestPoints(box, g).distance for g in robot)
 
 
-def simulate(scenario, record_to: Path | None = None):
-    if record_to is not None:
-        scenario = copy.deepcopy(scenario)
-        scenario.visualization.meshcat = True
-        summary = run_scenario(scenario, record_to, progress=False)
-        return {"recording": summary.html}, None
+def simulate(scenario):
     run = ScenarioRun(scenario)
     box, _ = run.system.world.obstacle_geometries[scenario.obstacles[0].name]
     robot = run.system.world.robot_collision_geometries()
@@ -96,7 +93,7 @@ def main():
         results[label], curves[label] = simulate(scenario)
         print(label, json.dumps(results[label], indent=1), flush=True)
     if args.record:
-        results["bi_level"]["recording"] = simulate(base, ROOT / "runs" / "fig7")[0]["recording"]
+        results["bi_level"]["recording"] = record(base, "fig7")
     figure, (top, bottom) = plt.subplots(2, 1, figsize=(8, 7), gridspec_kw={"height_ratios": [2, 1]})
     for wall in base.walls:
         top.add_patch(Polygon(wall.footprint().corners(), color="0.6", label=wall.name))
