@@ -36,7 +36,7 @@ def test_push_survival_is_the_issue_campaign():
     params = [sweep.parameters(i) for i in range(sweep.spec.trials)]
     assert sum(p["arm_contacts"] for p in params) == sweep.spec.trials // 2
     magnitudes = [p["push_magnitude"] for p in params]
-    assert min(magnitudes) < 10 and max(magnitudes) > 110  # well past the ball drive alone (below 30 N)
+    assert min(magnitudes) < 10 and max(magnitudes) > 250  # past where both configurations survive (120 N)
 
 
 def sweep_text(vary="", extra="", overrides="{controller: balance}", scenario=str(BASE)):
