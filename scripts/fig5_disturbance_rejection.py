@@ -25,7 +25,7 @@ from wallbounce.scenario import DIAGRAMS_DIR, Push, load_scenario  # noqa: E402
 from wallbounce.simulation import ScenarioRun  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from figure_common import ROOT, record  # noqa: E402
+from figure_common import ROOT, record, save  # noqa: E402
 
 PUSH_TIMES = (0.5, 4.0, 7.5)
 
@@ -99,11 +99,7 @@ def main():
             axis.axvline(t, color="r", alpha=0.3)
         axis.grid(True, alpha=0.3)
     axes[0].set_title("Fig. 5(b): three shoves towards a wall")
-    figure.tight_layout()
-    args.output_dir.mkdir(parents=True, exist_ok=True)
-    figure.savefig(args.output_dir / "fig5_disturbance_rejection.png", dpi=110)
-    (args.output_dir / "fig5_disturbance_rejection.json").write_text(json.dumps(results, indent=2))
-    print(f"wrote {args.output_dir / 'fig5_disturbance_rejection.png'}")
+    save(figure, results, args.output_dir, "fig5_disturbance_rejection")
     return 0
 
 

@@ -30,7 +30,7 @@ from wallbounce.scenario import DIAGRAMS_DIR, load_scenario  # noqa: E402
 from wallbounce.simulation import ScenarioRun  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from figure_common import ROOT, record  # noqa: E402
+from figure_common import ROOT, record, save  # noqa: E402
 
 ARM = 0  # the left hand (both arms act alike in this symmetric set-up)
 PUSHING = 5.0  # N: a planned force above this is a planned contact (the schedule extractor's threshold)
@@ -144,11 +144,7 @@ def main():
         axis.grid(True, alpha=0.3)
         axis.legend(fontsize=7)
     axes[0].set_title("Fig. 6 in closed loop: CI-MPC alone vs bi-level, braking on a wall")
-    figure.tight_layout()
-    args.output_dir.mkdir(parents=True, exist_ok=True)
-    figure.savefig(args.output_dir / "fig6_closed_loop.png", dpi=110)
-    (args.output_dir / "fig6_closed_loop.json").write_text(json.dumps(results, indent=2))
-    print(f"wrote {args.output_dir / 'fig6_closed_loop.png'}")
+    save(figure, results, args.output_dir, "fig6_closed_loop")
     return 0
 
 

@@ -23,6 +23,7 @@ import numpy as np  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_common import wall_ahead_world  # noqa: E402
+from figure_common import ROOT, save  # noqa: E402
 
 from wallbounce import soft_contact, srb  # noqa: E402
 from wallbounce.contact_implicit_mpc import ContactImplicitProblem, make_ci_plan  # noqa: E402
@@ -32,7 +33,6 @@ from wallbounce.reference import hold_position  # noqa: E402
 from wallbounce.schedule import ContactSchedule  # noqa: E402
 from wallbounce.trajectory_optimization import RealTimeSqp  # noqa: E402
 
-ROOT = Path(__file__).resolve().parent.parent
 SCHEDULE = ContactSchedule((((0.35, 1.7),), ()))
 ARM = 0  # left
 
@@ -116,11 +116,7 @@ def main():
     axes[2].set_xlabel("plan time (s); grey: scheduled contact")
     axes[0].legend()
     axes[0].set_title("Fig. 6: planned left end effector, CI-MPC alone vs bi-level")
-    figure.tight_layout()
-    args.output_dir.mkdir(parents=True, exist_ok=True)
-    figure.savefig(args.output_dir / "fig6_contact_model.png", dpi=120)
-    (args.output_dir / "fig6_contact_model.json").write_text(json.dumps(numbers, indent=2))
-    print(f"wrote {args.output_dir / 'fig6_contact_model.png'}")
+    save(figure, numbers, args.output_dir, "fig6_contact_model", dpi=120)
     return 0
 
 

@@ -29,7 +29,7 @@ from wallbounce.scenario import DIAGRAMS_DIR, load_scenario  # noqa: E402
 from wallbounce.simulation import ScenarioRun  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from figure_common import ROOT, record  # noqa: E402
+from figure_common import ROOT, record, save  # noqa: E402
 
 GOAL_RADIUS = 0.10
 SWERVE = 0.3  # m aside, for the distance a swerve needs
@@ -116,11 +116,7 @@ def main():
     bottom.legend(fontsize=7)
     for axis in (top, bottom):
         axis.grid(True, alpha=0.3)
-    figure.tight_layout()
-    args.output_dir.mkdir(parents=True, exist_ok=True)
-    figure.savefig(args.output_dir / "fig7_obstacle_avoidance.png", dpi=110)
-    (args.output_dir / "fig7_obstacle_avoidance.json").write_text(json.dumps(results, indent=2))
-    print(f"wrote {args.output_dir / 'fig7_obstacle_avoidance.png'}")
+    save(figure, results, args.output_dir, "fig7_obstacle_avoidance")
     return 0
 
 

@@ -1,6 +1,8 @@
-"""What the figure scripts share: recording a scenario's run in Meshcat as a self-contained HTML file."""
+"""What the figure scripts share: saving a figure with its numbers, and recording a scenario's run in
+Meshcat as a self-contained HTML file."""
 
 import copy
+import json
 from pathlib import Path
 
 from wallbounce.simulation import run_scenario
@@ -14,3 +16,12 @@ def record(scenario, name: str) -> str:
     scenario = copy.deepcopy(scenario)
     scenario.visualization.meshcat = True
     return run_scenario(scenario, ROOT / "runs" / name, progress=False).html
+
+
+def save(figure, numbers: dict, output_dir: Path, name: str, dpi: int = 110) -> None:
+    """Writes OUTPUT_DIR/NAME.png (the laid-out figure) and NAME.json (the numbers)."""
+    figure.tight_layout()
+    output_dir.mkdir(parents=True, exist_ok=True)
+    figure.savefig(output_dir / f"{name}.png", dpi=dpi)
+    (output_dir / f"{name}.json").write_text(json.dumps(numbers, indent=2))
+    print(f"wrote {output_dir / f'{name}.png'}")

@@ -1,6 +1,5 @@
 """Unit tests of each LeafSystem: its ports, and its law on hand-solved cases."""
 
-import dataclasses
 import math
 from types import SimpleNamespace
 

@@ -107,8 +107,9 @@ def rows_and_jacobians(model: srb.SrbParameters, params: ContactParams, environm
     distance, gradient = environment.signed_distance_and_normal(hands_next.reshape(-1, 3))
     gap = distance.reshape(n, layout.NUM_ARMS) - model.arms.hand_radius
     gradient = np.where(np.isfinite(gradient), gradient, 0.0).reshape(n, layout.NUM_ARMS, 3)
-    inverse_dt = _per_stage(1.0 / np.asarray(dt, float), 4)
-    velocity = (hands_next - hands) * _per_stage(1.0 / np.asarray(dt, float), 3)
+    inverse = 1.0 / np.asarray(dt, float)
+    inverse_dt = _per_stage(inverse, 4)
+    velocity = (hands_next - hands) * _per_stage(inverse, 3)
     force = forces.reshape(n, layout.NUM_ARMS, 3)
     values = _rows(params, e_n, e_t, gap, velocity, force)
 
@@ -125,7 +126,7 @@ def rows_and_jacobians(model: srb.SrbParameters, params: ContactParams, environm
     R_p[..., 7, :] = R_p[..., 8, :] = -mu * f_dn
     R_next = np.zeros_like(R_p)
     R_next[..., VELOCITY, :] = frame * inverse_dt
-    R_next[..., GAP, :] = np.where(np.isinf(gap)[..., None], 0.0, gradient)
+    R_next[..., GAP, :] = gradient  # zero where no wall is near (gap inf, no normal)
     R_f = np.zeros_like(R_p)
     R_f[..., NORMAL, :] = e_n
     R_f[..., 5, :], R_f[..., 6, :] = e_t - mu * e_n, -e_t - mu * e_n
@@ -147,16 +148,6 @@ def bounds(closed: bool, params: ContactParams) -> tuple[np.ndarray, np.ndarray]
         lower[GAP] = 0.0
         lower[FORCE] = upper[FORCE] = 0.0
     return lower, upper
-
-
-def binding_rows(params: ContactParams) -> tuple[int, int]:
-    """The most rows of one arm that are equalities, and that are finite inequalities, in one mode."""
-    counts = []
-    for closed in (False, True):
-        lower, upper = bounds(closed, params)
-        equality = lower == upper
-        counts.append((int(equality.sum()), int((~equality & ~(np.isinf(lower) & np.isinf(upper))).sum())))
-    return max(c[0] for c in counts), max(c[1] for c in counts)
 
 
 def violation(values: np.ndarray, lower: np.ndarray, upper: np.ndarray) -> np.ndarray:

@@ -416,8 +416,8 @@ def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray, kine
     D_v[:, :, 2:5] = m * (_skew(v_ball) @ _skew(r) @ W)
     # Per Euler angle j (axis 1): W_j, dW/de_j edot, d r / d e_j.
     W_j = np.swapaxes(W, 1, 2)
-    omega_j = _euler_rate_map_derivatives(x[:, layout.EULER]) @ edot[:, None, :, None]
-    omega_j = omega_j[..., 0]
+    dW = _euler_rate_map_derivatives(x[:, layout.EULER])
+    omega_j = (dW @ edot[:, None, :, None])[..., 0]
     r_j = cross(W_j, r[:, None])
     I_omega = (I_P @ omega[..., None])[..., 0]
     # (dA_b/de_j) v, with A_b v = [M v_xy + m (omega x r)_xy; m r x v_ball + I_P omega].
@@ -428,7 +428,6 @@ def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray, kine
                        + (I_P[:, None] @ omega_j[..., None])[..., 0])
     dv_de = -(A_inv[:, None] @ dA_v[..., None])[..., 0]  # (n, j, 5)
     # The yaw-torque axis n = N / N_z with N = W_1 x W_2.
-    dW = _euler_rate_map_derivatives(x[:, layout.EULER])
     N = cross(W[:, :, 1], W[:, :, 2])
     dN = cross(dW[:, :, :, 1], W[:, None, :, 2]) + cross(W[:, None, :, 1], dW[:, :, :, 2])
     axis = N / N[:, 2:3]

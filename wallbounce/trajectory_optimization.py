@@ -213,6 +213,13 @@ class ProgramQp:
         return result.GetSolution(self._dx), result.GetSolution(self._du), status, iterations
 
 
+def binding_rows(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Which path rows with these bounds are equalities and which are (finite) inequalities; the
+    others are free on both sides."""
+    equality = lower == upper
+    return equality, ~equality & ~(np.isinf(lower) & np.isinf(upper))
+
+
 class MultistageQp:
     """The QP handed to PIQP with its multistage KKT solver, which factors the stage-banded KKT system
     in one block recursion over the knots (as HPIPM does for OCS2) instead of as a general sparse
@@ -324,10 +331,8 @@ class MultistageQp:
         nx, nu, N = self.nx, self.nu, self.N
         equality = inequality = None
         if self.ng:
-            lower, upper = qp.path_lower, qp.path_upper
             # Equalities are posed in A: an interior-point method converges poorly on l = g = u.
-            equality = lower == upper
-            inequality = ~equality & ~(np.isinf(lower) & np.isinf(upper))
+            equality, inequality = binding_rows(qp.path_lower, qp.path_upper)
         if self._grow(qp, equality, inequality) or self._solver is None:
             self._set_patterns()
             self._solver = None
