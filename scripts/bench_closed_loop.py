@@ -1,20 +1,23 @@
-"""Real-time factor of the whole bi-level closed loop, and where its wall time goes.
+"""Real-time factor of the whole bi-level closed loop, and where its time goes.
 
 Simulates the disturbance-rejection scenario (diagrams/disturbance_rejection.yaml: plant, estimator,
 ReferencePlanner, ContactImplicitMpc at 15 Hz, ContactScheduleExtractor, HybridMpc at 200 Hz,
-PlanFollower, body and arm controllers, drive; Meshcat off) several times and prints the median
-real-time factor, the share of the wall time spent in each MPC's solves (their own accumulated solve
-times), and, from one further run with every other Python system's callbacks timed, a breakdown of its
-wall time: both MPCs, each of those systems (its callbacks' time less that of the other systems'
+PlanFollower, body and arm controllers, drive; Meshcat off) several times as shipped, each MPC solving
+in a worker process of its own, and as often with every tick solved in the simulating process
+(`latency.worker_processes` off). Prints the median real-time factor of both, and per run the CPU time
+of the simulating process and of each worker (from /proc) and how long the simulation waited for each
+worker. From one further run (with workers) with every Python system's callbacks timed, a breakdown
+of the simulating process's wall time: each system (its callbacks' time less that of the other timed
 callbacks they trigger by evaluating their inputs, so that the shares do not overlap; and its mean
-time per call), and the rest (the plant, the framework, the timing itself).
-Writes docs/benchmarks/bench_closed_loop.json.
+time per call), handing ticks to the workers, waiting for them, and the rest (the plant, the
+framework, the timing itself). Writes docs/benchmarks/bench_closed_loop.json.
 Usage: python3 scripts/bench_closed_loop.py [--runs 3] [--seconds 4] [--output FILE]
 """
 
 import argparse
 import contextlib
 import importlib
+import os
 import sys
 import time
 from pathlib import Path
@@ -29,6 +32,8 @@ from wallbounce.simulation import ScenarioRun  # noqa: E402
 # The Python systems other than the MPCs, by the callbacks the simulator calls (module of wallbounce,
 # prefix of the names of the methods of its classes).
 SYSTEM_CALLBACKS = {
+    "mpc_ticks": [("mpc_common", "_tick")],  # reading the inputs and handing the tick to the worker
+    "waiting_for_workers": [("mpc_worker", "wait")],
     "estimator": [("estimator", "_calc")],
     "body_controller": [("body_controller", "_calc_command"), ("body_controller", "_integrate")],
     "arm_controller": [("arm_controller", "_calc")],
@@ -41,19 +46,40 @@ SYSTEM_CALLBACKS = {
 }
 
 
-def _scenario(seconds):
+MPCS = ("contact_implicit_mpc", "hybrid_mpc")
+
+
+def _scenario(seconds, worker_processes):
     scenario = load_scenario(DEFAULT_SCENARIO)
     scenario.duration = seconds
     scenario.visualization.meshcat = False
+    scenario.latency.worker_processes = worker_processes
     return scenario
 
 
-def _run(seconds):
-    run = ScenarioRun(_scenario(seconds))
+def _cpu_seconds(pid: int) -> float:
+    """User and system CPU time of a process so far (Linux /proc), s."""
+    fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def _run(seconds, worker_processes=True):
+    """(run, wall time of AdvanceTo, {process: CPU s}, {MPC: s waited for its worker}); Initialize
+    (which starts the workers) and the first ticks (solved to convergence) are outside the timing."""
+    run = ScenarioRun(_scenario(seconds, worker_processes))
     run.simulator.Initialize()
+    for name in MPCS:  # the first ticks, solved to convergence, are part of initializing
+        mpc = getattr(run.system, name)
+        mpc.memory(mpc.GetMyContextFromRoot(run.context))
+    workers = {name: getattr(run.system, name).worker() for name in MPCS} if worker_processes else {}
+    pids = {"simulation": os.getpid(), **{name: w.pid for name, w in workers.items()}}
+    cpu = {name: _cpu_seconds(pid) for name, pid in pids.items()}
+    waited = {name: w.wait_time for name, w in workers.items()}
     start = time.perf_counter()
     run.simulator.AdvanceTo(seconds)
-    return run, time.perf_counter() - start
+    wall = time.perf_counter() - start
+    cpu = {name: _cpu_seconds(pid) - cpu[name] for name, pid in pids.items()}
+    return run, wall, cpu, {name: w.wait_time - waited[name] for name, w in workers.items()}
 
 
 class CallbackTimer:
@@ -66,11 +92,11 @@ class CallbackTimer:
         self._nested = []  # per active call, the time of the timed calls it made
 
     def _timed(self, system, callback):
-        def timed(*args):
+        def timed(*args, **kwargs):
             self._nested.append(0.0)
             start = time.perf_counter()
             try:
-                return callback(*args)
+                return callback(*args, **kwargs)
             finally:
                 elapsed = time.perf_counter() - start
                 self.seconds[system] += elapsed - self._nested.pop()
@@ -98,50 +124,56 @@ class CallbackTimer:
                 setattr(cls, name, function)
 
 
+def _counters(run) -> dict:
+    counters = {}
+    for name in MPCS:
+        mpc = getattr(run.system, name)
+        statistics = mpc.memory(mpc.GetMyContextFromRoot(run.context)).statistics
+        counters[name] = {"ticks": int(statistics[mpc_common.STAT_TICK]),
+                          "failures": int(statistics[mpc_common.STAT_FAILURES]),
+                          "rejected": int(statistics[mpc_common.STAT_REJECTED])}
+    return counters
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--seconds", type=float, default=4.0)
     parser.add_argument("--output", type=Path)
     args = parser.parse_args()
-    factors, shares, failures = [], {"contact_implicit_mpc": [], "hybrid_mpc": []}, []
+    factors = {"workers": [], "inline": []}
+    per_run = []
     for index in range(args.runs):
-        run, wall = _run(args.seconds)
-        factors.append(args.seconds / wall)
-        counters = {}
-        for name in shares:
-            mpc = getattr(run.system, name)
-            memory = mpc.memory(mpc.GetMyContextFromRoot(run.context))
-            shares[name].append(memory.total_solve_time / wall)
-            statistics = memory.statistics
-            counters[name] = {"ticks": int(statistics[mpc_common.STAT_TICK]),
-                              "failures": int(statistics[mpc_common.STAT_FAILURES]),
-                              "rejected": int(statistics[mpc_common.STAT_REJECTED])}
-        failures.append(counters)
-        print(f"run {index + 1}: {args.seconds:.1f} s simulated in {wall:.1f} s ({factors[-1]:.2f}x real time); "
-              + "; ".join(f"{n} {100 * shares[n][-1]:.0f} % of the wall time, {c['failures']} failed of "
-                          f"{c['ticks']} ticks" for n, c in counters.items()), flush=True)
-    # One more run with the other systems' callbacks timed; every share of this breakdown (the MPCs'
-    # too) is taken from that run itself.
+        for mode in factors:
+            run, wall, cpu, waited = _run(args.seconds, worker_processes=mode == "workers")
+            factors[mode].append(args.seconds / wall)
+            counters = _counters(run)
+            per_run.append({"mode": mode, "realtime_factor": factors[mode][-1],
+                            "cpu_seconds_per_simulated_second": {n: c / args.seconds for n, c in cpu.items()},
+                            "waited_for_worker_s": waited, "counters": counters})
+            print(f"run {index + 1} {mode}: {args.seconds:.1f} s simulated in {wall:.1f} s "
+                  f"({factors[mode][-1]:.2f}x real time); CPU s per simulated s "
+                  + ", ".join(f"{n} {c / args.seconds:.2f}" for n, c in cpu.items())
+                  + "".join(f"; waited {w:.2f} s for the {n} worker" for n, w in waited.items())
+                  + "; " + "; ".join(f"{n} {c['failures']} failed of {c['ticks']} ticks"
+                                     for n, c in counters.items()), flush=True)
+            del run
+    # One more run with the callbacks timed; every share of this breakdown is taken from that run.
     with CallbackTimer().installed() as timer:
-        timed, timed_wall = _run(args.seconds)
-    breakdown = {name: getattr(timed.system, name).memory(
-        getattr(timed.system, name).GetMyContextFromRoot(timed.context)).total_solve_time / timed_wall
-        for name in shares}
-    breakdown.update({name: seconds / timed_wall for name, seconds in timer.seconds.items()})
+        timed, timed_wall, _, _ = _run(args.seconds)
+    breakdown = {name: seconds / timed_wall for name, seconds in timer.seconds.items()}
     breakdown["plant_and_framework"] = 1.0 - sum(breakdown.values())
     per_call = {name: 1e6 * timer.seconds[name] / max(timer.calls[name], 1) for name in SYSTEM_CALLBACKS}
-    median_shares = {name: summarize(values)["median"] for name, values in shares.items()}
     result = {"scenario": str(DEFAULT_SCENARIO.name), "simulated_seconds": args.seconds,
-              "realtime_factor": summarize(factors), "mpc_share_of_wall_time": median_shares,
-              "share_of_wall_time": breakdown, "microseconds_per_call": per_call,
-              "calls_per_simulated_second": {name: calls / args.seconds for name, calls in timer.calls.items()},
-              "counters": failures}
+              "realtime_factor": summarize(factors["workers"]),
+              "realtime_factor_inline": summarize(factors["inline"]),
+              "runs": per_run, "share_of_simulation_wall_time": breakdown, "microseconds_per_call": per_call,
+              "calls_per_simulated_second": {name: calls / args.seconds for name, calls in timer.calls.items()}}
     path = write_results("bench_closed_loop", result, args.output)
-    print(f"median real-time factor {result['realtime_factor']['median']:.3f}x; MPC solves "
-          + ", ".join(f"{n} {100 * v:.1f} %" for n, v in median_shares.items()) + " of the wall time; in the timed run: "
-          + ", ".join(f"{n} {100 * v:.1f} %" for n, v in breakdown.items()) + "; us per call: "
-          + ", ".join(f"{n} {v:.0f}" for n, v in per_call.items()) + f"; wrote {path}")
+    print(f"median real-time factor {result['realtime_factor']['median']:.3f}x with worker processes, "
+          f"{result['realtime_factor_inline']['median']:.3f}x inline; the simulating process's wall time "
+          "in the timed run: " + ", ".join(f"{n} {100 * v:.1f} %" for n, v in breakdown.items())
+          + "; us per call: " + ", ".join(f"{n} {v:.0f}" for n, v in per_call.items()) + f"; wrote {path}")
 
 
 if __name__ == "__main__":

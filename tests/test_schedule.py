@@ -388,6 +388,16 @@ def test_plan_linear_interpolation_and_clamping():
     np.testing.assert_allclose(plan.hand_position_at(3.5), np.full((2, 3), 3.0))
 
 
+def test_plan_states_at_many_times_is_state_at_each():
+    rng = np.random.default_rng(3)
+    times = np.sort(rng.uniform(0.0, 1.0, 9))
+    plan = make_plan(times, states=rng.normal(size=(9, 16)))
+    queries = np.concatenate([times, rng.uniform(-0.5, 1.5, 40)])  # knots, between, beyond both ends
+    np.testing.assert_allclose(plan.states_at(queries), [plan.state_at(t) for t in queries], rtol=0, atol=1e-14)
+    single = make_plan([2.0], states=np.arange(16.0)[None])
+    np.testing.assert_array_equal(single.states_at([0.0, 2.0, 5.0]), np.repeat(np.arange(16.0)[None], 3, axis=0))
+
+
 def test_plan_input_is_zero_order_hold():
     inputs = np.arange(3.0)[:, None] * np.ones((3, 15)) + 1.0  # rows 1, 2, 3
     plan = make_plan([0.0, 1.0, 2.0], inputs=inputs)

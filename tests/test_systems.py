@@ -6,6 +6,7 @@ from types import SimpleNamespace
 import numpy as np
 import pytest
 from pydrake.multibody.tree import JacobianWrtVariable
+from pydrake.systems.analysis import Simulator
 
 from wallbounce import layout
 from wallbounce.arm_controller import ArmController, ArmControllerParams
@@ -243,9 +244,10 @@ def test_body_controller_integrators_and_limits(shmoobot):
     _, _, indices = shmoobot
     controller.GetInputPort("plant_state").FixValue(context, _state(indices, arm_q=np.zeros(6)))
     controller.GetInputPort("desired_state").FixValue(context, standing_still((0.1, -0.2), 0.3))
-    update = controller.EvalUniquePeriodicDiscreteUpdate(context)
+    simulator = Simulator(controller, context)
+    simulator.AdvanceTo(0.5 * SIMPLE_GAINS.update_period)  # the update at t = 0
     dt = SIMPLE_GAINS.update_period
-    np.testing.assert_allclose(update.get_vector().get_value(), [0.1 * dt, -0.2 * dt, 0.3 * dt])
+    np.testing.assert_allclose(context.get_discrete_state_vector().get_value(), [0.1 * dt, -0.2 * dt, 0.3 * dt])
     # Saturation: a huge yaw error stays within the yaw torque limit.
     limited, limited_context = _body_controller(shmoobot, BodyControllerParams(max_yaw_torque=1.5))
     limited.GetInputPort("plant_state").FixValue(limited_context, _state(indices))

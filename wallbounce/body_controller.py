@@ -76,7 +76,8 @@ class BodyController(LeafSystem):
       ball_torque (2): drive torque on the ball about world x, y, N m (feeds MouseBallDrive).
       yaw_torque (1): torque of the yaw actuator, N m.
     Discrete state (3): integrals of the forward and lateral position error (heading frame, m s) and
-    of the yaw error (rad s), updated every `update_period`.
+    of the yaw error (rad s), updated every `update_period` (an unrestricted update, from the errors
+    of the command output at that time).
     Non-finite inputs give zero torque (logged and counted in `guard.count`).
     """
 
@@ -95,7 +96,10 @@ class BodyController(LeafSystem):
         self._base_q = self._indices.base_q
         self._base_v = self._indices.nq + self._indices.base_v  # in the plant state
         self._integral = self.DeclareDiscreteState(3)
-        self.DeclarePeriodicDiscreteUpdateEvent(self.params.update_period, 0.0, self._integrate)
+        # Unrestricted, as the plant's own step is (its sampled output ports): both then read the
+        # same pre-step context, and the integrators reuse the command's cached errors. A discrete
+        # update would come after the plant's step and evaluate the whole plan chain again.
+        self.DeclarePeriodicUnrestrictedUpdateEvent(self.params.update_period, 0.0, self._integrate)
         self._command = declare_object_cache(
             self, "command", _Command, self._calc_command,
             {self.all_input_ports_ticket(), self.xd_ticket()})
@@ -128,20 +132,19 @@ class BodyController(LeafSystem):
         com_x, com_y, com_z = self._plant.CalcCenterOfMassPositionInWorld(self._context, [self._instance]).tolist()
         return heading_frame_lean(*to_heading(c, s, com_x - x, com_y - y), com_z - self._indices.ball_radius)
 
-    def _integrate(self, context, discrete_state):
-        inputs = self._finite_inputs(context)
-        if inputs is None:
+    def _integrate(self, context, state):
+        errors = self._command.Eval(context).errors
+        if errors is None:  # non-finite inputs: the integrals hold
             return
-        state, desired = inputs
-        _, _, position_error, yaw_error = self._tracking_errors(state[self._base_q].tolist(), desired.tolist())
         p = self.params
         integral = context.get_discrete_state(self._integral).get_value()
-        integral = integral + p.update_period * np.array([*position_error, yaw_error])
-        discrete_state.set_value(self._integral, np.clip(integral, -p.max_integral, p.max_integral))
+        integral = integral + p.update_period * errors
+        state.get_mutable_discrete_state(self._integral).set_value(np.clip(integral, -p.max_integral, p.max_integral))
 
     def _calc_command(self, context, command):
         command.ball_torque = np.zeros(2)
         command.yaw_torque = np.zeros(1)
+        command.errors = None
         inputs = self._finite_inputs(context)
         if inputs is None:
             return
@@ -150,6 +153,7 @@ class BodyController(LeafSystem):
         q_b, desired = state[self._base_q].tolist(), desired.tolist()
         v_x, v_y, yaw_rate, pitch_rate, roll_rate = state[self._base_v].tolist()
         c, s, (forward_error, left_error), yaw_error = self._tracking_errors(q_b, desired)
+        command.errors = np.array([forward_error, left_error, yaw_error])
         forward_velocity_error, left_velocity_error = to_heading(
             c, s, desired[D_VELOCITY.start] - v_x, desired[D_VELOCITY.start + 1] - v_y)
         lean_forward, lean_right = self._lean(state, c, s, q_b[0], q_b[1])
@@ -198,6 +202,9 @@ def _clip(value: float, limit: float) -> float:
 
 
 class _Command:
+    """The cached command, and the tracking errors the integrators integrate (None: inputs not finite)."""
+
     def __init__(self):
         self.ball_torque = np.zeros(2)
         self.yaw_torque = np.zeros(1)
+        self.errors: np.ndarray | None = None  # forward, left position error (m), yaw error (rad)

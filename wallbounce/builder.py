@@ -263,7 +263,8 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
                            estimator, body, arms) -> dict:
     """The paper's Fig. 4 between the estimator and the low-level controllers: ReferencePlanner ->
     ContactImplicitMpc (15 Hz) -> ContactScheduleExtractor -> HybridMpc (200 Hz) -> PlanFollower, each
-    MPC's plan delayed by its measured solve time (PlanLatency). With `scenario.controller` set to
+    MPC's plan delayed by its measured solve time or the scenario's fixed latency (PlanLatency), each MPC
+    solving in a worker process of its own with a fixed latency (`scenario.latency.worker_processes`). With `scenario.controller` set to
     "contact_implicit" the contact-implicit MPC's plan drives the PlanFollower itself (no extractor, no
     hybrid MPC): the paper's VII-B comparison. The MPCs' model comes from the plant, their SDF from the
     scenario's walls (none with `arm_contacts` off: ball drive only). Returns the added systems by role
@@ -278,6 +279,9 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
     def fixed(latency):
         return None if latency < 0 else latency
 
+    def in_worker(latency):
+        return scenario.latency.worker_processes and latency >= 0
+
     model = SrbParameters.from_plant(plant, instance)
     environment = Environment([w.footprint() for w in scenario.walls] if scenario.arm_contacts else [])
     planner = builder.AddNamedSystem("reference_planner", ReferencePlanner(
@@ -286,7 +290,8 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
         obstacles=[(o.name, o.footprint(), o.appear_time) for o in scenario.obstacles],
         params=scenario.planner))
     ci = builder.AddNamedSystem("contact_implicit_mpc", ContactImplicitMpc(
-        model, environment, scenario.contact, scenario.contact_implicit_mpc))
+        model, environment, scenario.contact, scenario.contact_implicit_mpc,
+        worker_process=in_worker(scenario.latency.contact_implicit)))
     ci_delay = builder.AddNamedSystem("draft_latency", PlanLatency(fixed_latency=fixed(scenario.latency.contact_implicit)))
     follower = builder.AddNamedSystem("plan_follower", PlanFollower(model))
     x = estimator.GetOutputPort("x")
@@ -301,7 +306,8 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
     else:
         extractor = builder.AddNamedSystem("schedule_extractor", ContactScheduleExtractor(scenario.schedule))
         hybrid = builder.AddNamedSystem("hybrid_mpc", HybridMpc(
-            model, environment, scenario.contact, scenario.hybrid_mpc))
+            model, environment, scenario.contact, scenario.hybrid_mpc,
+            worker_process=in_worker(scenario.latency.hybrid)))
         hybrid_delay = builder.AddNamedSystem("plan_latency", PlanLatency(fixed_latency=fixed(scenario.latency.hybrid)))
         builder.Connect(x, hybrid.GetInputPort("x"))
         builder.Connect(planner.GetOutputPort("reference"), hybrid.GetInputPort("reference"))

@@ -109,10 +109,11 @@ class ContactImplicitMpc(MpcSystem):
     """
 
     def __init__(self, model: srb.SrbParameters, environment: Environment, contact: ContactParams | None = None,
-                 params: MpcParams | None = None):
+                 params: MpcParams | None = None, worker_process: bool = False):
         params = params or MpcParams()
         self.contact = contact or ContactParams()
-        super().__init__(ContactImplicitProblem(model, environment, self.contact, params), params, "draft_plan")
+        super().__init__(ContactImplicitProblem(model, environment, self.contact, params), params, "draft_plan",
+                         (ContactImplicitMpc, (model, environment, self.contact, params)), worker_process)
         self.set_name("contact_implicit_mpc")
 
     def make_plan(self, times, states, inputs) -> Plan:

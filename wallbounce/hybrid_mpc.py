@@ -173,30 +173,31 @@ class HybridMpc(MpcSystem):
     """
 
     def __init__(self, model: srb.SrbParameters, environment: Environment, contact: ContactParams | None = None,
-                 params: MpcParams | None = None):
+                 params: MpcParams | None = None, worker_process: bool = False):
         params = params or default_params()
         self.contact = contact or ContactParams()
-        super().__init__(HybridProblem(model, environment, self.contact, params), params, "plan")
+        super().__init__(HybridProblem(model, environment, self.contact, params), params, "plan",
+                         (HybridMpc, (model, environment, self.contact, params)), worker_process)
         self.set_name("hybrid_mpc")
         self._schedule = self.DeclareAbstractInputPort("contact_schedule", AbstractValue.Make(ContactSchedule()))
         self._draft = self.DeclareAbstractInputPort("draft_plan", AbstractValue.Make(Plan.empty()))
 
-    def _schedule_value(self, context) -> ContactSchedule:
-        return self._schedule.Eval(context) if self._schedule.HasValue(context) else ContactSchedule()
+    def read_ports(self, context):
+        schedule = self._schedule.Eval(context) if self._schedule.HasValue(context) else ContactSchedule()
+        return {"schedule": schedule, "draft": self._draft.Eval(context) if self._draft.HasValue(context) else None}
 
-    def knot_times(self, context, time_now):
-        return knots_with_events(super().knot_times(context, time_now), self._schedule_value(context).event_times())
+    def knot_times(self, inputs):
+        return knots_with_events(super().knot_times(inputs), inputs.ports["schedule"].event_times())
 
-    def prepare(self, context, x0, times):
-        self.problem.set_schedule(self._schedule_value(context), times)
+    def prepare(self, inputs, times):
+        self.problem.set_schedule(inputs.ports["schedule"], times)
 
-    def warm_start(self, context, memory, times, x0):
+    def warm_start(self, inputs, memory, times):
         """The draft plan when the schedule changed (or at the first solve), else the previous plan."""
-        schedule = self._schedule_value(context)
+        schedule, draft = inputs.ports["schedule"], inputs.ports["draft"]
         changed = memory.schedule is None or schedule != memory.schedule
         memory.schedule = schedule
-        draft = self._draft.Eval(context) if self._draft.HasValue(context) else None
-        fallback = super().warm_start(context, memory, times, x0)
+        fallback = super().warm_start(inputs, memory, times)
         if changed and draft is not None and draft.num_knots:
             memory.fallback_guess = fallback
             return draft_as_hybrid_guess(draft, times)

@@ -3,13 +3,15 @@ the MPC LeafSystem's tick (periodic unrestricted update, failure rules, statisti
 
 import dataclasses
 import logging
+import weakref
 
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from wallbounce import layout, soft_contact, srb
-from wallbounce.plan import Plan
+from wallbounce.mpc_worker import MemoryFuture, MpcWorker, PendingPlan, resolved
+from wallbounce.plan import Plan, interpolate
 from wallbounce.reference import Reference
 from wallbounce.trajectory_optimization import EXACT_SOLVERS, QP_SOLVERS, RealTimeSqp, SqpOptions, StepInfo, TrajectoryProblem, solve_exact
 
@@ -112,13 +114,9 @@ def warm_start(previous: Plan | None, times: np.ndarray, x0: np.ndarray, num_inp
     velocity until a hand would meet a wall (a cold start that already sees where the robot is heading,
     without passing through anything), else x0 held; inputs zero."""
     if previous is not None and previous.num_knots:
-        states = np.array([previous.state_at(t) for t in times])
         # Inputs interpolated linearly, not held: on a shifted grid a held input applies one stage's
         # joint rates over another stage's body motion, and a hand held on a wall would slip.
-        clamped = np.clip(times[:-1], previous.start_time, previous.end_time)
-        inputs = np.column_stack([np.interp(clamped, previous.times, previous.inputs[:, i])
-                                  for i in range(previous.inputs.shape[1])])
-        return states, inputs
+        return previous.states_at(times), interpolate(previous.times, previous.inputs, times[:-1])
     states = np.repeat(x0[None], len(times), axis=0)
     if problem is not None:
         velocity = srb.base_velocity(problem.model, x0[None])[0, :2]
@@ -161,6 +159,17 @@ class MpcMemory:
         return dataclasses.replace(self)
 
 
+@dataclasses.dataclass(frozen=True)
+class TickInputs:
+    """What a tick reads from the MPC's input ports: the time (s), x (16), the reference (None when
+    unconnected), and a subclass's own inputs by name. Values, so that a worker process can be sent them."""
+
+    time: float
+    x0: np.ndarray
+    reference: Reference | None
+    ports: dict = dataclasses.field(default_factory=dict)
+
+
 class MpcSystem(LeafSystem):
     """Base of both MPC LeafSystems: a periodic (and initialization) unrestricted update that solves the
     problem from the current state and reference and stores the plan in abstract state.
@@ -171,15 +180,26 @@ class MpcSystem(LeafSystem):
     cost, failures so far, rejected inputs so far].
     A failed solve keeps the previous plan (plans are in absolute time, so it is shifted by being read
     later) and is counted; a non-finite state is rejected the same way and never solved from.
+
+    With `worker_process`, the ticks are solved in a process of their own (wallbounce.mpc_worker) with
+    the same results: the state holds a MemoryFuture per tick, and the plan output is a PendingPlan
+    until the tick is solved, which PlanLatency waits for only when the plan is due. `memory()` and the
+    statistics output wait for the latest tick. The worker's problem, not `problem`, is then the one
+    each tick sets up.
     """
 
-    def __init__(self, problem, params: MpcParams, plan_port_name: str):
+    def __init__(self, problem, params: MpcParams, plan_port_name: str, recipe: tuple,
+                 worker_process: bool = False):
+        """`recipe`: (class, constructor arguments) that build this system again, in a worker."""
         super().__init__()
         self.params = params
         self.problem = problem
         if params.solver not in (*QP_SOLVERS, *EXACT_SOLVERS):
             raise ValueError(f"unknown MPC solver '{params.solver}'")
         self._sqp = RealTimeSqp(problem, params.sqp, params.solver) if params.solver in QP_SOLVERS else None
+        self._recipe = recipe
+        self._worker_process = worker_process
+        self._worker = None  # weakref to the newest MpcWorker
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
         self._reference = self.DeclareAbstractInputPort("reference", AbstractValue.Make(_NO_REFERENCE))
         self._memory = self.DeclareAbstractState(AbstractValue.Make(MpcMemory()))
@@ -187,31 +207,46 @@ class MpcSystem(LeafSystem):
         # The first periodic tick one period after the initialization solve, not at the same instant.
         self.DeclarePeriodicUnrestrictedUpdateEvent(period, period, self._tick)
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
-        self.DeclareAbstractOutputPort(plan_port_name, lambda: AbstractValue.Make(_EMPTY_PLAN), self._output_plan)
+        state_only = {self.abstract_state_ticket(self._memory)}
+        self.DeclareAbstractOutputPort(plan_port_name, lambda: AbstractValue.Make(_EMPTY_PLAN), self._output_plan,
+                                       prerequisites_of_calc=state_only)
         self.DeclareVectorOutputPort("statistics", STATISTICS_SIZE, self._output_statistics,
-                                     prerequisites_of_calc={self.abstract_state_ticket(self._memory)})
+                                     prerequisites_of_calc=state_only)
 
     def memory(self, context) -> MpcMemory:
-        return context.get_abstract_state(self._memory).get_value()
+        """The MpcMemory after the latest tick (waiting for a worker to solve it)."""
+        return resolved(context.get_abstract_state(self._memory).get_value())
 
     def _output_plan(self, context, output):
-        plan = self.memory(context).plan
+        value = context.get_abstract_state(self._memory).get_value()
+        if isinstance(value, MemoryFuture) and not value.done():
+            output.set_value(PendingPlan(value))
+            return
+        plan = resolved(value).plan
         output.set_value(plan if plan is not None else _EMPTY_PLAN)
 
     def _output_statistics(self, context, output: BasicVector):
         output.SetFromVector(self.memory(context).statistics)
 
-    def knot_times(self, context, time_now: float) -> np.ndarray:
+    def tick_inputs(self, context) -> TickInputs:
+        reference = self._reference.Eval(context) if self._reference.HasValue(context) else None
+        return TickInputs(context.get_time(), np.array(self._x.Eval(context)), reference, self.read_ports(context))
+
+    def read_ports(self, context) -> dict:
+        """Subclasses: their own input ports' values for TickInputs.ports."""
+        return {}
+
+    def knot_times(self, inputs: TickInputs) -> np.ndarray:
         """The N+1 knot times of this tick's solve: uniform over the horizon by default."""
-        return time_now + self.params.dt * np.arange(self.params.num_intervals + 1)
+        return inputs.time + self.params.dt * np.arange(self.params.num_intervals + 1)
 
-    def prepare(self, context, x0: np.ndarray, times: np.ndarray) -> None:
-        """Subclasses: read their extra inputs into the problem before a solve (e.g. the schedule)."""
+    def prepare(self, inputs: TickInputs, times: np.ndarray) -> None:
+        """Subclasses: set their own inputs into the problem before a solve (e.g. the schedule)."""
 
-    def warm_start(self, context, memory: MpcMemory, times, x0):
+    def warm_start(self, inputs: TickInputs, memory: MpcMemory, times):
         """(states, inputs) to start this tick's solve from; may note what it used in `memory` (this
         tick's copy). Default: the previous plan at the new knots, or x0 coasting."""
-        return warm_start(memory.plan, times, x0, self.problem.num_inputs, self.problem)
+        return warm_start(memory.plan, times, inputs.x0, self.problem.num_inputs, self.problem)
 
     def make_plan(self, times, states, inputs) -> Plan:
         raise NotImplementedError
@@ -232,21 +267,45 @@ class MpcSystem(LeafSystem):
         self._tick(context, state, converge=True)
 
     def _tick(self, context, state, converge: bool = False):
-        memory = dataclasses.replace(self.memory(context))
+        inputs = self.tick_inputs(context)
+        previous = context.get_abstract_state(self._memory).get_value()
+        if self._worker_process:
+            value = self._worker_for(previous).submit(previous, inputs, converge)
+        else:
+            value = self.advance(resolved(previous), inputs, converge)
+        state.get_mutable_abstract_state(self._memory).set_value(value)
+
+    def worker(self) -> MpcWorker | None:
+        """The newest worker process of this system (None before its first tick, or inline)."""
+        return self._worker() if self._worker is not None else None
+
+    def _worker_for(self, previous) -> MpcWorker:
+        """The worker of the state's chain of futures, else the newest one still alive, else a new one.
+        The system refers to its workers weakly: the futures in the contexts keep them alive."""
+        if isinstance(previous, MemoryFuture):
+            return previous.worker
+        worker = self.worker()
+        if worker is None:
+            worker = MpcWorker(self._recipe, weakref.WeakMethod(self.advance), self.get_name())
+            self._worker = weakref.ref(worker)
+        return worker
+
+    def advance(self, previous: MpcMemory, inputs: TickInputs, converge: bool = False) -> MpcMemory:
+        """One tick: the memory after solving from `inputs`, continuing from `previous` (not changed)."""
+        memory = dataclasses.replace(previous)
         memory.ticks += 1
-        x0 = self._x.Eval(context)
-        time_now = context.get_time()
+        x0 = inputs.x0
         status, info = STATUS_SOLVED, None
-        if not np.all(np.isfinite(x0)) or not self._reference.HasValue(context):
+        if not np.all(np.isfinite(x0)) or inputs.reference is None:
             memory.rejected += 1
             status = STATUS_REJECTED
             _log.error("%s: rejected tick at t = %.3f s (non-finite state or no reference); plan kept",
-                       self.get_name(), time_now)
+                       self.get_name(), inputs.time)
         else:
-            times = self.knot_times(context, time_now)
-            self.problem.set_reference(reference_states(self._reference.Eval(context), times, x0[layout.YAW]))
-            self.prepare(context, x0, times)
-            guess_x, guess_u = self.warm_start(context, memory, times, x0)
+            times = self.knot_times(inputs)
+            self.problem.set_reference(reference_states(inputs.reference, times, x0[layout.YAW]))
+            self.prepare(inputs, times)
+            guess_x, guess_u = self.warm_start(inputs, memory, times)
             x, u, info = self.solve(x0, guess_x, guess_u, memory, converge)
             if info.success and np.all(np.isfinite(x)) and np.all(np.isfinite(u)):
                 memory.plan = self.make_plan(times, x, u)
@@ -254,14 +313,14 @@ class MpcSystem(LeafSystem):
                 memory.failures += 1
                 status = STATUS_FAILED
                 _log.warning("%s: solve failed at t = %.3f s (%s); previous plan kept",
-                             self.get_name(), time_now, info.status)
+                             self.get_name(), inputs.time, info.status)
         memory.last_info, memory.last_x0 = info, x0.copy()
         memory.total_solve_time += info.solve_time if info else 0.0
         memory.statistics = np.array([
             memory.ticks, info.solve_time if info else 0.0, info.iterations if info else 0,
             info.qp_iterations if info else 0, status, info.cost if info else np.nan, memory.failures,
             memory.rejected])
-        state.get_mutable_abstract_state(self._memory).set_value(memory)
+        return memory
 
 
 _NO_REFERENCE = Reference(np.zeros(1), np.zeros((1, layout.STATE_SIZE)))

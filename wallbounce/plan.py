@@ -1,10 +1,21 @@
 """Plans are values: what an MPC hands on, evaluable at any time."""
 
+import bisect
 import dataclasses
 import functools
 
 import numpy as np
-from pydrake.trajectories import PiecewisePolynomial
+
+
+def interpolate(knot_times: np.ndarray, values: np.ndarray, times) -> np.ndarray:
+    """Rows of `values` (K, ...) at knot_times (K,) interpolated linearly at `times` (n,), held beyond
+    the ends: (n, ...)."""
+    times = np.clip(np.asarray(times, float), knot_times[0], knot_times[-1])
+    if len(knot_times) == 1:
+        return np.repeat(values[:1], len(times), axis=0)
+    k = np.clip(np.searchsorted(knot_times, times, side="right") - 1, 0, len(knot_times) - 2)
+    weight = ((times - knot_times[k]) / (knot_times[k + 1] - knot_times[k])).reshape(-1, *[1] * (values.ndim - 1))
+    return values[k] + weight * (values[k + 1] - values[k])
 
 
 @dataclasses.dataclass(frozen=True, eq=False)
@@ -62,52 +73,66 @@ class Plan:
         return float(self.times[-1])
 
     @functools.cached_property
-    def _linear(self) -> PiecewisePolynomial:
-        samples = np.hstack([self.states, self.contact_forces.reshape(-1, 6), self.normal_forces,
-                             self.hand_positions.reshape(-1, 6)]).T
-        if self.num_knots == 1:  # FirstOrderHold needs two knots; one knot is a constant
-            return PiecewisePolynomial(samples)
-        return PiecewisePolynomial.FirstOrderHold(self.times, samples)
-
-    @functools.cached_property
     def is_finite(self) -> bool:
         """Whether all its states and inputs are finite."""
         return bool(np.all(np.isfinite(self.states)) and np.all(np.isfinite(self.inputs)))
 
-    def _clamp(self, t: float) -> float:
-        return min(max(t, self.start_time), self.end_time)
+    @functools.cached_property
+    def _knots(self) -> list[float]:
+        return self.times.tolist()
+
+    def _before(self, t: float) -> int:
+        """Index of the last knot at or before t (clamped to the knots)."""
+        return max(bisect.bisect_right(self._knots, t) - 1, 0)
+
+    def _linear(self, values: np.ndarray, t: float) -> np.ndarray:
+        """Rows of `values` (K, ...) interpolated linearly at t, held beyond the ends: a copy."""
+        knots = self._knots
+        if t <= knots[0] or len(knots) == 1:
+            return np.array(values[0], float)
+        if t >= knots[-1]:
+            return np.array(values[-1], float)
+        k = bisect.bisect_right(knots, t) - 1
+        weight = (t - knots[k]) / (knots[k + 1] - knots[k])
+        return values[k] + weight * (values[k + 1] - values[k])
 
     def state_at(self, t: float) -> np.ndarray:
         """State (16,) at time t (held at the ends)."""
-        return self._linear.value(self._clamp(t))[:16, 0]
+        return self._linear(self.states, t)
+
+    def states_at(self, times) -> np.ndarray:
+        """States (n, 16) at the given times (held at the ends): `state_at` for many times at once."""
+        return interpolate(self.times, self.states, times)
 
     def input_at(self, t: float) -> np.ndarray:
         """Input (m,) of the last knot at or before t (zero-order hold; held at the ends)."""
-        k = np.searchsorted(self.times, self._clamp(t), side="right") - 1
-        return np.array(self.inputs[max(k, 0)], float)
+        return np.array(self.inputs[self._before(t)], float)
 
     def held_contact_force_at(self, t: float) -> np.ndarray:
         """(2, 3) world force on each hand at the last knot at or before t, N: held over a stage as the
         inputs are (for a hybrid plan, the input's f_c)."""
-        k = np.searchsorted(self.times, self._clamp(t), side="right") - 1
-        return np.array(self.contact_forces[max(k, 0)], float)
+        return np.array(self.contact_forces[self._before(t)], float)
 
     def contact_force_at(self, t: float) -> np.ndarray:
         """(2, 3) world force on each hand, N."""
-        return self._linear.value(self._clamp(t))[16:22, 0].reshape(2, 3)
+        return self._linear(self.contact_forces, t)
 
     def normal_force_at(self, t: float) -> np.ndarray:
-        return self._linear.value(self._clamp(t))[22:24, 0]
+        return self._linear(self.normal_forces, t)
 
     def hand_position_at(self, t: float) -> np.ndarray:
-        return self._linear.value(self._clamp(t))[24:30, 0].reshape(2, 3)
+        return self._linear(self.hand_positions, t)
 
     def __deepcopy__(self, memo) -> "Plan":
         # Drake clones a Python abstract state by deep copy, before and after every unrestricted update
         # of its system: PlanLatency's state holds plans and updates every step, and copying their
-        # arrays and interpolant cost about 0.3 ms a step. Sharing the immutable value costs nothing and
-        # keeps the interpolant built once per plan.
+        # arrays cost about 0.3 ms a step. Sharing the immutable value costs nothing.
         return self
+
+    def __reduce__(self):
+        # Rebuilt through the constructor (checked, read-only, no caches): plans go to and from MPC
+        # worker processes.
+        return Plan, tuple(getattr(self, f.name) for f in dataclasses.fields(self))
 
     def __eq__(self, other) -> bool:
         if not isinstance(other, Plan):

@@ -13,6 +13,7 @@ from wallbounce.body_controller import (D_LEAN, D_LEAN_RATE, D_POSITION, D_VELOC
                                         DESIRED_SIZE, heading_frame_lean, standing_still, to_heading)
 from wallbounce.cache import declare_cached_vector_output, declare_object_cache
 from wallbounce.mpc_common import STAT_SOLVE_TIME
+from wallbounce.mpc_worker import PendingPlan
 from wallbounce.plan import Plan
 from wallbounce.robot import NOMINAL_ARM_POSITIONS
 
@@ -106,8 +107,9 @@ class PlanLatency(LeafSystem):
     simulation sees plans as late as the solver delivers them.
 
     Input ports:
-      plan (abstract Plan): an MPC's plan output.
-      statistics (8): that MPC's statistics (the solve time, s, of its latest tick).
+      plan (abstract Plan): an MPC's plan output (a PendingPlan too, from an MPC solving in a worker).
+      statistics (8): that MPC's statistics (the solve time, s, of its latest tick; read only when
+        the latency is measured).
     Output port:
       delayed_plan (abstract Plan): the newest plan whose release time has passed.
     Abstract state: a _Released (plans waiting with their release times, the plan released, the newest
@@ -130,14 +132,19 @@ class PlanLatency(LeafSystem):
         previous = context.get_abstract_state(self._state).get_value()
         waiting, released, newest = previous.waiting, previous.released, previous.newest
         plan = self._plan.Eval(context)
-        if plan.num_knots and plan.start_time > newest:
+        # A PendingPlan (an MPC solving in a worker) is queued by its tick's time, unopened: it is
+        # waited for only when due.
+        pending = isinstance(plan, PendingPlan)
+        if (pending or plan.num_knots) and plan.start_time > newest:
             newest = plan.start_time
             latency = self._fixed if self._fixed is not None else float(self._statistics.Eval(context)[STAT_SOLVE_TIME])
             waiting = waiting + ((plan.start_time + latency, plan),)
         now = context.get_time()
         due = [p for release, p in waiting if release <= now + 1e-12]
         if due:
-            released = due[-1]
+            newest_due = due[-1].result() if isinstance(due[-1], PendingPlan) else due[-1]
+            if newest_due.num_knots:  # a pending tick can end with no plan: its MPC had none yet
+                released = newest_due
         waiting = tuple((release, p) for release, p in waiting if release > now + 1e-12)
         state.get_mutable_abstract_state(self._state).set_value(_Released(waiting, released, newest))
 

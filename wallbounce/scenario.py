@@ -129,10 +129,15 @@ def _default_plant_config() -> MultibodyPlantConfig:
 @dataclasses.dataclass
 class Latency:
     """When each MPC's plan takes effect after its tick (s): negative for the solve time measured on the
-    tick (realistic, but timing-dependent), else this fixed delay (reproducible)."""
+    tick (realistic, but timing-dependent), else this fixed delay (reproducible).
+
+    With a fixed delay and `worker_processes`, each MPC solves its ticks in a process of its own while
+    the simulation runs on to the time the plan is due (wallbounce.mpc_worker): the same results,
+    on another core. Sweeps turn it off, as their trials already use every core."""
 
     contact_implicit: float = -1.0
     hybrid: float = -1.0
+    worker_processes: bool = True
 
 
 @dataclasses.dataclass

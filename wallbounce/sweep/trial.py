@@ -87,6 +87,7 @@ def trial_scenario(task: TrialTask):
 
     base = parse_scenario(task.base_yaml, source=task.source)
     scenario = apply_parameters(base, task.params)
+    scenario.latency.worker_processes = False  # the sweep's trials already fill the cores
     return parse_scenario(yaml_dump_typed(scenario, schema=Scenario), source=f"trial {task.trial}")
 
 

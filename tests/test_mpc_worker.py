@@ -1,0 +1,158 @@
+"""MPC ticks in worker processes (wallbounce.mpc_worker): the same results as inline, plans opened
+only when due, and a worker that dies, hangs or raises never stops or corrupts the simulation."""
+
+import gc
+import logging
+import os
+import pickle
+import signal
+import time
+import weakref
+
+import numpy as np
+import pytest
+
+from wallbounce import mpc_worker
+from wallbounce.hybrid_mpc import HybridMpc
+from wallbounce.mpc_common import MpcMemory, TickInputs
+from wallbounce.mpc_worker import MemoryFuture, MpcWorker, PendingPlan, WorkerError
+from wallbounce.plan import Plan
+from wallbounce.scenario import DEFAULT_SCENARIO, load_scenario
+from wallbounce.simulation import ScenarioRun
+from wallbounce.srb import SrbParameters
+from wallbounce.environment import Environment
+
+# Past the shove at 0.5 s and the hand's touch-down on the wall: ticks with contact schedules.
+DURATION = 0.75
+
+
+def disturbance_run(worker_processes: bool) -> ScenarioRun:
+    scenario = load_scenario(DEFAULT_SCENARIO)
+    scenario.visualization.meshcat = False
+    scenario.latency.worker_processes = worker_processes
+    return ScenarioRun(scenario)
+
+
+@pytest.fixture(scope="module")
+def inline_run():
+    run = disturbance_run(False)
+    run.simulator.AdvanceTo(DURATION)
+    return run
+
+
+def memories(run):
+    return {name: getattr(run.system, name).memory(getattr(run.system, name).GetMyContextFromRoot(run.context))
+            for name in ("contact_implicit_mpc", "hybrid_mpc")}
+
+
+def test_worker_runs_give_the_inline_results(inline_run):
+    run = disturbance_run(True)
+    run.simulator.AdvanceTo(DURATION)
+    assert run.system.hybrid_mpc.worker().alive and run.system.contact_implicit_mpc.worker().alive
+    np.testing.assert_array_equal(run.plant.GetPositions(run.plant_context),
+                                  inline_run.plant.GetPositions(inline_run.plant_context))
+    np.testing.assert_array_equal(run.plant.GetVelocities(run.plant_context),
+                                  inline_run.plant.GetVelocities(inline_run.plant_context))
+    for name, memory in memories(run).items():
+        expected = memories(inline_run)[name]
+        assert memory.plan == expected.plan, name
+        assert (memory.ticks, memory.failures, memory.rejected) == (expected.ticks, expected.failures,
+                                                                    expected.rejected), name
+        assert memory.ticks > 10
+    assert memories(run)["hybrid_mpc"].schedule.intervals[0]  # the run did plan a contact
+
+
+def test_a_plan_is_opened_only_when_due():
+    run = disturbance_run(True)
+    run.simulator.AdvanceTo(0.1)
+    hybrid = run.system.hybrid_mpc
+    context = hybrid.GetMyContextFromRoot(run.context)
+    plan = hybrid.GetOutputPort("plan").Eval(context)
+    assert isinstance(plan, PendingPlan)
+    # AdvanceTo(0.1) stops before the events at 0.1: the latest tick was at 0.095 s, still being solved.
+    assert plan.start_time == pytest.approx(0.095)
+    state = context.get_abstract_state(0).get_value()
+    assert isinstance(state, MemoryFuture) and not state.done()
+    latency = run.system.diagram.GetSubsystemByName("controller").GetSubsystemByName("plan_latency")
+    released = latency.GetOutputPort("delayed_plan").Eval(latency.GetMyContextFromRoot(run.context))
+    # Released by PlanLatency's update at 0.099 s, 20 ms after its tick.
+    assert isinstance(released, Plan) and released.start_time == pytest.approx(0.075)
+    assert hybrid.memory(context).ticks == 20  # the initialization and 19 periodic ticks, waited for
+    assert state.done()
+    assert plan.result() == hybrid.memory(context).plan and plan.num_knots == 21  # attributes: the Plan's
+
+
+def test_a_killed_worker_is_replaced_by_solving_inline(inline_run, caplog):
+    run = disturbance_run(True)
+    run.simulator.AdvanceTo(0.3)
+    worker = run.system.hybrid_mpc.worker()
+    worker._process.kill()
+    with caplog.at_level(logging.ERROR, logger="wallbounce.mpc"):
+        run.simulator.AdvanceTo(DURATION)
+    assert "the MPC worker failed" in caplog.text
+    assert not worker.alive
+    context = run.system.hybrid_mpc.GetMyContextFromRoot(run.context)
+    assert isinstance(context.get_abstract_state(0).get_value(), MpcMemory)  # solved here since
+    assert memories(run)["hybrid_mpc"].ticks == memories(inline_run)["hybrid_mpc"].ticks
+    # Not bit for bit: this process's QP solver has not seen the worker's earlier QPs (it reuses the
+    # first one's preconditioner).
+    np.testing.assert_allclose(run.plant.GetPositions(run.plant_context),
+                               inline_run.plant.GetPositions(inline_run.plant_context), atol=1e-5)
+
+
+def test_a_hung_worker_is_given_up_after_the_timeout(monkeypatch, caplog):
+    run = disturbance_run(True)
+    run.simulator.AdvanceTo(0.1)
+    memories(run)  # the first ticks (solved to convergence, which can take longer than 0.5 s) are done
+    monkeypatch.setattr(mpc_worker, "RESULT_TIMEOUT", 0.5)
+    worker = run.system.contact_implicit_mpc.worker()
+    os.kill(worker._process.pid, signal.SIGSTOP)
+    start = time.perf_counter()
+    with caplog.at_level(logging.ERROR, logger="wallbounce.mpc"):
+        run.simulator.AdvanceTo(0.3)
+    assert "no result for 0.5 s" in caplog.text
+    assert time.perf_counter() - start < 30.0
+    assert not worker.alive and worker._process.poll() is not None  # killed
+    assert memories(run)["contact_implicit_mpc"].ticks == 5  # at 0, 1/15, 2/15, 3/15, 4/15 s
+
+
+def hybrid_recipe():
+    model = SrbParameters.from_model()
+    return HybridMpc, (model, Environment([]), None, None)
+
+
+def test_an_exception_in_the_worker_is_raised_with_its_traceback():
+    cls, arguments = hybrid_recipe()
+    inline = cls(*arguments)
+    worker = MpcWorker((cls, arguments), weakref.WeakMethod(inline.advance), "test")
+    bad = TickInputs(0.0, np.zeros(16), reference="not a Reference", ports={"schedule": None, "draft": None})
+    with pytest.raises(AttributeError):
+        inline.advance(MpcMemory(), bad)
+    future = worker.submit(MpcMemory(), bad, False)
+    with pytest.raises(WorkerError, match="AttributeError"):
+        future.result()
+    assert worker.alive  # the worker goes on with the next tick
+    worker.close()
+    assert worker._process.poll() is not None
+
+
+def test_the_worker_ends_when_no_context_refers_to_it():
+    run = disturbance_run(True)
+    run.simulator.AdvanceTo(0.05)
+    processes = [run.system.hybrid_mpc.worker()._process, run.system.contact_implicit_mpc.worker()._process]
+    assert all(p.poll() is None for p in processes)
+    del run
+    gc.collect()
+    deadline = time.monotonic() + 10.0
+    while any(p.poll() is None for p in processes) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert all(p.poll() is not None for p in processes)
+
+
+def test_a_plan_survives_pickling(inline_run):
+    plan = memories(inline_run)["hybrid_mpc"].plan
+    plan.state_at(plan.start_time)  # fills its caches, which are not pickled
+    copy = pickle.loads(pickle.dumps(plan))
+    assert copy == plan
+    t = 0.5 * (plan.start_time + plan.end_time)
+    np.testing.assert_array_equal(copy.state_at(t), plan.state_at(t))
