@@ -162,6 +162,29 @@ def test_gradient_matches_central_differences():
     np.testing.assert_allclose(env.normal(points), fd, rtol=0.0, atol=1e-6)
 
 
+def test_contact_frame_derivative_matches_central_differences():
+    """Beside faces (zero), beside edges and corners (the normal turns), above tops (no frame)."""
+    walls = make_walls()
+    env = Environment(walls)
+    rng = np.random.default_rng(11)
+    points = random_points(rng, walls, n_per_kind=10)
+    points = points[medial_margin(walls, points) > 1e-4]
+
+    def normal(p):
+        _, e_n, _ = env.contact_frame(p)
+        return np.nan_to_num(e_n)
+
+    e_n, derivative = env.contact_frame_derivative(points)
+    np.testing.assert_allclose(e_n, normal(points), rtol=0.0, atol=1e-15)
+    h = 1e-7
+    fd = np.stack([(normal(points + h * axis) - normal(points - h * axis)) / (2 * h) for axis in np.eye(3)], -1)
+    kept = np.all(np.isfinite(env.contact_frame(points + h)[1]) == np.isfinite(env.contact_frame(points - h)[1]), 1)
+    np.testing.assert_allclose(derivative[kept], fd[kept], rtol=0.0, atol=1e-5)
+    turning = np.abs(derivative).max(axis=(1, 2)) > 0.1
+    assert 20 < turning.sum() < len(points) - 20  # both kinds of points were tried
+    np.testing.assert_array_equal(Environment([]).contact_frame_derivative(points[:4])[1], np.zeros((4, 3, 3)))
+
+
 # ---------------------------------------------------------------------------------------------- 3
 @pytest.fixture
 def single_wall():

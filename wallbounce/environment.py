@@ -95,6 +95,32 @@ def box_signed_distance(footprint: BoxFootprint, points_W: np.ndarray) -> tuple[
     return distance, grad_B @ R_WB.T
 
 
+def box_distance_derivatives(footprint: BoxFootprint, points_W: np.ndarray):
+    """(distance (n,), gradient (n, 3), d gradient / d point (n, 3, 3)) of `box_signed_distance` at
+    real points (n, 3), analytically. Outside the box the gradient is u = S q+ / |q+| in the box frame
+    (S the octant's signs, q+ the positive part of |p_B| - half), whose derivative is
+    S (diag(q > 0) - u u^T) S / |q+|: zero beside a face (one axis outside); inside it is constant."""
+    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
+    R_WB = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    p_WBo = np.array([footprint.center_xy[0], footprint.center_xy[1], footprint.half_extents[2]])
+    p_B = (np.atleast_2d(points_W) - p_WBo) @ R_WB
+    sign = np.where(p_B >= 0.0, 1.0, -1.0)
+    q = sign * p_B - np.asarray(footprint.half_extents)
+    outside = np.maximum(q, 0.0)
+    norm = np.sqrt(np.sum(outside * outside, axis=1))
+    inside_max = q.max(axis=1)
+    distance = norm + np.minimum(inside_max, 0.0)
+    out = norm > 0.0
+    inverse = np.where(out, 1.0 / np.where(out, norm, 1.0), 0.0)
+    u = outside * inverse[:, None]
+    face = np.zeros_like(q)
+    face[np.arange(len(q)), np.argmax(q, axis=1)] = 1.0
+    gradient_B = sign * np.where(out[:, None], u, face)
+    local = ((q > 0.0)[:, :, None] * np.eye(3) - u[:, :, None] * u[:, None, :]) * inverse[:, None, None]
+    local *= sign[:, :, None] * sign[:, None, :]
+    return distance, gradient_B @ R_WB.T, R_WB @ local @ R_WB.T
+
+
 class Environment:
     """Signed distance `D(p)`, normal `∇D(p)` and contact frame (paper eq. 8-9) of a set of walls.
 
@@ -153,6 +179,29 @@ class Environment:
         if np.ndim(points_W) == 1:
             return distance[0], e_normal[0], e_tangent[0]
         return distance, e_normal, e_tangent
+
+
+    def contact_frame_derivative(self, points_W) -> tuple[np.ndarray, np.ndarray]:
+        """(e_normal (n, 3), d e_normal / d point (n, 3, 3)) of `contact_frame` at real points (n, 3),
+        analytically; both zero where the frame does not exist (NaN in `contact_frame`). e_tangent's
+        derivative follows: e_t = (e_n,y, -e_n,x, 0)."""
+        points = np.atleast_2d(np.asarray(points_W, float))
+        nearest = np.full(len(points), np.inf)
+        gradient = np.zeros((len(points), 3))
+        gradient_derivative = np.zeros((len(points), 3, 3))
+        for wall in self.walls:
+            d, g, dg = box_distance_derivatives(wall, points)
+            closer = d < nearest
+            nearest[closer], gradient[closer], gradient_derivative[closer] = d[closer], g[closer], dg[closer]
+        horizontal = gradient * [1.0, 1.0, 0.0]
+        norm = np.sqrt(np.sum(horizontal * horizontal, axis=1))
+        exists = norm > 1e-12
+        inverse = np.where(exists, 1.0 / np.where(exists, norm, 1.0), 0.0)
+        e_normal = horizontal * inverse[:, None]
+        # e = h / |h| with h = P g: de/dp = (I - e e^T) P dg/dp / |h|.
+        gradient_derivative[:, 2, :] = 0.0
+        projector = np.eye(3) - e_normal[:, :, None] * e_normal[:, None, :]
+        return e_normal, (projector @ gradient_derivative) * inverse[:, None, None]
 
 
 WALL_COLOR = Rgba(0.75, 0.72, 0.68, 1.0)
