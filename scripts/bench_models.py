@@ -1,10 +1,11 @@
 """Time to evaluate the MPC models and all their Jacobians over N knots at once (N = 20 and 50).
 
-For each model function: complex step over all knots in one batch (what the contact-implicit MPC
-uses), against central differences (same batching), the analytic Jacobians where the hybrid MPC has
-them (SRB dynamics, the hands' forward kinematics), and, for the forward kinematics, AutoDiffXd
-through the MultibodyPlant, knot by knot (the Drake-native alternative). Prints medians (ms) and
-writes docs/benchmarks/bench_models.json.
+For each model function: complex step over all knots in one batch, against central differences (same
+batching), the analytic Jacobians where the MPCs use them (SRB dynamics, the hands' forward
+kinematics), and, for the forward kinematics, AutoDiffXd through the MultibodyPlant, knot by knot (the
+Drake-native alternative). Then everything each MPC's real-time iteration differentiates per tick,
+analytically (what the MPCs use) and by complex step. Prints medians (ms) and writes
+docs/benchmarks/bench_models.json.
 Usage: python3 scripts/bench_models.py [--repeats 30] [--output FILE]
 """
 
@@ -22,6 +23,7 @@ from bench_common import summarize, write_results
 
 from wallbounce import hybrid_contact, layout, soft_contact, srb
 from wallbounce.contact_params import ContactParams
+from wallbounce.contact_implicit_mpc import ContactImplicitProblem
 from wallbounce.derivatives import complex_step_jacobian
 from wallbounce.environment import BoxFootprint, Environment
 from wallbounce.hybrid_mpc import HybridProblem
@@ -112,9 +114,12 @@ def main():
         row["hand_positions"]["autodiffxd_plant_ms"] = timed(autodiff_fk(n, x), max(5, args.repeats // 3))
         row["srb_dynamics"]["analytic_ms"] = timed(lambda: srb.dynamics_jacobians(model, x, u), args.repeats)
         row["hand_positions"]["analytic_ms"] = timed(lambda: srb.hand_jacobians(model, x), args.repeats)
-        # Everything a real-time iteration needs per tick, for each MPC.
-        row["ci_tick_all_jacobians_ms"] = timed(lambda: [complex_step_jacobian(functions[k][0], *functions[k][1])
-                                                        for k in ("ci_dynamics", "ci_penalties")], args.repeats)
+        # Everything a real-time iteration needs per tick, for each MPC: the CI model (xdot and the
+        # penalties, stacked) by complex step in one batch, or analytically.
+        ci_problem = ContactImplicitProblem(model, environment, params, MpcParams(num_intervals=n))
+        row["ci_tick_all_jacobians_complex_step_ms"] = timed(
+            lambda: complex_step_jacobian(ci_problem._model, x, u_ci), args.repeats)
+        row["ci_tick_all_jacobians_analytic_ms"] = timed(lambda: ci_problem._linearize(x, u_ci), args.repeats)
         row["hybrid_tick_all_jacobians_complex_step_ms"] = timed(
             lambda: [complex_step_jacobian(functions[k][0], *functions[k][1])
                      for k in ("srb_dynamics", "hybrid_constraints")], args.repeats)

@@ -2,17 +2,21 @@
 
 import numpy as np
 import pytest
+from derivative_checks import random_states
 from pydrake.common.value import AbstractValue
 from pydrake.solvers import OsqpSolver
 from pydrake.systems.analysis import Simulator
 
-from wallbounce import layout, mpc_common, srb
+from wallbounce import layout, mpc_common, soft_contact, srb
 from wallbounce.contact_implicit_mpc import ContactImplicitMpc, ContactImplicitProblem, make_ci_plan
 from wallbounce.contact_params import ContactParams
+from wallbounce.derivatives import complex_step_jacobian
 from wallbounce.environment import BoxFootprint, Environment
+from wallbounce.layout import ContactImplicitInput
 from wallbounce.model_plant import model_in_the_loop, soft_contact_model_plant
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start
 from wallbounce.reference import hold_position
+from wallbounce.robot import NOMINAL_ARM_POSITIONS
 from wallbounce.schedule import ScheduleParams, extract_schedule
 from wallbounce.trajectory_optimization import RealTimeSqp, SqpOptions, solve_exact
 
@@ -224,3 +228,93 @@ def test_other_qp_solvers_are_selectable(model, solver):
         ContactImplicitMpc(model, Environment([]), params=MpcParams(solver="gurobi"))
     with pytest.raises(ValueError, match="unknown QP solver"):
         RealTimeSqp(ContactImplicitProblem(model, Environment([]), CONTACT, MpcParams()), SqpOptions(), "x")
+
+
+# --- the model's analytic Jacobians -------------------------------------------------------------------
+
+BOX = BoxFootprint(center_xy=(1.0, 0.5), yaw=0.4, half_extents=(0.3, 0.2, 1.0))
+
+
+def _in_box_frame(local_xy):
+    """Box-frame points (n, 2) of BOX in world."""
+    c, s = np.cos(BOX.yaw), np.sin(BOX.yaw)
+    return local_xy @ np.array([[c, s], [-s, c]]) + np.array(BOX.center_xy)
+
+
+def _states_with_left_hand_at(model, rng, targets_xy):
+    """Random, nearly upright states whose left hand's centre is at targets_xy (n, 2), world."""
+    n = len(targets_xy)
+    x = random_states(rng, n)
+    x[:, layout.PITCH:layout.ROLL + 1] = rng.uniform(-0.1, 0.1, (n, 2))
+    x[:, layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS + rng.uniform(-0.3, 0.3, (n, 6))
+    x[:, layout.POSITION] += targets_xy - srb.hand_positions(model, x)[:, 0, :2]
+    return x
+
+
+def _jacobian_cases(model, rng, n=16):
+    """(name, environment, states) with the left hand in contact beside BOX's face (penetrating or
+    not), beside its vertical edge (the frame turns with the hand), above its top (inside the footprint:
+    no frame; past the top edge: a tilted gradient), 2 m away, and with no walls."""
+    radius = model.arms.hand_radius
+    hx, hy, _ = BOX.half_extents
+    face = np.column_stack([rng.uniform(-hx, hx, n), hy + radius + rng.uniform(-0.02, 0.04, n)])
+    angle = rng.uniform(0.1, np.pi / 2 - 0.1, n)
+    reach = radius + rng.uniform(-0.01, 0.05, n)
+    edge = np.array([hx, hy]) + reach[:, None] * np.column_stack([np.cos(angle), np.sin(angle)])
+    x_face = _states_with_left_hand_at(model, rng, _in_box_frame(face))
+    x_edge = _states_with_left_hand_at(model, rng, _in_box_frame(edge))
+    top = np.concatenate([rng.uniform(-0.8, 0.8, (n // 2, 2)) * [hx, hy],
+                          np.column_stack([rng.uniform(-hx, hx, n - n // 2), hy + rng.uniform(0.0, 0.03, n - n // 2)])])
+    x_top = _states_with_left_hand_at(model, rng, _in_box_frame(top))
+    # A box whose top lies amid the left hands' heights: some hands above it, some just inside.
+    height = np.median(srb.hand_positions(model, x_top)[:, 0, 2]) - radius - 0.01
+    low_box = BoxFootprint(BOX.center_xy, BOX.yaw, (hx, hy, height / 2))
+    x_far = _states_with_left_hand_at(model, rng, _in_box_frame(face + [0.0, 2.0]))
+    return [("face", Environment([BOX]), x_face), ("edge", Environment([BOX]), x_edge),
+            ("top", Environment([low_box]), x_top), ("far", Environment([BOX]), x_far),
+            ("no walls", Environment([]), x_face)]
+
+
+def _random_inputs(rng, n):
+    """CI inputs with alpha both inside and beyond the friction pyramid (|alpha| > mu)."""
+    u = np.empty((n, ContactImplicitInput.SIZE))
+    u[:, ContactImplicitInput.IMBD] = rng.uniform(-50, 50, (n, 3))
+    u[:, ContactImplicitInput.JOINT_VELOCITY] = rng.uniform(-2, 2, (n, 6))
+    u[:, ContactImplicitInput.ALPHA] = rng.uniform(-1.2, 1.2, (n, 4))
+    return u
+
+
+def _assert_rows_close(analytic, reference, rtol=1e-9):
+    """Each output row (axis 1) agrees to rtol of that row's largest entry over the batch."""
+    scale = np.maximum(np.abs(reference).max(axis=(0, 2), keepdims=True), 1e-12)
+    error = np.abs(analytic - reference) / scale
+    assert error.max() <= rtol, (np.unravel_index(error.argmax(), error.shape), error.max())
+
+
+def test_analytic_model_jacobians_match_the_complex_step(model):
+    """The CI-MPC's analytic Jacobians equal the complex step of its model to 1e-9 of each row's scale,
+    wherever the hands are, with the penetration and friction branches active on some knots."""
+    rng = np.random.default_rng(20)
+    params = MpcParams()
+    active = {"penetrating": 0, "beyond friction": 0, "force slope": 0.0}
+    for name, environment, x in _jacobian_cases(model, rng):
+        problem = ContactImplicitProblem(model, environment, CONTACT, params)
+        u = _random_inputs(rng, len(x))
+        value, Jx, Ju = problem._linearize(x, u)
+        expected, (Ex, Eu) = complex_step_jacobian(problem._model, x, u)
+        np.testing.assert_allclose(value, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+        _assert_rows_close(Jx, Ex)
+        _assert_rows_close(Ju, Eu)
+        gap, *_ = soft_contact.hand_gaps(model, environment, x)
+        nx = layout.STATE_SIZE
+        penalties = value[:, nx:]
+        active["penetrating"] += int(np.sum(penalties[:, soft_contact.PENETRATION] < 0.0))
+        active["beyond friction"] += int(np.sum(penalties[:, soft_contact.FRICTION] > 0.0))
+        if name == "no walls":
+            assert np.all(np.isinf(gap)) and np.abs(penalties[:, :soft_contact.FRICTION.start]).max() == 0.0
+            assert np.abs(Jx[:, nx:]).max() == 0.0  # no force, no gradient
+        elif name != "far":
+            # The normal force's slope reaches the momenta (d l_dot / d q_j through lambda_n).
+            active["force slope"] = max(active["force slope"], np.abs(Jx[:, layout.MOMENTUM, layout.POSITION]).max())
+    assert active["penetrating"] >= 5 and active["beyond friction"] >= 20, active
+    assert active["force slope"] > 10.0, active

@@ -241,6 +241,23 @@ def test_analytic_hand_jacobians_match_the_complex_step(model):
     assert np.abs(J[:, :, :, layout.EULER]).max() > 0.1 and np.abs(J[:, :, :, layout.ARM_POSITIONS]).max() > 0.1
 
 
+def test_analytic_hand_velocity_jacobians_match_the_complex_step(model):
+    rng = np.random.default_rng(19)
+    x, v_j = random_states(rng, 20), rng.uniform(-2, 2, (20, 6))
+    velocity, J_x, J_v = srb.hand_velocity_jacobians(model, x, v_j)
+    expected, (E_x, E_v) = complex_step_jacobian(
+        lambda xx, vv: srb.hand_velocities(model, xx, vv).reshape(len(xx), -1), x, v_j)
+    np.testing.assert_allclose(velocity.reshape(20, -1), expected, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(J_x.reshape(20, 6, -1), E_x, rtol=0, atol=1e-11)
+    np.testing.assert_allclose(J_v.reshape(20, 6, -1), E_v, rtol=0, atol=1e-13)
+    # The arm joints reach the velocity through the arm Jacobian itself (its derivative), not only
+    # through the offsets: with the body still, d pdot / d q_j is that derivative alone.
+    still = x.copy()
+    still[:, layout.BASE_MOMENTUM] = 0.0
+    _, J_still, _ = srb.hand_velocity_jacobians(model, still, v_j)
+    assert np.abs(J_still[..., layout.ARM_POSITIONS]).max() > 0.1
+
+
 def test_cross_matches_numpy_with_broadcasting_and_complex_values():
     rng = np.random.default_rng(16)
     a = rng.normal(size=(7, 2, 3)) + 1j * rng.normal(size=(7, 2, 3))

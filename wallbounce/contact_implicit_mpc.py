@@ -13,7 +13,6 @@ import numpy as np
 
 from wallbounce import layout, soft_contact, srb
 from wallbounce.contact_params import ContactParams
-from wallbounce.derivatives import complex_step_jacobian
 from wallbounce.environment import Environment
 from wallbounce.layout import ContactImplicitInput
 from wallbounce.mpc_common import MpcParams, MpcSystem, TrackingProblem
@@ -45,7 +44,8 @@ class ContactImplicitProblem(TrackingProblem):
         self._input_bounds = (-upper, upper)
 
     def _model(self, x, u):
-        """Stacked [xdot (16), penalty residuals (12)] with one kinematics evaluation."""
+        """Stacked [xdot (16), penalty residuals (12)] with one kinematics evaluation: the values of
+        `_linearize` (whose Jacobians the tests check against this function's complex step)."""
         kinematics = srb.Kinematics(self.model, x)
         u_hybrid = soft_contact.to_hybrid_input(self.model, self.contact, self.environment, x, u, kinematics)
         xdot = srb.dynamics(self.model, x, u_hybrid, kinematics)
@@ -53,8 +53,7 @@ class ContactImplicitProblem(TrackingProblem):
                                                                     x, u)], axis=1)
 
     def _linearize(self, x, u):
-        value, (Jx, Ju) = complex_step_jacobian(self._model, x, u)
-        return value, Jx, Ju
+        return soft_contact.dynamics_and_penalty_jacobians(self.model, self.contact, self.environment, x, u)
 
     def dynamics(self, x, u, stages=None):
         value, Jx, Ju = self._linearize(x, u)
@@ -77,7 +76,7 @@ class ContactImplicitProblem(TrackingProblem):
         return r, rx, ru
 
     def linearize(self, x, u):
-        """Dynamics and stage residuals with their Jacobians from one complex-step batch (no path rows)."""
+        """Dynamics and stage residuals with their Jacobians from one evaluation of the model (no path rows)."""
         value, Jx, Ju = self._linearize(x, u)
         nx = self.num_states
         dynamics = (x + self.dt * value[:, :nx], np.eye(nx) + self.dt * Jx[:, :nx], self.dt * Ju[:, :nx])

@@ -4,9 +4,10 @@ Every model function of the MPCs (SRB dynamics, forward kinematics, the walls' S
 model) is written to accept complex arrays and to pick its branches (abs, max, nearest wall) on the
 real part, so f(x + i h e_k) = f(x) + i h df/dx e_k to machine precision for h = 1e-30: exact
 derivatives with no step-size trade-off. All perturbations of all knots are stacked into one batch
-and evaluated in a single vectorised call. The contact-implicit MPC differentiates its whole model
-this way; the hybrid MPC, at 200 Hz, uses the analytic Jacobians of srb and hybrid_contact (tested
-against this), which cost a half to a third as much (scripts/bench_models.py).
+and evaluated in a single vectorised call. Both MPCs use analytic Jacobians (srb, hybrid_contact,
+soft_contact.dynamics_and_penalty_jacobians), which the tests check against this and which cost a
+fraction as much (scripts/bench_models.py); they complex-step only the contact frame's turn beside a
+wall's edge, on the hand centres alone.
 """
 
 import numpy as np

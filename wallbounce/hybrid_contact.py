@@ -23,10 +23,9 @@ import numpy as np
 
 from wallbounce import layout, srb
 from wallbounce.contact_params import ContactParams
-from wallbounce.derivatives import complex_step_jacobian
 from wallbounce.environment import E_Z, Environment
 from wallbounce.layout import HybridInput
-from wallbounce.soft_contact import gaps_at
+from wallbounce.soft_contact import frame_jacobians, gap_gradients, gaps_at
 
 CONSTRAINT_ROWS = 12
 VELOCITY, GAP, NORMAL, TANGENT_PYRAMID, VERTICAL_PYRAMID, FORCE = (
@@ -91,22 +90,10 @@ def rows_and_jacobians(model: srb.SrbParameters, params: ContactParams, environm
     hand centre, its hand centre at the next knot and its force (an arm's rows depend on nothing of
     the other arm's). The rows are bilinear in the contact frame and the velocity or force; the
     frame's own derivative (nonzero only beside a wall's edge) is taken by complex step, and the gap's
-    is the walls' SDF gradient."""
+    is the walls' SDF gradient (soft_contact.frame_jacobians, gap_gradients)."""
     n = hands.shape[0]
-    points = hands.reshape(-1, 3)
-
-    def normal_at(p):
-        _, e_n, _ = environment.contact_frame(p)
-        return np.where(np.isnan(e_n.real), 0.0, e_n)
-
-    e_n, (de_n,) = complex_step_jacobian(normal_at, points)
-    e_n, de_n = e_n.reshape(n, layout.NUM_ARMS, 3), de_n.reshape(n, layout.NUM_ARMS, 3, 3)
-    e_t = np.stack([e_n[..., 1], -e_n[..., 0], np.zeros_like(e_n[..., 0])], -1)  # e_n x e_z
-    de_t = np.zeros_like(de_n)
-    de_t[..., 0, :], de_t[..., 1, :] = de_n[..., 1, :], -de_n[..., 0, :]
-    distance, gradient = environment.signed_distance_and_normal(hands_next.reshape(-1, 3))
-    gap = distance.reshape(n, layout.NUM_ARMS) - model.arms.hand_radius
-    gradient = np.where(np.isfinite(gradient), gradient, 0.0).reshape(n, layout.NUM_ARMS, 3)
+    e_n, de_n, e_t, de_t = frame_jacobians(environment, hands)
+    gap, gradient = gap_gradients(model, environment, hands_next)
     inverse = 1.0 / np.asarray(dt, float)
     inverse_dt = _per_stage(inverse, 4)
     velocity = (hands_next - hands) * _per_stage(inverse, 3)

@@ -8,13 +8,15 @@ f_c,i    = lambda_n (e_normal + alpha_t e_tangent + alpha_z e_z)      (eq. 19-21
 hand radius). The constraints of VI-B.2 become penalty residuals r, costed as 0.5 |r|^2 (so a
 Gauss-Newton step can use their Jacobians): penetration min(d, 0), slip lambda_n * pdot (eq. 13) and
 the friction pyramid max(|alpha| - mu, 0). All functions are batched over knots and complex-step
-safe; their Jacobians come from wallbounce.derivatives.
+safe; `dynamics_and_penalty_jacobians` differentiates them analytically (tests/test_contact_implicit_mpc.py
+checks it against the complex step).
 """
 
 import numpy as np
 
 from wallbounce import layout, srb
 from wallbounce.contact_params import ContactParams
+from wallbounce.derivatives import complex_step_jacobian
 from wallbounce.environment import E_Z, Environment
 from wallbounce.layout import ContactImplicitInput, HybridInput
 
@@ -54,23 +56,64 @@ def gaps_at(model: srb.SrbParameters, environment: Environment, hands: np.ndarra
     return gap, e_n.reshape(n, layout.NUM_ARMS, 3), e_t.reshape(n, layout.NUM_ARMS, 3)
 
 
+def gap_gradients(model: srb.SrbParameters, environment: Environment, hands: np.ndarray):
+    """(gap (n, 2) m, d gap / d hand centre (n, 2, 3)) for hand-sphere centres (n, 2, 3) in world: the
+    walls' SDF and its gradient, which is zero with no walls (the gap is inf there)."""
+    n = hands.shape[0]
+    distance, gradient = environment.signed_distance_and_normal(hands.reshape(-1, 3))
+    gap = distance.reshape(n, layout.NUM_ARMS) - model.arms.hand_radius
+    return gap, np.where(np.isfinite(gradient), gradient, 0.0).reshape(n, layout.NUM_ARMS, 3)
+
+
+def frame_jacobians(environment: Environment, hands: np.ndarray):
+    """(e_n (n, 2, 3), de_n/dp (n, 2, 3, 3) [knot, arm, xyz, p], e_t, de_t/dp) of `gaps_at`'s contact
+    frame, with respect to the hand centres p (n, 2, 3) in world. The frame turns with the hand only
+    beside a wall's vertical edge; its derivative is the complex step of `Environment.contact_frame` on
+    the hand centres alone."""
+    n = hands.shape[0]
+
+    def normal_at(p):
+        _, e_n, _ = environment.contact_frame(p)
+        return np.where(np.isnan(e_n.real), 0.0, e_n)
+
+    e_n, (de_n,) = complex_step_jacobian(normal_at, hands.reshape(-1, 3))
+    e_n, de_n = e_n.reshape(n, layout.NUM_ARMS, 3), de_n.reshape(n, layout.NUM_ARMS, 3, 3)
+    e_t = np.stack([e_n[..., 1], -e_n[..., 0], np.zeros_like(e_n[..., 0])], -1)  # e_n x e_z
+    de_t = np.zeros_like(de_n)
+    de_t[..., 0, :], de_t[..., 1, :] = de_n[..., 1, :], -de_n[..., 0, :]
+    return e_n, de_n, e_t, de_t
+
+
 def contact_forces(model, params: ContactParams, environment, x, alpha, kinematics=None):
     """(f_c (n, 2, 3) world N, lambda_n (n, 2) N) for states x (n, 16) and alpha (n, 4)."""
     return _forces(params, hand_gaps(model, environment, x, kinematics), alpha)
 
 
+def _finite(gap):
+    """The gap with inf (no walls) as 1 km: there the activation, its slope and every branch are exact."""
+    return np.where(np.isinf(gap.real), 1e3, gap)
+
+
+def _direction(e_n, e_t, alpha):
+    """e_n + alpha_t e_t + alpha_z e_z (n, 2, 3) of eq. 21, per newton of normal force."""
+    a = alpha.reshape(-1, layout.NUM_ARMS, 2)
+    return e_n + a[..., 0:1] * e_t + a[..., 1:2] * E_Z
+
+
 def _forces(params, gaps, alpha):
     gap, e_n, e_t, _ = gaps
-    normal = activation(np.where(np.isinf(gap.real), 1e3, gap), params)  # inf -> far away
-    a = alpha.reshape(-1, layout.NUM_ARMS, 2)
-    direction = e_n + a[..., 0:1] * e_t + a[..., 1:2] * E_Z
-    return normal[..., None] * direction, normal
+    normal = activation(_finite(gap), params)
+    return normal[..., None] * _direction(e_n, e_t, alpha), normal
 
 
 def to_hybrid_input(model, params, environment, x, u_ci, kinematics=None):
     """The hybrid input u (n, 15) that the CI input u~ (n, 13) produces at states x: the soft forces."""
     forces, _ = contact_forces(model, params, environment, x, u_ci[:, ContactImplicitInput.ALPHA], kinematics)
-    u = np.zeros((x.shape[0], HybridInput.SIZE), dtype=np.result_type(x, u_ci, float))
+    return _hybrid_input(u_ci, forces)
+
+
+def _hybrid_input(u_ci, forces):
+    u = np.zeros((u_ci.shape[0], HybridInput.SIZE), dtype=np.result_type(forces, u_ci, float))
     u[:, HybridInput.IMBD] = u_ci[:, ContactImplicitInput.IMBD]
     u[:, HybridInput.CONTACT_FORCE] = forces.reshape(-1, 6)
     u[:, HybridInput.JOINT_VELOCITY] = u_ci[:, ContactImplicitInput.JOINT_VELOCITY]
@@ -84,19 +127,81 @@ def dynamics(model, params, environment, x, u_ci):
 
 
 PENALTY_SIZE = 2 + 6 + 4  # penetration per arm, slip per arm and axis, friction per alpha
+PENETRATION, SLIP, FRICTION = slice(0, 2), slice(2, 8), slice(8, 12)
 
 
 def penalty_residuals(model, params: ContactParams, environment, x, u_ci):
     """Residuals r (n, 12) of VI-B.2, cost 0.5 |r|^2: [penetration (2), slip (2 x 3), friction (4)]."""
     kinematics = srb.Kinematics(model, x)
     gaps = hand_gaps(model, environment, x, kinematics)
-    finite_gap = np.where(np.isinf(gaps[0].real), 1e3, gaps[0])
     _, normal = _forces(params, gaps, u_ci[:, ContactImplicitInput.ALPHA])
     velocity = kinematics.hand_velocities(u_ci[:, ContactImplicitInput.JOINT_VELOCITY])
-    alpha = u_ci[:, ContactImplicitInput.ALPHA]
+    return _penalties(params, gaps[0], normal, velocity, u_ci[:, ContactImplicitInput.ALPHA])
+
+
+def _penalties(params: ContactParams, gap, normal, velocity, alpha):
+    """The residuals of `penalty_residuals` from the gaps and normal forces (n, 2), the hands'
+    velocities (n, 2, 3) and alpha (n, 4)."""
+    finite_gap = _finite(gap)
     excess = np.where(alpha.real >= 0.0, alpha, -alpha) - params.mu
     return np.concatenate([
         np.sqrt(params.penetration_weight) * np.where(finite_gap.real < 0.0, finite_gap, 0.0),
         np.sqrt(params.slip_weight) * (normal[..., None] * velocity).reshape(-1, 6),
         np.sqrt(params.friction_weight) * np.where(excess.real > 0.0, excess, 0.0),
     ], axis=1)
+
+
+def dynamics_and_penalty_jacobians(model: srb.SrbParameters, params: ContactParams, environment: Environment,
+                                   x: np.ndarray, u_ci: np.ndarray):
+    """[xdot (16) of `dynamics`, `penalty_residuals` (12)] (n, 28) for states x (n, 16) and CI inputs
+    u~ (n, 13), with its Jacobians with respect to x (n, 28, 16) and u~ (n, 28, 13), analytically.
+
+    The chain rule through the hybrid input: xdot = f(x, u(x, u~)) with f's own Jacobians
+    (srb.dynamics_jacobians), where the forces lambda_n (e_n + alpha_t e_t + alpha_z e_z) move with x
+    through lambda_n = f(gap) (f'(gap) times the SDF's gradient times dFK/dx) and through the frame's
+    turn beside a wall's edge (`frame_jacobians`). The penalties' branches are taken as in the values:
+    penetration where the gap is negative, friction where |alpha| > mu; with no walls the gap is inf and
+    force and gradients are zero.
+    """
+    n = x.shape[0]
+    k = srb.Kinematics(model, x)
+    alpha, v_j = u_ci[:, ContactImplicitInput.ALPHA], u_ci[:, ContactImplicitInput.JOINT_VELOCITY]
+    hands, hands_x = srb.hand_jacobians(model, x, k)
+    gap, gradient = gap_gradients(model, environment, hands)
+    e_n, de_n, e_t, de_t = frame_jacobians(environment, hands)
+    forces, normal = _forces(params, (gap, e_n, e_t, hands), alpha)
+    slope, _ = activation_derivatives(_finite(gap), params)
+    gap_x = (gradient[..., None, :] @ hands_x)[..., 0, :]  # (n, 2, 16)
+    normal_x = slope[..., None] * gap_x
+    a = alpha.reshape(n, layout.NUM_ARMS, 2)
+    turn = de_n + a[..., 0:1, None] * de_t  # d direction / d hand centre
+    forces_x = (_direction(e_n, e_t, alpha)[..., None] * normal_x[:, :, None]
+                + normal[..., None, None] * (turn @ hands_x))
+    forces_alpha = np.zeros((n, layout.NUM_ARMS, 3, 4))
+    for arm in range(layout.NUM_ARMS):
+        forces_alpha[:, arm, :, 2 * arm] = normal[:, arm, None] * e_t[:, arm]
+        forces_alpha[:, arm, :, 2 * arm + 1] = normal[:, arm, None] * E_Z
+
+    f, A, B = srb.dynamics_jacobians(model, x, _hybrid_input(u_ci, forces), k)
+    B_f = B[:, :, HybridInput.CONTACT_FORCE]
+    velocity, velocity_x, velocity_v = srb.hand_velocity_jacobians(model, x, v_j, k)
+    nx = layout.STATE_SIZE
+    value = np.concatenate([f, _penalties(params, gap, normal, velocity, alpha)], axis=1)
+    Jx = np.zeros((n, nx + PENALTY_SIZE, nx))
+    Ju = np.zeros((n, nx + PENALTY_SIZE, ContactImplicitInput.SIZE))
+    Jx[:, :nx] = A + B_f @ forces_x.reshape(n, 6, nx)
+    Ju[:, :nx, ContactImplicitInput.IMBD] = B[:, :, HybridInput.IMBD]
+    Ju[:, :nx, ContactImplicitInput.JOINT_VELOCITY] = B[:, :, HybridInput.JOINT_VELOCITY]
+    Ju[:, :nx, ContactImplicitInput.ALPHA] = B_f @ forces_alpha.reshape(n, 6, 4)
+    penalty_x, penalty_u = Jx[:, nx:], Ju[:, nx:]  # views
+    penetrating = _finite(gap) < 0.0
+    penalty_x[:, PENETRATION] = np.sqrt(params.penetration_weight) * penetrating[..., None] * gap_x
+    slip_weight = np.sqrt(params.slip_weight)
+    penalty_x[:, SLIP] = slip_weight * (velocity[..., None] * normal_x[:, :, None]
+                                        + normal[..., None, None] * velocity_x).reshape(n, 6, nx)
+    penalty_u[:, SLIP, ContactImplicitInput.JOINT_VELOCITY] = slip_weight * (
+        normal[..., None, None] * velocity_v).reshape(n, 6, 6)
+    beyond = np.abs(alpha) - params.mu > 0.0
+    penalty_u[:, FRICTION, ContactImplicitInput.ALPHA] = (
+        np.sqrt(params.friction_weight) * np.where(beyond, np.sign(alpha), 0.0)[..., None] * np.eye(4))
+    return value, Jx, Ju

@@ -210,7 +210,8 @@ def momentum_matrix(params: SrbParameters, euler: np.ndarray) -> np.ndarray:
 class Kinematics:
     """Everything the model functions share for one batch of states x (n, 16), each part computed
     once on demand: R (rotation), W (Euler-rate map), base_velocity, omega, ball_centre, hand_offsets,
-    hand_velocities(v_j). Pass one to several model functions to evaluate the kinematics once."""
+    hand_velocities(v_j), and the derivatives the analytic Jacobians share. Pass one to several model
+    functions to evaluate the kinematics once."""
 
     def __init__(self, params: SrbParameters, x: np.ndarray):
         self.params, self.x = params, x
@@ -283,6 +284,73 @@ class Kinematics:
         adot = (self.arm_jacobians @ v_j.reshape(-1, layout.NUM_ARMS, 3, 1))[..., 0]
         adot_W = (self.R[:, None] @ adot[..., None])[..., 0]
         return self.ball_velocity[:, None] + cross(self.omega[:, None], offsets) + adot_W
+
+    def arm_jacobian_derivative(self, v_j):
+        """d(da/dq v_j)/dq (n, 2, 3, 3) in body frame, [knot, arm, xyz, joint], for joint rates v_j (n, 6).
+
+        Column i of `arm_jacobians` is d_i = z_i x (a - p_i), z_i and p_i joint i's axis and origin in
+        body frame. Joint j turns joint i's axis, origin and the hand together when j <= i, so
+        dd_i/dq_j = z_j x d_i, and moves only the hand when j > i: dd_i/dq_j = z_i x d_j.
+        """
+        axes = self.params.arms.axes
+        _, _, _, R0, R01 = self._arms
+        z = np.stack([np.broadcast_to(axes[:, 0], R0.shape[:-1]), (R0 @ axes[:, 1, :, None])[..., 0],
+                      (R01 @ axes[:, 2, :, None])[..., 0]], -2)  # [knot, arm, joint, xyz]
+        d = np.swapaxes(self.arm_jacobians, -1, -2)
+        v = v_j.reshape(-1, layout.NUM_ARMS, 3, 1)
+        return np.stack([cross(z[:, :, j], (v[:, :, j:] * d[:, :, j:]).sum(2))
+                         + cross((v[:, :, :j] * z[:, :, :j]).sum(2), d[:, :, j]) for j in range(3)], -1)
+
+    @functools.cached_property
+    def hand_jacobian(self):
+        """dFK/dx (n, 2, 3, 16), see `hand_jacobians`."""
+        offsets = self.hand_offsets()
+        J = np.zeros((self.x.shape[0], layout.NUM_ARMS, 3, layout.STATE_SIZE))
+        J[:, :, 0, layout.POSITION.start] = J[:, :, 1, layout.POSITION.start + 1] = 1.0
+        W_columns = np.swapaxes(self.W, 1, 2)  # [knot, j, xyz]
+        J[:, :, :, layout.EULER] = np.swapaxes(cross(W_columns[:, None, :, :], offsets[:, :, None, :]), 2, 3)
+        arm_jacobians_W = self.R[:, None] @ self.arm_jacobians
+        for arm in range(layout.NUM_ARMS):
+            J[:, arm, :, _arm_columns(arm)] = arm_jacobians_W[:, arm]
+        return J
+
+    @functools.cached_property
+    def euler_derivatives(self):
+        """(W_j (n, 3, 3), dW/de_j (n, 3, 3, 3), omega_j (n, 3, 3), r_j (n, 3, 3)), [knot, j, ...]: per
+        Euler angle e_j the column W_j of W (dR/de_j = [W_j]x R), dW/de_j, the change of omega = W edot
+        at fixed rates (dW/de_j edot) and that of the CoM offset r = R com_B (W_j x r)."""
+        W_j = np.swapaxes(self.W, 1, 2)
+        dW = _euler_rate_map_derivatives(self.x[:, layout.EULER])
+        omega_j = (dW @ self.base_velocity[:, None, 2:5, None])[..., 0]
+        r_j = cross(W_j, (self.R @ self.params.com_B)[:, None])
+        return W_j, dW, omega_j, r_j
+
+    @functools.cached_property
+    def base_velocity_jacobian(self):
+        """d qdot_b / dx (n, 5, 16) of `base_velocity` = A_b^-1 h_b: A_b^-1 on the momenta,
+        -A_b^-1 (dA_b/de_j) qdot_b on the Euler angles, zero elsewhere."""
+        m = self.params.upper_mass
+        R, omega, v_ball = self.R, self.omega, self.ball_velocity
+        W_j, _, omega_j, r_j = self.euler_derivatives
+        r = R @ self.params.com_B
+        I_P = R @ self.params.inertia_B @ np.swapaxes(R, 1, 2)
+        I_omega = (I_P @ omega[..., None])[..., 0]
+        # (dA_b/de_j) v, with A_b v = [M v_xy + m (omega x r)_xy; m r x v_ball + I_P omega].
+        dA_v = np.empty((R.shape[0], 3, 5))
+        dA_v[:, :, 0:2] = m * (cross(omega_j, r[:, None]) + cross(omega[:, None], r_j))[:, :, 0:2]
+        dA_v[:, :, 2:5] = (m * cross(r_j, v_ball[:, None]) + cross(W_j, I_omega[:, None])
+                           - (I_P[:, None] @ cross(W_j, omega[:, None])[..., None])[..., 0]
+                           + (I_P[:, None] @ omega_j[..., None])[..., 0])
+        A_inv = np.linalg.inv(self.momentum_matrix)
+        J = np.zeros((R.shape[0], 5, layout.STATE_SIZE))
+        J[:, :, layout.BASE_MOMENTUM] = A_inv
+        J[:, :, layout.EULER] = -A_inv @ np.swapaxes(dA_v, 1, 2)
+        return J
+
+
+def _arm_columns(arm: int) -> slice:
+    """The columns of arm `arm`'s joints in the state."""
+    return slice(layout.ARM_POSITIONS.start + 3 * arm, layout.ARM_POSITIONS.start + 3 * arm + 3)
 
 
 def base_velocity(params: SrbParameters, x: np.ndarray) -> np.ndarray:
@@ -377,16 +445,35 @@ def hand_jacobians(params: SrbParameters, x: np.ndarray, kinematics: Kinematics 
     centre plus R a_i(q_i); dR/de_j = [W_j]x R (W_j the j-th column of the Euler-rate map, since
     Rdot = [omega]x R with omega = W edot), so the Euler columns are W_j x (R a_i)."""
     k = kinematics or Kinematics(params, x)
-    offsets = k.hand_offsets()
-    J = np.zeros((x.shape[0], layout.NUM_ARMS, 3, layout.STATE_SIZE))
-    J[:, :, 0, layout.POSITION.start] = J[:, :, 1, layout.POSITION.start + 1] = 1.0
-    W_columns = np.swapaxes(k.W, 1, 2)  # [knot, j, xyz]
-    J[:, :, :, layout.EULER] = np.swapaxes(cross(W_columns[:, None, :, :], offsets[:, :, None, :]), 2, 3)
+    return k.ball_centre[:, None, :] + k.hand_offsets(), k.hand_jacobian
+
+
+def hand_velocity_jacobians(params: SrbParameters, x: np.ndarray, v_j: np.ndarray,
+                            kinematics: Kinematics | None = None):
+    """(pdot (n, 2, 3), dpdot/dx (n, 2, 3, 16), dpdot/dv_j (n, 2, 3, 6)) of `hand_velocities`,
+    analytically: pdot_i = v_ball + omega x o_i + R adot_i, o_i = R a_i the hand's offset and
+    adot_i = (da_i/dq_i) v_i, through qdot_b = A_b^-1 h_b (`Kinematics.base_velocity_jacobian`), the
+    Euler angles in omega = W edot and in R (dR/de_j = [W_j]x R) and the arm joints in o_i and in the
+    arm Jacobian (`Kinematics.arm_jacobian_derivative`)."""
+    k = kinematics or Kinematics(params, x)
+    n = x.shape[0]
+    dv = k.base_velocity_jacobian
+    W_j, _, omega_j, _ = k.euler_derivatives
+    d_omega = k.W @ dv[:, 2:5]
+    d_omega[:, :, layout.EULER] += np.swapaxes(omega_j, 1, 2)
+    d_offsets = k.hand_jacobian.copy()
+    d_offsets[..., layout.POSITION] = 0.0  # the ball's position moves the hands, not their offsets
+    J = _skew(k.omega)[:, None] @ d_offsets - _skew(k.hand_offsets()) @ d_omega[:, None]
+    J[:, :, 0:2] += dv[:, None, 0:2]
     arm_jacobians_W = k.R[:, None] @ k.arm_jacobians
+    adot_W = (arm_jacobians_W @ v_j.reshape(n, layout.NUM_ARMS, 3, 1))[..., 0]
+    J[..., layout.EULER] += np.swapaxes(cross(W_j[:, None], adot_W[:, :, None]), 2, 3)
+    dadot_W = k.R[:, None] @ k.arm_jacobian_derivative(v_j)
+    J_v = np.zeros((n, layout.NUM_ARMS, 3, 2 * 3))
     for arm in range(layout.NUM_ARMS):
-        columns = slice(layout.ARM_POSITIONS.start + 3 * arm, layout.ARM_POSITIONS.start + 3 * arm + 3)
-        J[:, arm, :, columns] = arm_jacobians_W[:, arm]
-    return k.ball_centre[:, None, :] + offsets, J
+        J[:, arm, :, _arm_columns(arm)] += dadot_W[:, arm]
+        J_v[:, arm, :, 3 * arm:3 * arm + 3] = arm_jacobians_W[:, arm]
+    return k.hand_velocities(v_j), J, J_v
 
 
 def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray, kinematics: Kinematics | None = None):
@@ -395,38 +482,23 @@ def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray, kine
 
     df/du is `input_matrix` (f is affine in u). Of df/dx only the angular-momentum rows l_dot and the
     base-pose rows qdot_b = v = A_b^-1 h_b are nonzero, through h_b (dv/dh = A_b^-1), the Euler angles
-    (dv/de_j = -A_b^-1 (dA_b/de_j) v, and R, W, r_com in l_dot: dR/de_j = [W_j]x R) and the arm joints
-    (the moment arms of the hand forces).
+    (dv/de_j = -A_b^-1 (dA_b/de_j) v, `Kinematics.base_velocity_jacobian`, and R, W, r_com in l_dot:
+    dR/de_j = [W_j]x R) and the arm joints (the moment arms of the hand forces).
     """
     k = kinematics or Kinematics(params, x)
     n = x.shape[0]
     m = params.upper_mass
     f = dynamics(params, x, u, k)
-    R, W, v = k.R, k.W, k.base_velocity
+    R, W = k.R, k.W
     omega, v_ball, offsets = k.omega, k.ball_velocity, k.hand_offsets()
-    edot = v[:, 2:5]
     r = R @ params.com_B
-    I_P = R @ params.inertia_B @ np.swapaxes(R, 1, 2)
     forces = u[:, HybridInput.CONTACT_FORCE].reshape(n, layout.NUM_ARMS, 3)
     gravity = np.array([0.0, 0.0, m * params.gravity])
-    A_inv = np.linalg.inv(k.momentum_matrix)
     # d l_dot / d v (v held in the Coriolis term -m v_ball x (omega x r), omega = W edot).
     D_v = np.empty((n, 3, 5))
     D_v[:, :, 0:2] = m * _skew(cross(omega, r))[:, :, 0:2]
     D_v[:, :, 2:5] = m * (_skew(v_ball) @ _skew(r) @ W)
-    # Per Euler angle j (axis 1): W_j, dW/de_j edot, d r / d e_j.
-    W_j = np.swapaxes(W, 1, 2)
-    dW = _euler_rate_map_derivatives(x[:, layout.EULER])
-    omega_j = (dW @ edot[:, None, :, None])[..., 0]
-    r_j = cross(W_j, r[:, None])
-    I_omega = (I_P @ omega[..., None])[..., 0]
-    # (dA_b/de_j) v, with A_b v = [M v_xy + m (omega x r)_xy; m r x v_ball + I_P omega].
-    dA_v = np.empty((n, 3, 5))
-    dA_v[:, :, 0:2] = m * (cross(omega_j, r[:, None]) + cross(omega[:, None], r_j))[:, :, 0:2]
-    dA_v[:, :, 2:5] = (m * cross(r_j, v_ball[:, None]) + cross(W_j, I_omega[:, None])
-                       - (I_P[:, None] @ cross(W_j, omega[:, None])[..., None])[..., 0]
-                       + (I_P[:, None] @ omega_j[..., None])[..., 0])
-    dv_de = -(A_inv[:, None] @ dA_v[..., None])[..., 0]  # (n, j, 5)
+    W_j, dW, omega_j, r_j = k.euler_derivatives
     # The yaw-torque axis n = N / N_z with N = W_1 x W_2.
     N = cross(W[:, :, 1], W[:, :, 2])
     dN = cross(dW[:, :, :, 1], W[:, None, :, 2]) + cross(W[:, None, :, 1], dW[:, :, :, 2])
@@ -435,16 +507,15 @@ def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray, kine
     explicit = (cross(cross(W_j[:, :, None], offsets[:, None]), forces[:, None]).sum(2)
                 + cross(r_j, gravity) + u[:, None, HybridInput.IMBD.start + 2, None] * d_axis
                 - m * cross(v_ball[:, None], cross(omega_j, r[:, None]) + cross(omega[:, None], r_j)))
+    dv = k.base_velocity_jacobian
     A = np.zeros((n, layout.STATE_SIZE, layout.STATE_SIZE))
     angular, pose = layout.ANGULAR_MOMENTUM, layout.BASE_POSE
-    A[:, angular, layout.BASE_MOMENTUM] = D_v @ A_inv
-    A[:, pose, layout.BASE_MOMENTUM] = A_inv
-    A[:, angular, layout.EULER] = np.swapaxes(explicit + (D_v[:, None] @ dv_de[..., None])[..., 0], 1, 2)
-    A[:, pose, layout.EULER] = np.swapaxes(dv_de, 1, 2)
+    A[:, angular] = D_v @ dv
+    A[:, angular, layout.EULER] += np.swapaxes(explicit, 1, 2)
+    A[:, pose] = dv
     moment_arms = -_skew(forces) @ (R[:, None] @ k.arm_jacobians)  # d(a x f)/da = -[f]x
     for arm in range(layout.NUM_ARMS):
-        columns = slice(layout.ARM_POSITIONS.start + 3 * arm, layout.ARM_POSITIONS.start + 3 * arm + 3)
-        A[:, angular, columns] = moment_arms[:, arm]
+        A[:, angular, _arm_columns(arm)] = moment_arms[:, arm]
     return f, A, input_matrix(params, x, k)
 
 
