@@ -89,8 +89,8 @@ def rows_and_jacobians(model: srb.SrbParameters, params: ContactParams, environm
     """`rows_from_hands` (n, 2, 12) and its Jacobians, each (n, 2, 12, 3): with respect to the arm's own
     hand centre, its hand centre at the next knot and its force (an arm's rows depend on nothing of
     the other arm's). The rows are bilinear in the contact frame and the velocity or force; the
-    frame's own derivative (nonzero only beside a wall's edge) is taken by complex step, and the gap's
-    is the walls' SDF gradient (soft_contact.frame_jacobians, gap_gradients)."""
+    frame's own derivative (nonzero only beside a wall's edge) and the gap's (the walls' SDF gradient)
+    are analytic (soft_contact.frame_jacobians, gap_gradients)."""
     n = hands.shape[0]
     e_n, de_n, e_t, de_t = frame_jacobians(environment, hands)
     gap, gradient = gap_gradients(model, environment, hands_next)

@@ -16,7 +16,6 @@ import numpy as np
 
 from wallbounce import layout, srb
 from wallbounce.contact_params import ContactParams
-from wallbounce.derivatives import complex_step_jacobian
 from wallbounce.environment import E_Z, Environment
 from wallbounce.layout import ContactImplicitInput, HybridInput
 
@@ -67,16 +66,10 @@ def gap_gradients(model: srb.SrbParameters, environment: Environment, hands: np.
 
 def frame_jacobians(environment: Environment, hands: np.ndarray):
     """(e_n (n, 2, 3), de_n/dp (n, 2, 3, 3) [knot, arm, xyz, p], e_t, de_t/dp) of `gaps_at`'s contact
-    frame, with respect to the hand centres p (n, 2, 3) in world. The frame turns with the hand only
-    beside a wall's vertical edge; its derivative is the complex step of `Environment.contact_frame` on
-    the hand centres alone."""
+    frame, with respect to the hand centres p (n, 2, 3) in world (real). The frame turns with the hand
+    only beside a wall's vertical edge (`Environment.contact_frame_derivative`)."""
     n = hands.shape[0]
-
-    def normal_at(p):
-        _, e_n, _ = environment.contact_frame(p)
-        return np.where(np.isnan(e_n.real), 0.0, e_n)
-
-    e_n, (de_n,) = complex_step_jacobian(normal_at, hands.reshape(-1, 3))
+    e_n, de_n = environment.contact_frame_derivative(hands.reshape(-1, 3))
     e_n, de_n = e_n.reshape(n, layout.NUM_ARMS, 3), de_n.reshape(n, layout.NUM_ARMS, 3, 3)
     e_t = np.stack([e_n[..., 1], -e_n[..., 0], np.zeros_like(e_n[..., 0])], -1)  # e_n x e_z
     de_t = np.zeros_like(de_n)
