@@ -132,10 +132,10 @@ def test_nan_state_never_reaches_an_actuator(shmoobot):
     assert body.guard.count >= 1 and arms.guard.count == 1 and drive.guard.count >= 1
     with pytest.raises(RuntimeError, match="non-finite"):
         evaluate(estimator, "x")
-    # A periodic update of the integrators leaves them untouched.
+    # The integrators' periodic updates leave them untouched.
     body_context = body.GetMyContextFromRoot(context)
-    np.testing.assert_array_equal(body.EvalUniquePeriodicDiscreteUpdate(body_context).get_vector().get_value(),
-                                  np.zeros(3))
+    Simulator(diagram, context).AdvanceTo(2.5 * body.params.update_period)
+    np.testing.assert_array_equal(body_context.get_discrete_state_vector().get_value(), np.zeros(3))
 
 
 def test_simulator_directly_on_the_diagram():

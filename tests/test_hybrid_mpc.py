@@ -1,5 +1,7 @@
 """The hybrid MPC: hard contact constraints on a fixed schedule, real-time vs exact, the LeafSystem."""
 
+import pickle
+
 import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
@@ -8,9 +10,10 @@ from pydrake.systems.analysis import Simulator
 from wallbounce import hybrid_contact, mpc_common, srb
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import BoxFootprint, Environment
-from wallbounce.hybrid_mpc import HybridMpc, HybridProblem, default_params, knots_with_events
+from wallbounce.hybrid_mpc import HybridMpc, HybridProblem, default_params, knots_with_events, make_hybrid_plan
 from wallbounce.model_plant import model_in_the_loop, srb_model_plant
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start
+from wallbounce.plan import Plan
 from wallbounce.reference import hold_position
 from wallbounce.schedule import ContactSchedule
 from wallbounce.trajectory_optimization import RealTimeSqp, solve_exact
@@ -62,6 +65,24 @@ def test_events_are_put_on_knots_and_the_others_spread_evenly():
     shared = knots_with_events(uniform, [10.30, 10.31])
     assert shared[6] == pytest.approx(10.30) and 10.31 not in shared
     np.testing.assert_allclose(knots_with_events(uniform, []), uniform)
+
+
+def test_a_hybrid_plan_derives_its_normal_forces_and_hands_when_first_read(fig6):
+    problem, times, _, x, u, _ = fig6
+    plan = make_hybrid_plan(problem, times, x, u)
+    assert "hand_positions" not in vars(plan) and "normal_forces" not in vars(plan)
+    copy = pickle.loads(pickle.dumps(plan))  # sent by a worker: still not derived
+    assert "hand_positions" not in vars(copy)
+    hands = srb.hand_positions(problem.model, x)
+    np.testing.assert_array_equal(plan.hand_positions, hands)
+    # The left hand is held on the wall (face x = 0.7, normal -x) in contact: its normal force is -f_x.
+    closed = np.nonzero(problem.modes[:, 0])[0]
+    np.testing.assert_allclose(plan.normal_forces[closed, 0], -plan.contact_forces[closed, 0, 0], atol=1e-9)
+    assert plan.normal_forces[closed, 0].max() > 10.0
+    assert copy == plan and not plan.hand_positions.flags.writeable
+    with pytest.raises(ValueError, match="geometry"):
+        Plan(times=times, states=x, inputs=plan.inputs, contact_forces=plan.contact_forces, normal_forces=None,
+             hand_positions=None)
 
 
 def test_fig6_schedule_gives_modes(fig6):

@@ -16,6 +16,8 @@ cannot be asked to have begun already; the gap row of stage 0 is already that of
 change only rewrites bounds: the program is never rebuilt.
 """
 
+import dataclasses
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 
@@ -58,6 +60,7 @@ class HybridProblem(TrackingProblem):
         self.path_slots = tuple(layout.NUM_ARMS * max(column) for column in zip(*counts))
         self.modes = np.zeros((N, layout.NUM_ARMS), bool)
         self._dts = np.full((N, 1), self.dt)
+        self.geometry = HybridPlanGeometry(model, environment)
         # Constant Jacobians of the (linear) tracking residuals.
         nx, nu = self.num_states, self.num_inputs
         self._rx = np.concatenate([np.diag(self._state_weights), np.zeros((nu, nx))])
@@ -271,11 +274,24 @@ def draft_as_hybrid_guess(draft: Plan, times: np.ndarray):
     return states, inputs
 
 
+@dataclasses.dataclass(frozen=True)
+class HybridPlanGeometry:
+    """A hybrid plan's normal forces (K, 2) and hand positions (K, 2, 3) from its states and contact
+    forces (its Plan.geometry): FK, and each force along the nearest wall's normal."""
+
+    model: srb.SrbParameters
+    environment: Environment
+
+    def __call__(self, states, contact_forces):
+        hands = srb.hand_positions(self.model, states)
+        _, e_n, _ = self.environment.contact_frame(hands.reshape(-1, 3))
+        e_n = np.nan_to_num(e_n.reshape(-1, layout.NUM_ARMS, 3))
+        return np.sum(contact_forces * e_n, axis=-1), hands
+
+
 def make_hybrid_plan(problem: HybridProblem, times, states, inputs) -> Plan:
+    """The plan of a hybrid solution; its normal forces and hand positions derived when first read."""
     held = np.vstack([inputs, inputs[-1:]])
     forces = held[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)
-    hands = srb.hand_positions(problem.model, states)
-    _, e_n, _ = problem.environment.contact_frame(hands.reshape(-1, 3))
-    e_n = np.nan_to_num(e_n.reshape(-1, layout.NUM_ARMS, 3))
-    return Plan(times=times, states=states, inputs=held, contact_forces=forces,
-                normal_forces=np.sum(forces * e_n, axis=-1), hand_positions=hands)
+    return Plan(times=times, states=states, inputs=held, contact_forces=forces, normal_forces=None,
+                hand_positions=None, geometry=problem.geometry)

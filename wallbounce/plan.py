@@ -18,6 +18,16 @@ def interpolate(knot_times: np.ndarray, values: np.ndarray, times) -> np.ndarray
     return values[k] + weight * (values[k + 1] - values[k])
 
 
+_DERIVED = ("normal_forces", "hand_positions")
+_ARRAYS = ("times", "states", "inputs", "contact_forces", *_DERIVED)
+
+
+def _set_array(plan, name: str, value) -> None:
+    array = np.array(value)
+    array.setflags(write=False)
+    object.__setattr__(plan, name, array)
+
+
 @dataclasses.dataclass(frozen=True, eq=False)
 class Plan:
     """A planned trajectory over knots at absolute times.
@@ -28,30 +38,54 @@ class Plan:
     States, forces and hand positions interpolate linearly between knots, inputs hold.
     A plan is never changed once made: it keeps read-only copies of the arrays it is given, so a deep
     copy of it can be the plan itself.
+
+    `geometry`, given with normal_forces and hand_positions None: a picklable function (states,
+    contact_forces) -> (normal_forces, hand_positions) that derives them on their first use. The
+    hybrid MPC makes 200 plans a second and a controller following them never reads them.
     """
 
     times: np.ndarray
     states: np.ndarray
     inputs: np.ndarray
     contact_forces: np.ndarray
-    normal_forces: np.ndarray
-    hand_positions: np.ndarray
+    normal_forces: np.ndarray | None
+    hand_positions: np.ndarray | None
+    geometry: object = None
 
     def __post_init__(self):
-        for field in dataclasses.fields(self):
-            array = np.array(getattr(self, field.name))
-            array.setflags(write=False)
-            object.__setattr__(self, field.name, array)
+        derived = self.normal_forces is None and self.hand_positions is None
+        if derived and self.geometry is None:
+            raise ValueError("a Plan needs normal_forces and hand_positions, or a geometry to derive them")
+        for name in _DERIVED if derived else ():
+            object.__delattr__(self, name)  # __getattr__ derives them when first read
+        for name in _ARRAYS:
+            if name in self.__dict__:
+                _set_array(self, name, getattr(self, name))
         k = len(self.times)
-        shapes = {"states": (k, 16), "contact_forces": (k, 2, 3), "normal_forces": (k, 2),
-                  "hand_positions": (k, 2, 3)}
-        for name, shape in shapes.items():
-            if np.shape(getattr(self, name)) != shape:
-                raise ValueError(f"Plan.{name} has shape {np.shape(getattr(self, name))}, expected {shape}")
+        if np.shape(self.states) != (k, 16) or np.shape(self.contact_forces) != (k, 2, 3):
+            raise ValueError(f"Plan.states and contact_forces have shapes {np.shape(self.states)}, "
+                             f"{np.shape(self.contact_forces)}, expected ({k}, 16), ({k}, 2, 3)")
+        if not derived:
+            self._check_derived()
         if np.shape(self.inputs)[0] != k:
             raise ValueError(f"Plan.inputs has {np.shape(self.inputs)[0]} rows for {k} knots")
         if k > 1 and not np.all(np.diff(self.times) > 0):
             raise ValueError("Plan.times must increase strictly")
+
+    def _check_derived(self):
+        k = len(self.times)
+        for name, shape in (("normal_forces", (k, 2)), ("hand_positions", (k, 2, 3))):
+            if np.shape(getattr(self, name)) != shape:
+                raise ValueError(f"Plan.{name} has shape {np.shape(getattr(self, name))}, expected {shape}")
+
+    def __getattr__(self, name):
+        # Only reached for attributes not set: the derived ones of a plan with a geometry.
+        if name not in _DERIVED or "geometry" not in self.__dict__:
+            raise AttributeError(name)
+        for field, value in zip(_DERIVED, self.geometry(self.states, self.contact_forces)):
+            _set_array(self, field, value)
+        self._check_derived()
+        return self.__dict__[name]
 
     @staticmethod
     def empty() -> "Plan":
@@ -130,15 +164,14 @@ class Plan:
         return self
 
     def __reduce__(self):
-        # Rebuilt through the constructor (checked, read-only, no caches): plans go to and from MPC
-        # worker processes.
-        return Plan, tuple(getattr(self, f.name) for f in dataclasses.fields(self))
+        # Rebuilt through the constructor (checked, read-only, no caches, derived fields not derived
+        # here): plans go to and from MPC worker processes.
+        return Plan, tuple(self.__dict__.get(f.name) for f in dataclasses.fields(self))
 
     def __eq__(self, other) -> bool:
         if not isinstance(other, Plan):
             return NotImplemented
-        return all(np.array_equal(getattr(self, f.name), getattr(other, f.name))
-                   for f in dataclasses.fields(self))
+        return all(np.array_equal(getattr(self, name), getattr(other, name)) for name in _ARRAYS)
 
     def __repr__(self) -> str:
         if not self.num_knots:
