@@ -11,7 +11,7 @@ from pydrake.systems.analysis import Simulator
 from wallbounce import layout, mpc_common, srb
 from wallbounce.body_controller import D_LEAN, D_POSITION, D_VELOCITY, D_YAW, DESIRED_SIZE, standing_still
 from wallbounce.plan import Plan
-from wallbounce.plan_follower import PlanFollower, PlanLatency, com_lean
+from wallbounce.plan_follower import PlanFollower, PlanLatency, com_lean, latency_poll_period
 from wallbounce.robot import NOMINAL_ARM_POSITIONS
 
 
@@ -142,6 +142,25 @@ def test_latency_releases_each_plan_after_its_solve_time(model):
     fixed.GetInputPort("plan").FixValue(fixed_context, AbstractValue.Make(first))
     Simulator(fixed, fixed_context).AdvanceTo(0.001)
     assert fixed.get_output_port().Eval(fixed_context) == first
+
+
+def test_latency_poll_period_divides_the_mpc_period_and_the_latency(model):
+    assert latency_poll_period(1 / 15, 0.02) == pytest.approx(1 / 150)
+    assert latency_poll_period(1 / 200, 0.02) == pytest.approx(0.005)
+    assert latency_poll_period(1 / 200, 0.0213) == 1e-3  # 0.1 ms would be finer than the finest
+    assert latency_poll_period(1 / 200, -1.0) == latency_poll_period(1 / 200, 0.0) == 1e-3
+    # A 15 Hz plan polled at 150 Hz is released exactly 20 ms after its tick at 1/15 s.
+    period = latency_poll_period(1 / 15, 0.02)
+    latency = PlanLatency(period, fixed_latency=0.02)
+    context = latency.CreateDefaultContext()
+    latency.GetInputPort("statistics").FixValue(context, np.zeros(mpc_common.STATISTICS_SIZE))
+    plan = moving_plan(model, start=1 / 15)
+    latency.GetInputPort("plan").FixValue(context, AbstractValue.Make(plan))
+    simulator = Simulator(latency, context)
+    simulator.AdvanceTo(1 / 15 + 0.02 - 1e-4)
+    assert latency.get_output_port().Eval(context).num_knots == 0
+    simulator.AdvanceTo(1 / 15 + 0.02 + 1e-4)
+    assert latency.get_output_port().Eval(context) == plan
 
 
 def test_a_plan_is_an_immutable_value_shared_by_its_copies(model):

@@ -271,7 +271,7 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
     (None for those left out)."""
     from wallbounce.contact_implicit_mpc import ContactImplicitMpc
     from wallbounce.hybrid_mpc import HybridMpc
-    from wallbounce.plan_follower import PlanFollower, PlanLatency
+    from wallbounce.plan_follower import PlanFollower, PlanLatency, latency_poll_period
     from wallbounce.reference_planner import ReferencePlanner
     from wallbounce.schedule import ContactScheduleExtractor
     from wallbounce.srb import SrbParameters
@@ -281,6 +281,9 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
 
     def in_worker(latency):
         return scenario.latency.worker_processes and latency >= 0
+
+    def delay(mpc_params, latency):
+        return PlanLatency(latency_poll_period(1.0 / mpc_params.rate, latency), fixed_latency=fixed(latency))
 
     model = SrbParameters.from_plant(plant, instance)
     environment = Environment([w.footprint() for w in scenario.walls] if scenario.arm_contacts else [])
@@ -292,7 +295,8 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
     ci = builder.AddNamedSystem("contact_implicit_mpc", ContactImplicitMpc(
         model, environment, scenario.contact, scenario.contact_implicit_mpc,
         worker_process=in_worker(scenario.latency.contact_implicit)))
-    ci_delay = builder.AddNamedSystem("draft_latency", PlanLatency(fixed_latency=fixed(scenario.latency.contact_implicit)))
+    ci_delay = builder.AddNamedSystem("draft_latency", delay(scenario.contact_implicit_mpc,
+                                                             scenario.latency.contact_implicit))
     follower = builder.AddNamedSystem("plan_follower", PlanFollower(model))
     x = estimator.GetOutputPort("x")
     for system in (planner, ci, follower):
@@ -308,7 +312,7 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
         hybrid = builder.AddNamedSystem("hybrid_mpc", HybridMpc(
             model, environment, scenario.contact, scenario.hybrid_mpc,
             worker_process=in_worker(scenario.latency.hybrid)))
-        hybrid_delay = builder.AddNamedSystem("plan_latency", PlanLatency(fixed_latency=fixed(scenario.latency.hybrid)))
+        hybrid_delay = builder.AddNamedSystem("plan_latency", delay(scenario.hybrid_mpc, scenario.latency.hybrid))
         builder.Connect(x, hybrid.GetInputPort("x"))
         builder.Connect(planner.GetOutputPort("reference"), hybrid.GetInputPort("reference"))
         builder.Connect(ci_delay.GetOutputPort("delayed_plan"), extractor.GetInputPort("draft_plan"))

@@ -2,6 +2,7 @@
 plan's solve latency modelled."""
 
 import dataclasses
+import fractions
 import math
 
 import numpy as np
@@ -102,6 +103,19 @@ class _Desired:
         self.drive_force = np.zeros(3)
 
 
+def latency_poll_period(mpc_period: float, latency: float, finest: float = 1e-3) -> float:
+    """How often a PlanLatency must look at an MPC's plans to release each one exactly `latency` s after
+    its tick: the longest period dividing both the MPC's period and the latency (1/150 s for 15 Hz and
+    20 ms, 5 ms for 200 Hz and 20 ms). `finest` (s) when that would be shorter, or the latency is not
+    fixed (negative)."""
+    if latency <= 0:
+        return finest
+    a, b = (fractions.Fraction(v).limit_denominator(1_000_000) for v in (mpc_period, latency))
+    common = fractions.Fraction(math.gcd(a.numerator * b.denominator, b.numerator * a.denominator),
+                                a.denominator * b.denominator)
+    return float(common) if common >= finest else finest
+
+
 class PlanLatency(LeafSystem):
     """Passes each new plan on only once its solve time has elapsed after the tick that made it, so a
     simulation sees plans as late as the solver delivers them.
@@ -113,7 +127,8 @@ class PlanLatency(LeafSystem):
     Output port:
       delayed_plan (abstract Plan): the newest plan whose release time has passed.
     Abstract state: a _Released (plans waiting with their release times, the plan released, the newest
-    plan's start time: a plan is new when it starts later). Checked every `period`.
+    plan's start time: a plan is new when it starts later). Checked every `period`
+    (`latency_poll_period` gives the longest exact one for a fixed latency).
     `fixed_latency` (s), when set, replaces the measured solve time.
     """
 

@@ -320,12 +320,11 @@ class MultistageQp:
         """The binding rows of each stage packed into `slots` (N, slots, len(columns)), their lower and
         upper bounds (N, slots), and which slots hold a row (N, slots)."""
         order = np.argsort(~binding, axis=1, kind="stable")[:, :slots]
-        used = np.take_along_axis(binding, order, axis=1)
-        rows = np.take_along_axis(qp.path, order[:, :, None], axis=1)[:, :, columns]
+        stages = np.arange(len(order))[:, None]
+        used = binding[stages, order]
+        rows = qp.path[stages, order][:, :, columns]
         rows[~used] = 0.0
-        lower = np.take_along_axis(qp.path_lower, order, axis=1)
-        upper = np.take_along_axis(qp.path_upper, order, axis=1)
-        return rows, lower, upper, used
+        return rows, qp.path_lower[stages, order], qp.path_upper[stages, order], used
 
     def solve(self, qp: QpData):
         nx, nu, N = self.nx, self.nu, self.N
