@@ -75,6 +75,8 @@ def test_a_plan_is_opened_only_when_due():
     assert isinstance(state, MemoryFuture) and not state.done()
     latency = run.system.diagram.GetSubsystemByName("controller").GetSubsystemByName("plan_latency")
     released = latency.GetOutputPort("delayed_plan").Eval(latency.GetMyContextFromRoot(run.context))
+    solved = hybrid.solved_memory(context)  # for monitoring: what is solved so far, without waiting
+    assert not state.done() and 16 <= solved.ticks < 20 and solved.plan.start_time <= 0.09
     # Released by PlanLatency's update at 0.099 s, 20 ms after its tick.
     assert isinstance(released, Plan) and released.start_time == pytest.approx(0.075)
     assert hybrid.memory(context).ticks == 20  # the initialization and 19 periodic ticks, waited for

@@ -478,7 +478,8 @@ class MessageDrivenLoop:
             root = self.simulator.get_context()
             for key, name in (("hybrid", "hybrid_mpc"), ("contact_implicit", "contact_implicit_mpc")):
                 system = stack[name]
-                values = system.GetOutputPort("statistics").Eval(system.GetMyContextFromRoot(root))
+                # The latest tick solved: a status report never waits for an MPC's worker.
+                values = system.solved_memory(system.GetMyContextFromRoot(root)).statistics
                 stats[f"{key}_solve_ms"] = 1e3 * float(values[STAT_SOLVE_TIME])
                 stats[f"{key}_failures"] = int(values[STAT_FAILURES])
             extractor = stack["schedule_extractor"]

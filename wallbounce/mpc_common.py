@@ -217,6 +217,13 @@ class MpcSystem(LeafSystem):
         """The MpcMemory after the latest tick (waiting for a worker to solve it)."""
         return resolved(context.get_abstract_state(self._memory).get_value())
 
+    def solved_memory(self, context) -> MpcMemory:
+        """The MpcMemory of the latest tick solved so far, never waiting for a worker (for monitoring)."""
+        value = context.get_abstract_state(self._memory).get_value()
+        while isinstance(value, MemoryFuture) and not value.done():
+            value = value.parent  # a pending tick keeps the value it continues from
+        return resolved(value)
+
     def _output_plan(self, context, output):
         value = context.get_abstract_state(self._memory).get_value()
         if isinstance(value, MemoryFuture) and not value.done():
