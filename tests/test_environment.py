@@ -146,12 +146,15 @@ def medial_margin(walls: list[BoxFootprint], points: np.ndarray) -> np.ndarray:
     return np.minimum(between, within)
 
 
-def test_gradient_matches_central_differences():
+def points_off_the_medial_surfaces(seed: int):
+    """(environment, random points near its walls, each off the kinks of the SDF by at least 0.1 mm)."""
     walls = make_walls()
-    env = Environment(walls)
-    rng = np.random.default_rng(7)
-    points = random_points(rng, walls, n_per_kind=10)
-    points = points[medial_margin(walls, points) > 1e-4]
+    points = random_points(np.random.default_rng(seed), walls, n_per_kind=10)
+    return Environment(walls), points[medial_margin(walls, points) > 1e-4]
+
+
+def test_gradient_matches_central_differences():
+    env, points = points_off_the_medial_surfaces(7)
     assert len(points) > 100
     h = 1e-6
     fd = np.zeros_like(points)
@@ -164,11 +167,7 @@ def test_gradient_matches_central_differences():
 
 def test_contact_frame_derivative_matches_central_differences():
     """Beside faces (zero), beside edges and corners (the normal turns), above tops (no frame)."""
-    walls = make_walls()
-    env = Environment(walls)
-    rng = np.random.default_rng(11)
-    points = random_points(rng, walls, n_per_kind=10)
-    points = points[medial_margin(walls, points) > 1e-4]
+    env, points = points_off_the_medial_surfaces(11)
 
     def normal(p):
         _, e_n, _ = env.contact_frame(p)
