@@ -85,6 +85,20 @@ def test_a_hybrid_plan_derives_its_normal_forces_and_hands_when_first_read(fig6)
              hand_positions=None)
 
 
+def test_a_steps_cost_and_defect_are_evaluated_when_read_on_the_problem_as_it_was(model, fig6):
+    _, times, x0, x, u, _ = fig6
+    problem, _, params = fig6_problem(model)
+    sqp = RealTimeSqp(problem, params.sqp, params.solver)
+    x_step, u_step, info = sqp.step(x0, x, u)
+    sent = pickle.loads(pickle.dumps(info))  # as a worker sends it: still deferred
+    assert "cost" not in vars(info) and "cost" not in vars(sent)
+    expected = problem.cost_and_defect(x_step, u_step)
+    problem.set_reference(reference_states(hold_position([1.0, 0.0]), times, 0.0))  # the next tick's
+    assert (info.cost, info.defect) == expected == (sent.cost, sent.defect)
+    assert problem.cost_and_defect(x_step, u_step)[0] != expected[0]  # the reference does matter
+    assert info.evaluate is None  # evaluated once, the problem's copy let go
+
+
 def test_fig6_schedule_gives_modes(fig6):
     problem, times, *_ = fig6
     closed = problem.modes[:, 0]

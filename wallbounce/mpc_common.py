@@ -142,7 +142,7 @@ class MpcMemory:
     its own copy and never changes an array or plan in place, so copies may share them."""
 
     plan: Plan | None = None
-    statistics: np.ndarray = dataclasses.field(default_factory=lambda: np.zeros(STATISTICS_SIZE))
+    status: int = STATUS_SOLVED  # of the last tick
     ticks: int = 0
     total_solve_time: float = 0.0  # wall time of all solves so far, s
     failures: int = 0
@@ -152,6 +152,16 @@ class MpcMemory:
     schedule: object = None  # the hybrid MPC: the contact schedule of the last solve
     leading_modes: np.ndarray | None = None  # the hybrid MPC: the first stages' modes at the last solve
     fallback_guess: tuple | None = None  # the hybrid MPC: the guess to retry from within a tick
+
+    @property
+    def statistics(self) -> np.ndarray:
+        """The statistics output's values (see MpcSystem); zeros before the first tick."""
+        info = self.last_info
+        if not self.ticks:
+            return np.zeros(STATISTICS_SIZE)
+        return np.array([self.ticks, info.solve_time if info else 0.0, info.iterations if info else 0,
+                         info.qp_iterations if info else 0, self.status, info.cost if info else np.nan,
+                         self.failures, self.rejected])
 
     def __deepcopy__(self, memo) -> "MpcMemory":
         # Drake clones a Python abstract state by deep copy around every unrestricted update; a deep
@@ -321,12 +331,8 @@ class MpcSystem(LeafSystem):
                 status = STATUS_FAILED
                 _log.warning("%s: solve failed at t = %.3f s (%s); previous plan kept",
                              self.get_name(), inputs.time, info.status)
-        memory.last_info, memory.last_x0 = info, x0.copy()
+        memory.last_info, memory.last_x0, memory.status = info, x0.copy(), status
         memory.total_solve_time += info.solve_time if info else 0.0
-        memory.statistics = np.array([
-            memory.ticks, info.solve_time if info else 0.0, info.iterations if info else 0,
-            info.qp_iterations if info else 0, status, info.cost if info else np.nan, memory.failures,
-            memory.rejected])
         return memory
 
 

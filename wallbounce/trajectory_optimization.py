@@ -13,7 +13,9 @@ Both MPCs are such problems (contact_implicit_mpc, hybrid_mpc).
    chosen by name, with derivatives handed to the solver through AutoDiffXd.
 """
 
+import copy
 import dataclasses
+import functools
 import time
 
 import numpy as np
@@ -120,16 +122,33 @@ class SqpOptions:
 @dataclasses.dataclass
 class StepInfo:
     """What an SQP call did: success, QP solver status, SQP steps, QP iterations (sum), cost and
-    dynamics defect (max abs) at the returned point, step size (max abs, scaled), wall time (s)."""
+    dynamics defect (max abs) at the returned point, step size (max abs, scaled), wall time (s).
+
+    `evaluate`, given with cost and defect None: a picklable function that returns them, called on
+    their first use. The real-time step defers them so: they cost the hybrid MPC's tick a tenth of it
+    (a dynamics evaluation), and only its statistics read them."""
 
     success: bool
     status: str
     iterations: int
     qp_iterations: int
-    cost: float
-    defect: float
+    cost: float | None
+    defect: float | None
     step: float
     solve_time: float
+    evaluate: object = None
+
+    def __post_init__(self):
+        if self.cost is None and self.defect is None and self.evaluate is not None:
+            del self.cost, self.defect  # __getattr__ evaluates them when first read
+
+    def __getattr__(self, name):
+        # Only reached for attributes not set: the deferred cost and defect.
+        if name not in ("cost", "defect") or self.__dict__.get("evaluate") is None:
+            raise AttributeError(name)
+        self.cost, self.defect = self.evaluate()
+        self.evaluate = None
+        return self.__dict__[name]
 
 
 @dataclasses.dataclass
@@ -426,9 +445,11 @@ class RealTimeSqp:
                 break
             x, u = x + dx * self._sx, u + du * self._su
             step = float(max(np.abs(dx).max(), np.abs(du).max()))
-        cost, defect = self.problem.cost_and_defect(x, u)
+        # Evaluated when read, on a copy of the problem as this tick set it up (its reference and stages
+        # are replaced, never changed in place, by the next tick).
+        evaluate = functools.partial(type(self.problem).cost_and_defect, copy.copy(self.problem), x, u)
         info = StepInfo(success=success, status=status, iterations=done, qp_iterations=qp_iterations,
-                        cost=cost, defect=defect, step=step, solve_time=time.perf_counter() - start)
+                        cost=None, defect=None, step=step, solve_time=time.perf_counter() - start, evaluate=evaluate)
         return x, u, info
 
     def solve_to_convergence(self, x0, x_guess, u_guess, tolerance=1e-6, max_iterations=200):
