@@ -391,6 +391,8 @@ class MultistageQp:
             # QP serves the later ones (recomputing it took a third of a step).
             settings.preconditioner_reuse_on_update = True
             settings.verbose = False
+            # One thread: each MPC has a process (and a core) of its own already.
+            settings.num_threads = 1
             self._solver.setup(**data)
         else:
             self._solver.update(**data)
