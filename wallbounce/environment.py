@@ -65,6 +65,14 @@ class BoxFootprint:
         )
 
 
+def _in_box_frame(footprint: BoxFootprint, points_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(R_WB (3, 3), the points (n, 3) in the box frame, rows R_BW (p - p_WBo)); complex safe."""
+    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
+    R_WB = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    p_WBo = np.array([footprint.center_xy[0], footprint.center_xy[1], footprint.half_extents[2]])
+    return R_WB, (np.atleast_2d(points_W) - p_WBo) @ R_WB
+
+
 def box_signed_distance(footprint: BoxFootprint, points_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Exact signed distance from points (n, 3) to a box, and its gradient (n, 3), both in world.
 
@@ -73,11 +81,8 @@ def box_signed_distance(footprint: BoxFootprint, points_W: np.ndarray) -> tuple[
     Complex-step safe: every branch (abs, max, the nearest face) is chosen on the real part, so a
     complex point gives the exact derivative along its imaginary part (see wallbounce.derivatives).
     """
-    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
-    R_WB = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    p_WBo = np.array([footprint.center_xy[0], footprint.center_xy[1], footprint.half_extents[2]])
+    R_WB, p_B = _in_box_frame(footprint, points_W)
     half = np.asarray(footprint.half_extents)
-    p_B = (np.atleast_2d(points_W) - p_WBo) @ R_WB  # rows: R_BW p
     sign = np.where(p_B.real >= 0.0, 1.0, -1.0)
     q = sign * p_B - half
     outside = np.where(q.real > 0.0, q, 0.0)
@@ -100,10 +105,7 @@ def box_distance_derivatives(footprint: BoxFootprint, points_W: np.ndarray):
     real points (n, 3), analytically. Outside the box the gradient is u = S q+ / |q+| in the box frame
     (S the octant's signs, q+ the positive part of |p_B| - half), whose derivative is
     S (diag(q > 0) - u u^T) S / |q+|: zero beside a face (one axis outside); inside it is constant."""
-    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
-    R_WB = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    p_WBo = np.array([footprint.center_xy[0], footprint.center_xy[1], footprint.half_extents[2]])
-    p_B = (np.atleast_2d(points_W) - p_WBo) @ R_WB
+    R_WB, p_B = _in_box_frame(footprint, points_W)
     sign = np.where(p_B >= 0.0, 1.0, -1.0)
     q = sign * p_B - np.asarray(footprint.half_extents)
     outside = np.maximum(q, 0.0)
@@ -179,7 +181,6 @@ class Environment:
         if np.ndim(points_W) == 1:
             return distance[0], e_normal[0], e_tangent[0]
         return distance, e_normal, e_tangent
-
 
     def contact_frame_derivative(self, points_W) -> tuple[np.ndarray, np.ndarray]:
         """(e_normal (n, 3), d e_normal / d point (n, 3, 3)) of `contact_frame` at real points (n, 3),

@@ -28,6 +28,7 @@ from wallbounce.layout import ContactImplicitInput, HybridInput
 from wallbounce.mpc_common import MpcParams, MpcSystem, TrackingProblem
 from wallbounce.plan import Plan
 from wallbounce.schedule import ContactSchedule
+from wallbounce.soft_contact import gaps_at
 from wallbounce.trajectory_optimization import binding_rows
 
 STATE_SCALE = np.array([10, 10, 3, 3, 3, 0.5, 0.5, 0.5, 0.1, 0.1, *[0.5] * 6], float)
@@ -284,8 +285,7 @@ class HybridPlanGeometry:
 
     def __call__(self, states, contact_forces):
         hands = srb.hand_positions(self.model, states)
-        _, e_n, _ = self.environment.contact_frame(hands.reshape(-1, 3))
-        e_n = np.nan_to_num(e_n.reshape(-1, layout.NUM_ARMS, 3))
+        _, e_n, _ = gaps_at(self.model, self.environment, hands)
         return np.sum(contact_forces * e_n, axis=-1), hands
 
 

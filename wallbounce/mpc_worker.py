@@ -27,6 +27,8 @@ import traceback
 import weakref
 from multiprocessing.connection import Connection
 
+from wallbounce.plan import Plan
+
 _log = logging.getLogger("wallbounce.mpc")
 
 # A tick's result not received after this long (s) means the worker hangs: its ticks are solved here.
@@ -87,8 +89,6 @@ class PendingPlan:
         self.start_time = future.time
 
     def result(self):
-        from wallbounce.plan import Plan
-
         plan = self._future.result().plan
         return plan if plan is not None else Plan.empty()
 

@@ -126,7 +126,7 @@ class Plan:
             return np.array(values[0], float)
         if t >= knots[-1]:
             return np.array(values[-1], float)
-        k = bisect.bisect_right(knots, t) - 1
+        k = self._before(t)
         weight = (t - knots[k]) / (knots[k + 1] - knots[k])
         return values[k] + weight * (values[k + 1] - values[k])
 
