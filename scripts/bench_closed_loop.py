@@ -10,7 +10,8 @@ worker. From one further run (with workers) with every Python system's callbacks
 of the simulating process's wall time: each system (its callbacks' time less that of the other timed
 callbacks they trigger by evaluating their inputs, so that the shares do not overlap; and its mean
 time per call), handing ticks to the workers, waiting for them, and the rest (the plant, the
-framework, the timing itself). Writes docs/benchmarks/bench_closed_loop.json.
+framework, the timing itself). Before each run a host probe (bench_common.host_probe_ms) says how
+fast the shared host was. Writes docs/benchmarks/bench_closed_loop.json.
 Usage: python3 scripts/bench_closed_loop.py [--runs 3] [--seconds 4] [--output FILE]
 """
 
@@ -23,7 +24,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import summarize, write_results  # noqa: E402
+from bench_common import host_probe_ms, summarize, write_results  # noqa: E402
 
 from wallbounce import mpc_common  # noqa: E402
 from wallbounce.scenario import DEFAULT_SCENARIO, load_scenario  # noqa: E402
@@ -142,17 +143,19 @@ def main():
     parser.add_argument("--output", type=Path)
     args = parser.parse_args()
     factors = {"workers": [], "inline": []}
-    per_run = []
+    per_run, probes = [], []
     for index in range(args.runs):
         for mode in factors:
+            probe = host_probe_ms()
             run, wall, cpu, waited = _run(args.seconds, worker_processes=mode == "workers")
             factors[mode].append(args.seconds / wall)
+            probes.append(probe)
             counters = _counters(run)
-            per_run.append({"mode": mode, "realtime_factor": factors[mode][-1],
+            per_run.append({"mode": mode, "realtime_factor": factors[mode][-1], "host_probe_ms": probe,
                             "cpu_seconds_per_simulated_second": {n: c / args.seconds for n, c in cpu.items()},
                             "waited_for_worker_s": waited, "counters": counters})
             print(f"run {index + 1} {mode}: {args.seconds:.1f} s simulated in {wall:.1f} s "
-                  f"({factors[mode][-1]:.2f}x real time); CPU s per simulated s "
+                  f"({factors[mode][-1]:.2f}x real time; host probe {probe:.1f} ms); CPU s per simulated s "
                   + ", ".join(f"{n} {c / args.seconds:.2f}" for n, c in cpu.items())
                   + "".join(f"; waited {w:.2f} s for the {n} worker" for n, w in waited.items())
                   + "; " + "; ".join(f"{n} {c['failures']} failed of {c['ticks']} ticks"
@@ -166,12 +169,13 @@ def main():
     per_call = {name: 1e6 * timer.seconds[name] / max(timer.calls[name], 1) for name in SYSTEM_CALLBACKS}
     result = {"scenario": str(DEFAULT_SCENARIO.name), "simulated_seconds": args.seconds,
               "realtime_factor": summarize(factors["workers"]),
-              "realtime_factor_inline": summarize(factors["inline"]),
+              "realtime_factor_inline": summarize(factors["inline"]), "host_probe_ms": summarize(probes),
               "runs": per_run, "share_of_simulation_wall_time": breakdown, "microseconds_per_call": per_call,
               "calls_per_simulated_second": {name: calls / args.seconds for name, calls in timer.calls.items()}}
     path = write_results("bench_closed_loop", result, args.output)
     print(f"median real-time factor {result['realtime_factor']['median']:.3f}x with worker processes, "
-          f"{result['realtime_factor_inline']['median']:.3f}x inline; the simulating process's wall time "
+          f"{result['realtime_factor_inline']['median']:.3f}x inline (host probe median "
+          f"{result['host_probe_ms']['median']:.1f} ms); the simulating process's wall time "
           "in the timed run: " + ", ".join(f"{n} {100 * v:.1f} %" for n, v in breakdown.items())
           + "; us per call: " + ", ".join(f"{n} {v:.0f}" for n, v in per_call.items()) + f"; wrote {path}")
 

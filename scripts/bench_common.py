@@ -4,7 +4,10 @@ import json
 import os
 import platform
 import statistics
+import time
 from pathlib import Path
+
+import numpy as np
 
 RESULTS_DIR = Path(__file__).resolve().parent.parent / "docs" / "benchmarks"
 
@@ -18,6 +21,21 @@ def summarize(samples: list[float]) -> dict:
 
     return {"median": statistics.median(ordered), "p90": percentile(90), "p99": percentile(99),
             "max": ordered[-1], "min": ordered[0], "count": len(ordered)}
+
+
+def host_probe_ms(repeats: int = 5) -> float:
+    """Milliseconds this host takes now for a fixed mix of pure-Python arithmetic and numpy calls on
+    arrays of the MPCs' size (median of `repeats`). This shared host's speed drifts by a factor of two
+    or more within an hour: a probe taken beside each timed run says how fast the host was then."""
+    a, b = np.linspace(0.0, 1.0, 60).reshape(20, 3), np.linspace(1.0, 2.0, 60).reshape(20, 3)
+    samples = []
+    for _ in range(repeats + 1):  # the first is a warm-up
+        start = time.perf_counter()
+        total = 0.0
+        for i in range(2000):
+            total += (a[:, 1] * b[:, 2] - a[:, 2] * b[:, 1]).sum() + float(i) * 0.5
+        samples.append(1e3 * (time.perf_counter() - start))
+    return statistics.median(samples[1:])
 
 
 def write_results(name: str, results: dict, output: Path | None = None) -> Path:

@@ -99,6 +99,28 @@ def test_a_steps_cost_and_defect_are_evaluated_when_read_on_the_problem_as_it_wa
     assert info.evaluate is None  # evaluated once, the problem's copy let go
 
 
+def test_a_steps_hessians_are_reused_while_the_residual_jacobians_do_not_change(model, fig6):
+    _, _, x0, x, u, _ = fig6
+    problem, _, params = fig6_problem(model)
+    sqp = RealTimeSqp(problem, params.sqp, params.solver)
+    first = sqp.qp_data(x0, x, u, 0.01)
+    again = sqp.qp_data(x0, x + 0.01, u + 0.1, 0.01)  # the hybrid MPC's tracking residuals are linear
+    assert again.H is first.H and again.H_N is first.H_N and not first.H.flags.writeable
+    assert not np.array_equal(again.g, first.g)
+    # A different proximal weight, or residuals that change, give new Hessians, as computed afresh.
+    other = sqp.qp_data(x0, x, u, 0.02)
+    assert other.H is not first.H
+    np.testing.assert_allclose(other.H - first.H, 0.01 * np.broadcast_to(np.eye(first.H.shape[1]), first.H.shape),
+                               atol=1e-12)
+    sqp.qp_data(x0, x, u, 0.01)
+    problem._state_weights = 2.0 * problem._state_weights
+    problem._rx = 2.0 * problem._rx
+    changed = sqp.qp_data(x0, x, u, 0.01)
+    fresh = RealTimeSqp(problem, params.sqp, params.solver).qp_data(x0, x, u, 0.01)
+    assert changed.H is not first.H
+    np.testing.assert_array_equal(changed.H, fresh.H)
+
+
 def test_fig6_schedule_gives_modes(fig6):
     problem, times, *_ = fig6
     closed = problem.modes[:, 0]

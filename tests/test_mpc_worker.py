@@ -6,6 +6,7 @@ import logging
 import os
 import pickle
 import signal
+import socket
 import time
 import weakref
 
@@ -15,12 +16,13 @@ import pytest
 from wallbounce import mpc_worker
 from wallbounce.hybrid_mpc import HybridMpc
 from wallbounce.mpc_common import MpcMemory, TickInputs
-from wallbounce.mpc_worker import MemoryFuture, MpcWorker, PendingPlan, WorkerError
+from wallbounce.mpc_worker import MemoryFuture, MpcWorker, PendingPlan, SharingChannel, WorkerError
 from wallbounce.plan import Plan
 from wallbounce.scenario import DEFAULT_SCENARIO, load_scenario
 from wallbounce.simulation import ScenarioRun
 from wallbounce.srb import SrbParameters
 from wallbounce.environment import Environment
+from multiprocessing.connection import Connection
 
 # Past the shove at 0.5 s and the hand's touch-down on the wall: ticks with contact schedules.
 DURATION = 0.75
@@ -126,7 +128,7 @@ def hybrid_recipe():
 def test_an_exception_in_the_worker_is_raised_with_its_traceback():
     cls, arguments = hybrid_recipe()
     inline = cls(*arguments)
-    worker = MpcWorker((cls, arguments), weakref.WeakMethod(inline.advance), "test")
+    worker = MpcWorker((cls, arguments), weakref.WeakMethod(inline.advance), "test", inline.shared_values())
     bad = TickInputs(0.0, np.zeros(16), reference="not a Reference", ports={"schedule": None, "draft": None})
     with pytest.raises(AttributeError):
         inline.advance(MpcMemory(), bad)
@@ -158,3 +160,41 @@ def test_a_plan_survives_pickling(inline_run):
     assert copy == plan
     t = 0.5 * (plan.start_time + plan.end_time)
     np.testing.assert_array_equal(copy.state_at(t), plan.state_at(t))
+
+
+def test_messages_refer_to_the_values_both_ends_share(inline_run):
+    system = inline_run.system.hybrid_mpc
+    memory = memories(inline_run)["hybrid_mpc"]
+    plain_size = len(pickle.dumps(memory))
+    ours, theirs = socket.socketpair()
+    channel = SharingChannel(Connection(ours.detach()), "test", system.shared_values())
+    other_end = Connection(theirs.detach())
+    channel.send(memory)
+    message = other_end.recv_bytes()
+    assert len(message) < plain_size / 1.5
+    received = pickle.loads(message)  # in this process, the key names this system's own values
+    assert received.plan == memory.plan and received.plan.geometry is system.problem.geometry
+    deferred = received.last_info.evaluate.args[0]  # the problem as the tick set it up
+    assert deferred.model is system.problem.model and deferred._rx is system.problem._rx
+    np.testing.assert_array_equal(deferred._reference, memory.last_info.evaluate.args[0]._reference)
+    assert (received.last_info.cost, received.last_info.defect) == (memory.last_info.cost, memory.last_info.defect)
+    channel.close()
+    other_end.close()
+    assert "test" not in mpc_worker._SHARED
+    # And from a worker: its plans come with this process's own geometry.
+    run = disturbance_run(True)
+    run.simulator.AdvanceTo(0.1)
+    memory = memories(run)["hybrid_mpc"]
+    assert memory.plan.geometry is run.system.hybrid_mpc.problem.geometry
+
+
+def test_a_worker_whose_shared_values_differ_is_given_up(caplog):
+    cls, arguments = hybrid_recipe()
+    inline = cls(*arguments)
+    wrong = inline.shared_values()[1:]
+    worker = MpcWorker((cls, arguments), weakref.WeakMethod(inline.advance), "test", wrong)
+    inputs = TickInputs(0.0, np.zeros(16), None, ports={"schedule": None, "draft": None})
+    with caplog.at_level(logging.ERROR, logger="wallbounce.mpc"):
+        memory = worker.submit(MpcMemory(), inputs, False).result()
+    assert "shared values differ" in caplog.text and not worker.alive
+    assert memory.rejected == 1  # solved here instead (no reference: rejected)

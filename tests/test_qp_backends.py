@@ -108,3 +108,24 @@ def test_binding_rows_fill_slots_that_grow_when_a_stage_needs_more():
     assert backend._solver is solver
     expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(looser)
     np.testing.assert_allclose(du, expected[1], atol=1e-4)
+
+
+def test_the_same_read_only_hessians_are_not_searched_for_new_nonzeros_again():
+    qp = _random_qp(9, unused_input=NU - 1)
+    qp.H.setflags(write=False)
+    qp.H_N.setflags(write=False)
+    backend = MultistageQp(N, NX, NU, NG, SqpOptions())
+    backend.solve(qp)
+    masks = dict(backend._masks)
+    assert backend._seen_hessians == (qp.H, qp.H_N)
+    # The same arrays again are trusted to hold no new nonzeros; new arrays are searched.
+    dense = _random_qp(10)
+    dense.H, dense.H_N = qp.H, qp.H_N
+    backend.solve(dense)
+    assert backend._masks["H"] is masks["H"]
+    writeable = _random_qp(11)
+    dx, du, _, _ = backend.solve(writeable)
+    assert backend._seen_hessians == (None, None)
+    np.testing.assert_array_equal(backend._masks["H"], np.triu(np.ones((NX + NU, NX + NU), bool)))
+    expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(writeable)
+    np.testing.assert_allclose(du, expected[1], atol=1e-5)

@@ -2,6 +2,7 @@
 the MPC LeafSystem's tick (periodic unrestricted update, failure rules, statistics)."""
 
 import dataclasses
+import itertools
 import logging
 import weakref
 
@@ -208,6 +209,9 @@ class MpcSystem(LeafSystem):
             raise ValueError(f"unknown MPC solver '{params.solver}'")
         self._sqp = RealTimeSqp(problem, params.sqp, params.solver) if params.solver in QP_SOLVERS else None
         self._recipe = recipe
+        # Taken now, before any tick replaces a member of the problem: a worker's system, built from the
+        # recipe, has equal values in the same order.
+        self._shared_values = _members(recipe[1], vars(problem).values())
         self._worker_process = worker_process
         self._worker = None  # weakref to the newest MpcWorker
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
@@ -292,6 +296,11 @@ class MpcSystem(LeafSystem):
             value = self.advance(resolved(previous), inputs, converge)
         state.get_mutable_abstract_state(self._memory).set_value(value)
 
+    def shared_values(self) -> list:
+        """What this system and its worker's both hold, equal, and never change (the constructor's
+        arguments and the problem's members as constructed), which messages between them refer to."""
+        return self._shared_values
+
     def worker(self) -> MpcWorker | None:
         """The newest worker process of this system (None before its first tick, or inline)."""
         return self._worker() if self._worker is not None else None
@@ -303,7 +312,7 @@ class MpcSystem(LeafSystem):
             return previous.worker
         worker = self.worker()
         if worker is None:
-            worker = MpcWorker(self._recipe, weakref.WeakMethod(self.advance), self.get_name())
+            worker = MpcWorker(self._recipe, weakref.WeakMethod(self.advance), self.get_name(), self._shared_values)
             self._worker = weakref.ref(worker)
         return worker
 
@@ -334,6 +343,17 @@ class MpcSystem(LeafSystem):
         memory.last_info, memory.last_x0, memory.status = info, x0.copy(), status
         memory.total_solve_time += info.solve_time if info else 0.0
         return memory
+
+
+def _members(*groups) -> list:
+    """The values of the groups, and of the tuples among them, each object once, in order."""
+    values, seen = [], set()
+    for value in itertools.chain(*groups):
+        for member in (value, *(value if type(value) is tuple else ())):
+            if id(member) not in seen:
+                seen.add(id(member))
+                values.append(member)
+    return values
 
 
 _NO_REFERENCE = Reference(np.zeros(1), np.zeros((1, layout.STATE_SIZE)))

@@ -16,9 +16,11 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import io
 import itertools
 import logging
 import os
+import pickle
 import socket
 import subprocess
 import sys
@@ -33,6 +35,54 @@ _log = logging.getLogger("wallbounce.mpc")
 
 # A tick's result not received after this long (s) means the worker hangs: its ticks are solved here.
 RESULT_TIMEOUT = 120.0
+
+
+# What a process's messages may refer to instead of copying (see `SharingChannel`), by channel key:
+# in each process, that process's own objects.
+_SHARED: dict[str, list] = {}
+
+
+def _shared_value(key: str, index: int):
+    return _SHARED[key][index]
+
+
+class _SharingPickler(pickle.Pickler):
+    def __init__(self, file, key: str, index: dict):
+        super().__init__(file, pickle.HIGHEST_PROTOCOL)
+        self._key, self._index = key, index
+
+    def reducer_override(self, obj):
+        # Called for every object but a few builtin types (ints, floats, strings, tuples, lists, dicts).
+        i = self._index.get(id(obj))
+        return NotImplemented if i is None else (_shared_value, (self._key, i))
+
+
+class SharingChannel:
+    """A connection between an MPC system and its worker whose messages refer to the objects both
+    processes hold (`MpcSystem.shared_values`: its model, walls, parameters, its problem's constants),
+    equal and never changed, by their index instead of copying them: without it a tick's memory,
+    which holds a plan and a shallow copy of the problem, pickled to 28 KB, and pickling and
+    unpickling it took as long as a tenth of the tick."""
+
+    def __init__(self, connection: Connection, key: str, shared):
+        self._connection, self._key = connection, key
+        _SHARED[key] = list(shared)
+        self._index = {id(value): i for i, value in enumerate(_SHARED[key])}
+
+    def send(self, message) -> None:
+        buffer = io.BytesIO()
+        _SharingPickler(buffer, self._key, self._index).dump(message)
+        self._connection.send_bytes(buffer.getbuffer())
+
+    def recv(self):
+        return pickle.loads(self._connection.recv_bytes())
+
+    def poll(self, timeout: float) -> bool:
+        return self._connection.poll(timeout)
+
+    def close(self) -> None:
+        _SHARED.pop(self._key, None)
+        self._connection.close()
 
 
 class SAME:
@@ -109,7 +159,9 @@ class MpcWorker:
     converge)` (a WeakMethod) is the system's own tick, the fallback here.
     """
 
-    def __init__(self, recipe, advance, name: str):
+    def __init__(self, recipe, advance, name: str, shared):
+        """`shared`: the system's `shared_values()`, which the worker's rebuilt system must give again
+        (its first message says what it holds; a mismatch fails the worker)."""
         self._advance = advance
         self._name = name
         # A new interpreter running this module, not multiprocessing: its spawn and forkserver methods
@@ -123,8 +175,11 @@ class MpcWorker:
             [sys.executable, "-m", "wallbounce.mpc_worker", str(theirs.fileno()), str(level)],
             pass_fds=[theirs.fileno()], env=environment, stdin=subprocess.DEVNULL, preexec_fn=_lower_priority)
         theirs.close()
-        self._connection = Connection(ours.detach())
-        self._connection.send(recipe)
+        connection = Connection(ours.detach())
+        key = f"{os.getpid()}.{next(_channels)}"
+        connection.send((recipe, key))
+        self._connection = SharingChannel(connection, key, shared)
+        self._shared_types = _type_names(shared)
         # The process lives as long as this object: as long as a context's state holds a future of it
         # (pydrake keeps LeafSystems alive, so their deletion cannot end it).
         self._finalizer = weakref.finalize(self, _close, self._process, self._connection)
@@ -189,6 +244,10 @@ class MpcWorker:
                 except (EOFError, OSError) as error:
                     self._fail(f"its connection closed ({error!r})")
                     continue
+                if job == 0:  # the worker's first message: what its shared values are
+                    if payload != self._shared_types:
+                        self._fail(f"its system's shared values differ from this one's: {payload}")
+                    continue
                 received = self._pending.pop(job)
                 received._set(payload, None) if ok else received._set(None, payload)
             elif self._process.poll() is not None:
@@ -212,13 +271,20 @@ class MpcWorker:
         self._finalizer()
 
 
+_channels = itertools.count()
+
+
+def _type_names(values) -> list[str]:
+    return [type(value).__qualname__ for value in values]
+
+
 def _lower_priority() -> None:
     # A batch process does not preempt the process that wakes it: woken by each tick sent, a worker
     # of the usual policy preempted the simulation in the middle of its send (measured: 1 ms a send).
     os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
 
 
-def _close(process: subprocess.Popen, connection: Connection) -> None:
+def _close(process: subprocess.Popen, connection: SharingChannel) -> None:
     try:
         connection.send(None)
         process.wait(timeout=1.0)
@@ -231,11 +297,14 @@ def _close(process: subprocess.Popen, connection: Connection) -> None:
 
 
 def _serve(connection: Connection) -> None:
-    """The worker's loop: first the recipe; then (job, parent job, parent memory or None, inputs (with
-    SAME for values unchanged since the previous tick), converge, jobs to forget) in, (job, True,
-    memory) or (job, False, traceback) out; None or a closed connection ends it."""
-    cls, arguments = connection.recv()
+    """The worker's loop: first the recipe and the channel's key; then, through a SharingChannel, (job,
+    parent job, parent memory or None, inputs (with SAME for values unchanged since the previous tick),
+    converge, jobs to forget) in, (job, True, memory) or (job, False, traceback) out; None or a closed
+    connection ends it."""
+    (cls, arguments), key = connection.recv()
     system = cls(*arguments)
+    connection = SharingChannel(connection, key, system.shared_values())
+    connection.send((0, True, _type_names(system.shared_values())))
     memories = {}
     received = {}  # the latest reference and port values, by name: what SAME stands for
     while True:

@@ -264,6 +264,7 @@ class MultistageQp:
         ns = nx + nu
         self.num_variables = N * ns + nx
         self._solver = None
+        self._seen_hessians = (None, None)  # the last read-only H and H_N whose nonzeros are in the masks
         self._options = options
         # The diagonals always: PIQP's proximal terms live there.
         self._masks = {"H": np.eye(ns, dtype=bool), "H_N": np.eye(nx, dtype=bool),
@@ -277,8 +278,12 @@ class MultistageQp:
     def _grow(self, qp: QpData, equality, inequality) -> bool:
         """Adds the QP's nonzeros to the masks and its binding rows to the slots; True when any grew."""
         grew = False
-        blocks = {"H": np.triu(np.any(qp.H != 0, axis=0)), "H_N": np.triu(qp.H_N != 0),
-                  "dynamics": np.any(qp.dynamics != 0, axis=0)}
+        blocks = {"dynamics": np.any(qp.dynamics != 0, axis=0)}
+        if not (qp.H is self._seen_hessians[0] and qp.H_N is self._seen_hessians[1]):
+            blocks.update(H=np.triu(np.any(qp.H != 0, axis=0)), H_N=np.triu(qp.H_N != 0))
+            # Read-only Hessians (RealTimeSqp's, while unchanged) come again as the same arrays.
+            frozen = not (qp.H.flags.writeable or qp.H_N.flags.writeable)
+            self._seen_hessians = (qp.H, qp.H_N) if frozen else (None, None)
         if self.ng:
             blocks["path"] = np.any(qp.path != 0, axis=(0, 1))  # the columns any row touches
             for i, binding in enumerate((equality, inequality)):
@@ -426,6 +431,7 @@ class RealTimeSqp:
         self._sx, self._su = np.asarray(p.state_scale, float), np.asarray(p.input_scale, float)
         self.qp = MultistageQp(N, nx, nu, ng, o, p.path_slots) if solver == "piqp" else \
             ProgramQp(N, nx, nu, ng, solver, o)
+        self._hessians = {}  # name: (the arrays it was computed from, the Hessian)
 
     def step(self, x0: np.ndarray, x_guess: np.ndarray, u_guess: np.ndarray, proximal_weight: float | None = None,
              iterations: int | None = None):
@@ -496,6 +502,17 @@ class RealTimeSqp:
         cost = 0.5 * (float(np.sum(r * r)) + float(r_terminal @ r_terminal))
         return cost + self.DEFECT_PENALTY * float(np.abs((x[1:] - F) / self._sx).sum())
 
+    def _hessian(self, name: str, key: tuple, compute):
+        """compute(), or the read-only array it returned last time when the arrays of `key` equal last
+        time's: the Gauss-Newton Hessian of linear residuals (the hybrid MPC's) is the same every step."""
+        cached = self._hessians.get(name)
+        if cached is not None and all(np.array_equal(a, b) for a, b in zip(cached[0], key)):
+            return cached[1]
+        hessian = compute()
+        hessian.setflags(write=False)
+        self._hessians[name] = (tuple(np.array(a) for a in key), hessian)
+        return hessian
+
     def _solve_qp(self, x0, x, u, rho):
         return self.qp.solve(self.qp_data(x0, x, u, rho))
 
@@ -521,10 +538,11 @@ class RealTimeSqp:
             path_lower, path_upper = (lower - G) * w, (upper - G) * w
         u_lower, u_upper = p.input_bounds()
         x_lower, x_upper = p.state_bounds()
+        # matmul, not einsum: einsum's unoptimised contraction took 0.8 ms of a 1 ms qp_data here.
+        H = self._hessian("stage", (Jx, Ju, rho), lambda: np.swapaxes(J, 1, 2) @ J + rho * np.eye(nx + nu))
+        H_N = self._hessian("terminal", (J_terminal, rho), lambda: J_terminal.T @ J_terminal + rho * np.eye(nx))
         return QpData(
-            # matmul, not einsum: einsum's unoptimised contraction took 0.8 ms of a 1 ms qp_data here.
-            H=np.swapaxes(J, 1, 2) @ J + rho * np.eye(nx + nu), g=(r[:, None, :] @ J)[:, 0],
-            H_N=J_terminal.T @ J_terminal + rho * np.eye(nx), g_N=J_terminal.T @ r_terminal,
+            H=H, g=(r[:, None, :] @ J)[:, 0], H_N=H_N, g_N=J_terminal.T @ r_terminal,
             initial=(x0 - x[0]) / sx,
             dynamics=np.concatenate([A * sx * row, B * su * row], axis=2), dynamics_rhs=(x[1:] - F) / sx,
             path=path, path_lower=path_lower, path_upper=path_upper,
