@@ -184,6 +184,20 @@ def test_contact_frame_derivative_matches_central_differences():
     np.testing.assert_array_equal(Environment([]).contact_frame_derivative(points[:4])[1], np.zeros((4, 3, 3)))
 
 
+def test_distance_derivatives_match_the_sdf_and_central_differences_of_its_gradient():
+    env, points = points_off_the_medial_surfaces(12)
+    distance, gradient, derivative = env.distance_derivatives(points)
+    reference_distance, reference_gradient = env.signed_distance_and_normal(points)
+    np.testing.assert_allclose(distance, reference_distance, rtol=0.0, atol=1e-15)
+    np.testing.assert_allclose(gradient, reference_gradient, rtol=0.0, atol=1e-15)
+    h = 1e-7
+    fd = np.stack([(env.normal(points + h * axis) - env.normal(points - h * axis)) / (2 * h) for axis in np.eye(3)], -1)
+    np.testing.assert_allclose(derivative, fd, rtol=0.0, atol=1e-5)
+    assert np.abs(derivative).max() > 0.1  # some points lie beside an edge or corner
+    none = Environment([]).distance_derivatives(points[:3])
+    assert np.all(np.isinf(none[0])) and not np.any(none[1]) and not np.any(none[2])
+
+
 # ---------------------------------------------------------------------------------------------- 3
 @pytest.fixture
 def single_wall():

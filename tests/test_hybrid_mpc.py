@@ -170,8 +170,9 @@ def test_mode_switch_rewrites_bounds_only(model, solver):
     def structure():
         if solver == "clarabel":
             return len(sqp.qp.program.GetAllConstraints())
-        return [(m.indptr.tobytes(), m.indices.tobytes()) for m, _ in (sqp.qp._P, sqp.qp._A, sqp.qp._G)], \
-            sqp.qp._solver
+        layout = sqp.qp.layout  # PIQP: each count of binding rows has its layout, set up once
+        return [(m.indptr.tobytes(), m.indices.tobytes()) for m, _ in (layout.P, layout.A, layout.G)], \
+            layout.solver
 
     x0 = moving_state(model)
     guess = warm_start(None, times, x0, problem.num_inputs, problem)
@@ -185,7 +186,7 @@ def test_mode_switch_rewrites_bounds_only(model, solver):
     assert lower[9, right_gap] == 0.0 and upper[9, right_gap] == np.inf  # open before
     _, _, info = sqp.step(x0, *guess)
     assert info.success
-    assert structure() == before
+    assert structure() == before  # the other arm's contact binds as many rows: the same layout
 
 
 def _closed_loop(model, params, schedule):

@@ -99,9 +99,9 @@ def test_a_killed_worker_is_replaced_by_solving_inline(inline_run, caplog):
     assert isinstance(context.get_abstract_state(0).get_value(), MpcMemory)  # solved here since
     assert memories(run)["hybrid_mpc"].ticks == memories(inline_run)["hybrid_mpc"].ticks
     # Not bit for bit: this process's QP solver has not seen the worker's earlier QPs (it reuses the
-    # first one's preconditioner).
+    # first one's preconditioner), and PIQP stops at 3e-5 on the scaled rows.
     np.testing.assert_allclose(run.plant.GetPositions(run.plant_context),
-                               inline_run.plant.GetPositions(inline_run.plant_context), atol=1e-5)
+                               inline_run.plant.GetPositions(inline_run.plant_context), atol=2e-4)
 
 
 def test_a_hung_worker_is_given_up_after_the_timeout(monkeypatch, caplog):

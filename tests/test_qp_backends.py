@@ -6,6 +6,8 @@ import pytest
 from wallbounce.trajectory_optimization import MultistageQp, ProgramQp, QpData, SqpOptions
 
 N, NX, NU, NG = 6, 3, 2, 4
+# Tighter than the real-time default (3e-5 on the MPCs' scaled rows), to compare minimisers to 1e-5.
+OPTIONS = SqpOptions(piqp_eps_abs=1e-7, piqp_eps_rel=1e-8)
 
 
 def _random_qp(seed: int, unused_input: int | None = None) -> QpData:
@@ -39,7 +41,7 @@ def _random_qp(seed: int, unused_input: int | None = None) -> QpData:
 @pytest.mark.parametrize("seed", [0, 1, 2])
 def test_piqp_and_clarabel_find_the_same_minimiser(seed):
     qp = _random_qp(seed)
-    options = SqpOptions()
+    options = OPTIONS
     dx_c, du_c, status_c, _ = ProgramQp(N, NX, NU, NG, "clarabel", options).solve(qp)
     dx_p, du_p, status_p, iterations = MultistageQp(N, NX, NU, NG, options).solve(qp)
     assert dx_c is not None and dx_p is not None, (status_c, status_p)
@@ -59,12 +61,12 @@ def test_piqp_and_clarabel_find_the_same_minimiser(seed):
 
 
 def test_updates_reuse_the_solver_and_follow_new_data():
-    backend = MultistageQp(N, NX, NU, NG, SqpOptions())
+    backend = MultistageQp(N, NX, NU, NG, OPTIONS)
     first = backend.solve(_random_qp(3))
-    solver = backend._solver
+    solver = backend.layout.solver
     second = backend.solve(_random_qp(4))
-    assert backend._solver is solver
-    expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(_random_qp(4))
+    assert backend.layout.solver is solver
+    expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(_random_qp(4))
     np.testing.assert_allclose(second[1], expected[1], atol=1e-5)
     assert np.abs(first[1] - second[1]).max() > 1e-3
 
@@ -72,52 +74,63 @@ def test_updates_reuse_the_solver_and_follow_new_data():
 def test_an_infeasible_qp_is_reported_not_returned():
     qp = _random_qp(5)
     qp.u_lower[:] = 1.0  # above the upper bound 0.5
-    dx, du, status, _ = MultistageQp(N, NX, NU, NG, SqpOptions()).solve(qp)
+    dx, du, status, _ = MultistageQp(N, NX, NU, NG, OPTIONS).solve(qp)
     assert dx is None and du is None
     assert status != "PIQP_SOLVED"
 
 
 def test_a_nonzero_outside_the_pattern_grows_it_and_sets_the_solver_up_again():
     sparse = _random_qp(6, unused_input=NU - 1)
-    backend = MultistageQp(N, NX, NU, NG, SqpOptions())
+    backend = MultistageQp(N, NX, NU, NG, OPTIONS)
     assert backend.solve(sparse)[0] is not None
-    solver = backend._solver
-    assert backend.solve(sparse)[0] is not None and backend._solver is solver  # same pattern: updated
+    solver = backend.layout.solver
+    assert backend.solve(sparse)[0] is not None and backend.layout.solver is solver  # same pattern: updated
     dense = _random_qp(7)
     dx, du, _, _ = backend.solve(dense)
-    assert backend._solver is not solver
-    expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(dense)
+    assert backend.layout.solver is not solver
+    expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(dense)
     np.testing.assert_allclose(dx, expected[0], atol=1e-5)
     np.testing.assert_allclose(du, expected[1], atol=1e-5)
 
 
-def test_binding_rows_fill_slots_that_grow_when_a_stage_needs_more():
+def test_binding_rows_fill_as_many_slots_as_the_stage_that_needs_most_each_count_its_own_solver():
     qp = _random_qp(8)  # per stage: one equality row, two inequality rows, one free row
-    backend = MultistageQp(N, NX, NU, NG, SqpOptions(), slots=(1, 1))
+    qp.path_lower[2:, 1], qp.path_upper[2:, 1] = -np.inf, np.inf  # stages 2.. have one inequality
+    backend = MultistageQp(N, NX, NU, NG, OPTIONS)
     dx, du, _, _ = backend.solve(qp)
-    assert backend._slots == [1, 2]
-    assert backend._G[0].shape[0] == 2 * N and backend._A[0].shape[0] == (N + 1) * NX + N
-    expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(qp)
+    assert backend.layout.slots == (1, 2)
+    assert backend.layout.G[0].shape[0] == 2 * N and backend.layout.A[0].shape[0] == (N + 1) * NX + N
+    expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(qp)
     np.testing.assert_allclose(dx, expected[0], atol=1e-5)
     np.testing.assert_allclose(du, expected[1], atol=1e-5)
-    # Fewer binding rows on a later step leave slots empty (zero rows), without a new set-up.
-    solver = backend._solver
+    # Fewer binding rows on a later step: a smaller layout and a solver of its own; the first comes back.
+    two_rows = backend.layout
     looser = _random_qp(8)
     looser.path_lower[:, 2], looser.path_upper[:, 2] = -np.inf, np.inf
     dx, du, _, _ = backend.solve(looser)
-    assert backend._solver is solver
-    expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(looser)
+    assert backend.layout.slots == (1, 1) and backend.layout.solver is not two_rows.solver
+    expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(looser)
     np.testing.assert_allclose(du, expected[1], atol=1e-4)
+    backend.solve(qp)
+    assert backend.layout is two_rows
 
 
-def test_the_same_read_only_hessians_are_not_searched_for_new_nonzeros_again():
+def test_the_same_read_only_hessians_are_neither_passed_on_nor_searched_for_nonzeros_again():
     qp = _random_qp(9, unused_input=NU - 1)
     qp.H.setflags(write=False)
     qp.H_N.setflags(write=False)
-    backend = MultistageQp(N, NX, NU, NG, SqpOptions())
+    backend = MultistageQp(N, NX, NU, NG, OPTIONS)
     backend.solve(qp)
     masks = dict(backend._masks)
     assert backend._seen_hessians == (qp.H, qp.H_N)
+    # On the same pattern, the solver keeps the Hessians it has: only g and the rest are passed on.
+    solver = backend.layout.solver
+    same_pattern = _random_qp(12, unused_input=NU - 1)
+    same_pattern.H, same_pattern.H_N = qp.H, qp.H_N
+    dx, du, _, _ = backend.solve(same_pattern)
+    assert backend.layout.solver is solver and backend.layout.hessians == (qp.H, qp.H_N)
+    expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(same_pattern)
+    np.testing.assert_allclose(du, expected[1], atol=1e-5)
     # The same arrays again are trusted to hold no new nonzeros; new arrays are searched.
     dense = _random_qp(10)
     dense.H, dense.H_N = qp.H, qp.H_N
@@ -127,5 +140,5 @@ def test_the_same_read_only_hessians_are_not_searched_for_new_nonzeros_again():
     dx, du, _, _ = backend.solve(writeable)
     assert backend._seen_hessians == (None, None)
     np.testing.assert_array_equal(backend._masks["H"], np.triu(np.ones((NX + NU, NX + NU), bool)))
-    expected = ProgramQp(N, NX, NU, NG, "clarabel", SqpOptions()).solve(writeable)
+    expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(writeable)
     np.testing.assert_allclose(du, expected[1], atol=1e-5)

@@ -182,10 +182,9 @@ class Environment:
             return distance[0], e_normal[0], e_tangent[0]
         return distance, e_normal, e_tangent
 
-    def contact_frame_derivative(self, points_W) -> tuple[np.ndarray, np.ndarray]:
-        """(e_normal (n, 3), d e_normal / d point (n, 3, 3)) of `contact_frame` at real points (n, 3),
-        analytically; both zero where the frame does not exist (NaN in `contact_frame`). e_tangent's
-        derivative follows: e_t = (e_n,y, -e_n,x, 0)."""
+    def distance_derivatives(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(D (n,), ∇D (n, 3), d∇D / d point (n, 3, 3)) at real points (n, 3), analytically: those of
+        the nearest wall's `box_distance_derivatives`; with no walls D is inf and both derivatives zero."""
         points = np.atleast_2d(np.asarray(points_W, float))
         nearest = np.full(len(points), np.inf)
         gradient = np.zeros((len(points), 3))
@@ -194,15 +193,29 @@ class Environment:
             d, g, dg = box_distance_derivatives(wall, points)
             closer = d < nearest
             nearest[closer], gradient[closer], gradient_derivative[closer] = d[closer], g[closer], dg[closer]
-        horizontal = gradient * [1.0, 1.0, 0.0]
-        norm = np.sqrt(np.sum(horizontal * horizontal, axis=1))
-        exists = norm > 1e-12
-        inverse = np.where(exists, 1.0 / np.where(exists, norm, 1.0), 0.0)
-        e_normal = horizontal * inverse[:, None]
-        # e = h / |h| with h = P g: de/dp = (I - e e^T) P dg/dp / |h|.
-        gradient_derivative[:, 2, :] = 0.0
-        projector = np.eye(3) - e_normal[:, :, None] * e_normal[:, None, :]
-        return e_normal, (projector @ gradient_derivative) * inverse[:, None, None]
+        return nearest, gradient, gradient_derivative
+
+    def contact_frame_derivative(self, points_W) -> tuple[np.ndarray, np.ndarray]:
+        """(e_normal (n, 3), d e_normal / d point (n, 3, 3)) of `contact_frame` at real points (n, 3),
+        analytically; both zero where the frame does not exist (NaN in `contact_frame`). e_tangent's
+        derivative follows: e_t = (e_n,y, -e_n,x, 0)."""
+        _, gradient, gradient_derivative = self.distance_derivatives(points_W)
+        return frame_derivative(gradient, gradient_derivative)
+
+
+def frame_derivative(gradient: np.ndarray, gradient_derivative: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(e_normal (n, 3), its derivative (n, 3, 3)) from the SDF's gradient (n, 3) and the gradient's
+    derivative (n, 3, 3) (`Environment.distance_derivatives`): the contact frame's normal is the
+    horizontal part of the gradient, normalised; both zero where it has none."""
+    horizontal = gradient * [1.0, 1.0, 0.0]
+    norm = np.sqrt(np.sum(horizontal * horizontal, axis=1))
+    exists = norm > 1e-12
+    inverse = np.where(exists, 1.0 / np.where(exists, norm, 1.0), 0.0)
+    e_normal = horizontal * inverse[:, None]
+    # e = h / |h| with h = P g: de/dp = (I - e e^T) P dg/dp / |h|.
+    projected = gradient_derivative * np.array([1.0, 1.0, 0.0])[:, None]
+    projector = np.eye(3) - e_normal[:, :, None] * e_normal[:, None, :]
+    return e_normal, (projector @ projected) * inverse[:, None, None]
 
 
 WALL_COLOR = Rgba(0.75, 0.72, 0.68, 1.0)

@@ -25,7 +25,7 @@ from wallbounce import layout, srb
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import E_Z, Environment
 from wallbounce.layout import HybridInput
-from wallbounce.soft_contact import frame_jacobians, gap_gradients, gaps_at
+from wallbounce.soft_contact import contact_jacobians, gaps_at
 
 CONSTRAINT_ROWS = 12
 VELOCITY, GAP, NORMAL, TANGENT_PYRAMID, VERTICAL_PYRAMID, FORCE = (
@@ -90,10 +90,12 @@ def rows_and_jacobians(model: srb.SrbParameters, params: ContactParams, environm
     hand centre, its hand centre at the next knot and its force (an arm's rows depend on nothing of
     the other arm's). The rows are bilinear in the contact frame and the velocity or force; the
     frame's own derivative (nonzero only beside a wall's edge) and the gap's (the walls' SDF gradient)
-    are analytic (soft_contact.frame_jacobians, gap_gradients)."""
+    are analytic (soft_contact.contact_jacobians)."""
     n = hands.shape[0]
-    e_n, de_n, e_t, de_t = frame_jacobians(environment, hands)
-    gap, gradient = gap_gradients(model, environment, hands_next)
+    # One pass over the walls for both ends of the stage: the frame at this knot, the gap at the next.
+    both = contact_jacobians(model, environment, np.concatenate([hands, hands_next]))
+    gap, gradient = both[0][n:], both[1][n:]
+    e_n, de_n, e_t, de_t = (value[:n] for value in both[2:])
     inverse = 1.0 / np.asarray(dt, float)
     inverse_dt = _per_stage(inverse, 4)
     velocity = (hands_next - hands) * _per_stage(inverse, 3)

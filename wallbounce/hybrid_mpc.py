@@ -29,7 +29,6 @@ from wallbounce.mpc_common import MpcParams, MpcSystem, TrackingProblem
 from wallbounce.plan import Plan
 from wallbounce.schedule import ContactSchedule
 from wallbounce.soft_contact import gaps_at
-from wallbounce.trajectory_optimization import binding_rows
 
 STATE_SCALE = np.array([10, 10, 3, 3, 3, 0.5, 0.5, 0.5, 0.1, 0.1, *[0.5] * 6], float)
 INPUT_SCALE = np.array([50, 50, 3, *[20.0] * 6, *[2.0] * 6], float)
@@ -56,9 +55,6 @@ class HybridProblem(TrackingProblem):
         self._input_weights[HybridInput.JOINT_VELOCITY] = 1 / params.weights.joint_velocity
         self._input_bounds = hybrid_contact.input_bounds(model)
         self._mode_bounds = {closed: hybrid_contact.bounds(closed, contact) for closed in (False, True)}
-        # The most binding rows of one arm in either mode, for both arms.
-        counts = [[int(m.sum()) for m in binding_rows(*bounds)] for bounds in self._mode_bounds.values()]
-        self.path_slots = tuple(layout.NUM_ARMS * max(column) for column in zip(*counts))
         self.modes = np.zeros((N, layout.NUM_ARMS), bool)
         self._dts = np.full((N, 1), self.dt)
         self.geometry = HybridPlanGeometry(model, environment)

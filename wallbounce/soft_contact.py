@@ -16,7 +16,7 @@ import numpy as np
 
 from wallbounce import layout, srb
 from wallbounce.contact_params import ContactParams
-from wallbounce.environment import E_Z, Environment
+from wallbounce.environment import E_Z, Environment, frame_derivative
 from wallbounce.layout import ContactImplicitInput, HybridInput
 
 
@@ -55,26 +55,21 @@ def gaps_at(model: srb.SrbParameters, environment: Environment, hands: np.ndarra
     return gap, e_n.reshape(n, layout.NUM_ARMS, 3), e_t.reshape(n, layout.NUM_ARMS, 3)
 
 
-def gap_gradients(model: srb.SrbParameters, environment: Environment, hands: np.ndarray):
-    """(gap (n, 2) m, d gap / d hand centre (n, 2, 3)) for hand-sphere centres (n, 2, 3) in world: the
-    walls' SDF and its gradient, which is zero with no walls (the gap is inf there)."""
+def contact_jacobians(model: srb.SrbParameters, environment: Environment, hands: np.ndarray):
+    """(gap (n, 2) m, d gap / d hand centre (n, 2, 3), e_n (n, 2, 3), de_n/dp (n, 2, 3, 3) [knot, arm,
+    xyz, p], e_t, de_t/dp) at real hand-sphere centres p (n, 2, 3) in world, from one pass over the
+    walls (`Environment.distance_derivatives`): the gap, its gradient (zero with no walls, where the
+    gap is inf) and `gaps_at`'s contact frame, which turns with the hand only beside a wall's
+    vertical edge."""
     n = hands.shape[0]
-    distance, gradient = environment.signed_distance_and_normal(hands.reshape(-1, 3))
-    gap = distance.reshape(n, layout.NUM_ARMS) - model.arms.hand_radius
-    return gap, np.where(np.isfinite(gradient), gradient, 0.0).reshape(n, layout.NUM_ARMS, 3)
-
-
-def frame_jacobians(environment: Environment, hands: np.ndarray):
-    """(e_n (n, 2, 3), de_n/dp (n, 2, 3, 3) [knot, arm, xyz, p], e_t, de_t/dp) of `gaps_at`'s contact
-    frame, with respect to the hand centres p (n, 2, 3) in world (real). The frame turns with the hand
-    only beside a wall's vertical edge (`Environment.contact_frame_derivative`)."""
-    n = hands.shape[0]
-    e_n, de_n = environment.contact_frame_derivative(hands.reshape(-1, 3))
+    distance, gradient, gradient_derivative = environment.distance_derivatives(hands.reshape(-1, 3))
+    e_n, de_n = frame_derivative(gradient, gradient_derivative)
     e_n, de_n = e_n.reshape(n, layout.NUM_ARMS, 3), de_n.reshape(n, layout.NUM_ARMS, 3, 3)
     e_t = np.stack([e_n[..., 1], -e_n[..., 0], np.zeros_like(e_n[..., 0])], -1)  # e_n x e_z
     de_t = np.zeros_like(de_n)
     de_t[..., 0, :], de_t[..., 1, :] = de_n[..., 1, :], -de_n[..., 0, :]
-    return e_n, de_n, e_t, de_t
+    gap = distance.reshape(n, layout.NUM_ARMS) - model.arms.hand_radius
+    return gap, gradient.reshape(n, layout.NUM_ARMS, 3), e_n, de_n, e_t, de_t
 
 
 def contact_forces(model, params: ContactParams, environment, x, alpha, kinematics=None):
@@ -152,7 +147,7 @@ def dynamics_and_penalty_jacobians(model: srb.SrbParameters, params: ContactPara
     The chain rule through the hybrid input: xdot = f(x, u(x, u~)) with f's own Jacobians
     (srb.dynamics_jacobians), where the forces lambda_n (e_n + alpha_t e_t + alpha_z e_z) move with x
     through lambda_n = f(gap) (f'(gap) times the SDF's gradient times dFK/dx) and through the frame's
-    turn beside a wall's edge (`frame_jacobians`). The penalties' branches are taken as in the values:
+    turn beside a wall's edge (`contact_jacobians`). The penalties' branches are taken as in the values:
     penetration where the gap is negative, friction where |alpha| > mu; with no walls the gap is inf and
     force and gradients are zero.
     """
@@ -160,8 +155,7 @@ def dynamics_and_penalty_jacobians(model: srb.SrbParameters, params: ContactPara
     k = srb.Kinematics(model, x)
     alpha, v_j = u_ci[:, ContactImplicitInput.ALPHA], u_ci[:, ContactImplicitInput.JOINT_VELOCITY]
     hands, hands_x = srb.hand_jacobians(model, x, k)
-    gap, gradient = gap_gradients(model, environment, hands)
-    e_n, de_n, e_t, de_t = frame_jacobians(environment, hands)
+    gap, gradient, e_n, de_n, e_t, de_t = contact_jacobians(model, environment, hands)
     forces, normal = _forces(params, (gap, e_n, e_t, hands), alpha)
     slope, _ = activation_derivatives(_finite(gap), params)
     gap_x = (gradient[..., None, :] @ hands_x)[..., 0, :]  # (n, 2, 16)

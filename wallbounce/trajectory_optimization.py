@@ -43,9 +43,6 @@ class TrajectoryProblem:
     state_scale: np.ndarray
     input_scale: np.ndarray
     path_scale: np.ndarray | None = None  # (ng,) typical magnitude of each path-constraint row
-    # The most path rows of one stage that can be equalities and that can be (finite) inequalities at
-    # once, over all the stage's modes: sizes the multistage QP's row slots (None: ng each).
-    path_slots: tuple[int, int] | None = None
 
     def dynamics(self, x, u, stages=None):
         """(F (N, nx), dF/dx (N, nx, nx), dF/du (N, nx, nu))."""
@@ -109,10 +106,12 @@ class SqpOptions:
     osqp_rho: float = 0.01
     osqp_eps: float = 1e-4
     osqp_max_iter: int = 4000
-    # 1e-6 in scaled units is 1e-8 m on a gap row; at 1e-7 PIQP stalled on a few contact QPs with the
-    # primal residual at 1.3e-7 that Clarabel solved.
-    piqp_eps_abs: float = 1e-6
-    piqp_eps_rel: float = 1e-7
+    # 3e-5 in scaled units is 3e-7 m on a gap row and 6e-4 N on a force row, far below what one SQP
+    # step a tick leaves (millimetres): on a closed loop's hybrid QPs it took 6.6 PIQP iterations a QP
+    # against 7.5 at 1e-6, with the same failures and contact violations. At 1e-7 PIQP stalled on a
+    # few contact QPs with the primal residual at 1.3e-7 that Clarabel solved.
+    piqp_eps_abs: float = 3e-5
+    piqp_eps_rel: float = 3e-6
     # At PIQP's default 1e-4 it declared feasible contact QPs infeasible (Clarabel solved them, and
     # PIQP itself at 1e-8 in 11 iterations): most of the failed ticks of a bi-level closed loop.
     piqp_eps_infeasible: float = 1e-8
@@ -239,6 +238,19 @@ def binding_rows(lower: np.ndarray, upper: np.ndarray) -> tuple[np.ndarray, np.n
     return equality, ~equality & ~(np.isinf(lower) & np.isinf(upper))
 
 
+@dataclasses.dataclass
+class _SlotLayout:
+    """One row-slot count's patterns (each a CSC matrix and the permutation into its data) and the
+    PIQP solver set up on them (None until its first QP)."""
+
+    slots: tuple[int, int]
+    P: tuple
+    A: tuple
+    G: tuple | None
+    solver: object = None
+    hessians: tuple | None = None  # the read-only (H, H_N) the solver holds, if they were read-only
+
+
 class MultistageQp:
     """The QP handed to PIQP with its multistage KKT solver, which factors the stage-banded KKT system
     in one block recursion over the knots (as HPIPM does for OCS2) instead of as a general sparse
@@ -246,37 +258,41 @@ class MultistageQp:
 
     The sparsity pattern is the union of the nonzeros seen so far in each kind of stage block (cost,
     dynamics, path rows; the cost's upper triangle, which is all PIQP reads). The path rows that
-    bind, equalities and inequalities apart, fill a few row slots per stage (a row free on both sides
-    takes none): as many as the most any stage has needed so far. A step scatters new values into the
-    pattern and updates the solver's data; only a QP with a nonzero outside it, or more binding rows
-    than slots, sets the solver up again, on the grown pattern. The models' Jacobians are analytic, so
-    their structural zeros are exact and the pattern settles within the first contact switches.
-    Measured on the hybrid MPC's QPs (N = 20): unused rows, even zeroed, cost PIQP as much as used
-    ones, and posing all 24 contact rows of a stage twice took twice the time of the slots."""
+    bind, equalities and inequalities apart, fill as many row slots per stage as the stage that needs
+    the most (a row free on both sides takes none; other stages' unused slots are zero rows). Each
+    such count has a solver of its own, set up on its first QP and updated with new values after:
+    the hybrid MPC's QPs need 6 + 2 slots without a contact in the horizon, 7 + 6 with one arm's and
+    8 + 10 with both, and the smaller layouts solve in about 10 % less time. Hessians that come again
+    as the same read-only arrays (RealTimeSqp's, while the residual Jacobians do not change) are not
+    passed on again. Only a QP with a nonzero outside the pattern sets the solvers up again, on the
+    grown pattern. The models' Jacobians are analytic, so their structural zeros are exact and the
+    pattern settles within the first contact switches.
+    Measured on the hybrid MPC's QPs (N = 20): unused rows, even zeroed, cost PIQP time, and posing
+    all 24 contact rows of a stage twice took twice the time of the slots."""
 
-    def __init__(self, N: int, nx: int, nu: int, ng: int, options: SqpOptions,
-                 slots: tuple[int, int] | None = None):
-        """`slots`: equality and inequality path rows per stage to start with (default: ng each)."""
+    def __init__(self, N: int, nx: int, nu: int, ng: int, options: SqpOptions):
         import piqp  # the real-time path's QP solver; Drake does not wrap it
 
         self._piqp = piqp
         self.N, self.nx, self.nu, self.ng = N, nx, nu, ng
         ns = nx + nu
         self.num_variables = N * ns + nx
-        self._solver = None
+        self._layouts: dict[tuple[int, int], _SlotLayout] = {}
+        self.layout: _SlotLayout | None = None  # of the last QP solved
         self._seen_hessians = (None, None)  # the last read-only H and H_N whose nonzeros are in the masks
         self._options = options
         # The diagonals always: PIQP's proximal terms live there.
         self._masks = {"H": np.eye(ns, dtype=bool), "H_N": np.eye(nx, dtype=bool),
                        "dynamics": np.zeros((nx, ns), bool), "path": np.zeros(ns, bool)}
-        self._slots = list(slots if slots is not None else (ng, ng))  # equality, inequality rows a stage
+        self._entries = None  # the masks' nonzeros, for the layouts in use
         self._x_lower = np.full(self.num_variables, -np.inf)
         self._x_upper = np.full(self.num_variables, np.inf)
         self._u_index = (np.arange(N)[:, None] * ns + nx + np.arange(nu)).ravel()
         self._x_index = ((np.arange(N)[:, None] + 1) * ns + np.arange(nx)).ravel()
+        self._minus_ones = np.full((N, nx), -1.0)  # the -I blocks' entries
 
-    def _grow(self, qp: QpData, equality, inequality) -> bool:
-        """Adds the QP's nonzeros to the masks and its binding rows to the slots; True when any grew."""
+    def _grow(self, qp: QpData) -> bool:
+        """Adds the QP's nonzeros to the masks; True when any grew."""
         grew = False
         blocks = {"dynamics": np.any(qp.dynamics != 0, axis=0)}
         if not (qp.H is self._seen_hessians[0] and qp.H_N is self._seen_hessians[1]):
@@ -286,41 +302,36 @@ class MultistageQp:
             self._seen_hessians = (qp.H, qp.H_N) if frozen else (None, None)
         if self.ng:
             blocks["path"] = np.any(qp.path != 0, axis=(0, 1))  # the columns any row touches
-            for i, binding in enumerate((equality, inequality)):
-                needed = int(binding.sum(axis=1).max())
-                if needed > self._slots[i]:
-                    self._slots[i], grew = needed, True
         for name, nonzero in blocks.items():
             if np.any(nonzero & ~self._masks[name]):
                 self._masks[name] = self._masks[name] | nonzero
                 grew = True
         return grew
 
-    def _set_patterns(self):
+    def _layout(self, slots: tuple[int, int]) -> _SlotLayout:
         N, nx, ns = self.N, self.nx, self.nx + self.nu
-        self._entries = {name: np.nonzero(mask) for name, mask in self._masks.items()}
         (hr, hc), (tr, tc) = self._entries["H"], self._entries["H_N"]
         dr, dc = self._entries["dynamics"]
         (pc,) = self._entries["path"]
         stages = np.arange(N)[:, None]
-        self._P = self._pattern(np.concatenate([(stages * ns + hr).ravel(), N * ns + tr]),
-                                np.concatenate([(stages * ns + hc).ravel(), N * ns + tc]), self.num_variables)
+        P = self._pattern(np.concatenate([(stages * ns + hr).ravel(), N * ns + tr]),
+                          np.concatenate([(stages * ns + hc).ravel(), N * ns + tc]), self.num_variables)
 
-        def slot_rows(first_row, slots):
-            """(rows, cols) of `slots` dense path rows per stage from `first_row` on."""
-            rows = first_row + stages[:, :, None] * slots + np.arange(slots)[None, :, None] + 0 * pc
+        def slot_rows(first_row, count):
+            """(rows, cols) of `count` dense path rows per stage from `first_row` on."""
+            rows = first_row + stages[:, :, None] * count + np.arange(count)[None, :, None] + 0 * pc
             return rows.ravel(), np.broadcast_to(stages[:, :, None] * ns + pc, rows.shape).ravel()
 
         # A: the initial state, per interval [dynamics_k | -I], then the binding equality path rows.
-        equalities, inequalities = self._slots
+        equalities, inequalities = slots
         diagonal = np.arange(nx)
         a_rows = [diagonal, np.concatenate([nx * (stages + 1) + dr, nx * (stages + 1) + diagonal], 1).ravel()]
         a_cols = [diagonal, np.concatenate([stages * ns + dc, (stages + 1) * ns + diagonal], 1).ravel()]
         rows, cols = slot_rows((N + 1) * nx, equalities)
-        self._A = self._pattern(np.concatenate([*a_rows, rows]), np.concatenate([*a_cols, cols]),
-                                (N + 1) * nx + N * equalities)
-        self._G = self._pattern(*slot_rows(0, inequalities), N * inequalities) if inequalities else None
-        self._minus_ones = np.full((N, nx), -1.0)  # the -I blocks' entries
+        A = self._pattern(np.concatenate([*a_rows, rows]), np.concatenate([*a_cols, cols]),
+                          (N + 1) * nx + N * equalities)
+        G = self._pattern(*slot_rows(0, inequalities), N * inequalities) if inequalities else None
+        return _SlotLayout(slots, P, A, G)
 
     def _pattern(self, rows, cols, num_rows):
         """A CSC matrix holding the pattern, and the permutation from values listed in (rows, cols)
@@ -353,20 +364,28 @@ class MultistageQp:
     def solve(self, qp: QpData):
         nx, nu, N = self.nx, self.nu, self.N
         equality = inequality = None
+        slots = (0, 0)
         if self.ng:
             # Equalities are posed in A: an interior-point method converges poorly on l = g = u.
             equality, inequality = binding_rows(qp.path_lower, qp.path_upper)
-        if self._grow(qp, equality, inequality) or self._solver is None:
-            self._set_patterns()
-            self._solver = None
-        (hr, hc), (tr, tc) = self._entries["H"], self._entries["H_N"]
+            slots = (int(equality.sum(axis=1).max()), int(inequality.sum(axis=1).max()))
+        if self._grow(qp) or self._entries is None:
+            self._entries = {name: np.nonzero(mask) for name, mask in self._masks.items()}
+            self._layouts.clear()
+        if slots not in self._layouts:
+            self._layouts[slots] = self._layout(slots)
+        layout = self.layout = self._layouts[slots]
         dr, dc = self._entries["dynamics"]
-        P = self._filled(self._P, np.concatenate([qp.H[:, hr, hc].ravel(), qp.H_N[tr, tc]]))
-        c = np.concatenate([qp.g.ravel(), qp.g_N])
+        data = {"c": np.concatenate([qp.g.ravel(), qp.g_N])}
+        hessians = None if qp.H.flags.writeable or qp.H_N.flags.writeable else (qp.H, qp.H_N)
+        if (layout.solver is None or hessians is None or layout.hessians is None
+                or not (layout.hessians[0] is qp.H and layout.hessians[1] is qp.H_N)):
+            (hr, hc), (tr, tc) = self._entries["H"], self._entries["H_N"]
+            data["P"] = self._filled(layout.P, np.concatenate([qp.H[:, hr, hc].ravel(), qp.H_N[tr, tc]]))
+            layout.hessians = hessians  # the same read-only arrays next time: the solver has them
         a_values = [np.ones(nx), np.concatenate([qp.dynamics[:, dr, dc], self._minus_ones], axis=1).ravel()]
         b = [qp.initial, qp.dynamics_rhs.ravel()]
-        data = dict(P=P, c=c)
-        equalities, inequalities = self._slots
+        equalities, inequalities = slots
         (columns,) = self._entries["path"]
         if equalities:
             rows, value, _, used = self._gather(qp, equality, equalities, columns)
@@ -375,34 +394,43 @@ class MultistageQp:
         if inequalities:
             # An unused slot is a zero row with bounds [-1, 1] (always met, and no unbounded rows).
             rows, row_lower, row_upper, used = self._gather(qp, inequality, inequalities, columns)
-            data.update(G=self._filled(self._G, rows.ravel()), h_l=np.where(used, row_lower, -1.0).ravel(),
+            data.update(G=self._filled(layout.G, rows.ravel()), h_l=np.where(used, row_lower, -1.0).ravel(),
                         h_u=np.where(used, row_upper, 1.0).ravel())
-        data.update(A=self._filled(self._A, np.concatenate(a_values)), b=np.concatenate(b))
+        data.update(A=self._filled(layout.A, np.concatenate(a_values)), b=np.concatenate(b))
         self._x_lower[self._u_index], self._x_upper[self._u_index] = qp.u_lower.ravel(), qp.u_upper.ravel()
         self._x_lower[self._x_index], self._x_upper[self._x_index] = qp.x_lower.ravel(), qp.x_upper.ravel()
         data.update(x_l=self._x_lower, x_u=self._x_upper)
-        if self._solver is None:
-            self._solver = self._piqp.SparseSolver()
-            settings = self._solver.settings
-            settings.kkt_solver = self._piqp.sparse_multistage
-            settings.eps_abs = self._options.piqp_eps_abs
-            settings.eps_rel = self._options.piqp_eps_rel
-            settings.max_iter = self._options.piqp_max_iter
-            settings.eps_primal_inf = settings.eps_dual_inf = self._options.piqp_eps_infeasible
-            # Near the SQP's fixed point the steps and their objective go to zero and PIQP's
-            # duality-gap test stalls (gap 1e-5..1e-8 with residuals at 1e-10): residuals decide.
-            settings.check_duality_gap = False
-            # The variables and rows are scaled to order one already; the equilibration of the first
-            # QP serves the later ones (recomputing it took a third of a step).
-            settings.preconditioner_reuse_on_update = True
-            settings.verbose = False
-            # One thread: each MPC has a process (and a core) of its own already.
-            settings.num_threads = 1
-            self._solver.setup(**data)
+        if layout.solver is None:
+            layout.solver = self._new_solver()
+            layout.solver.setup(**data)
         else:
-            self._solver.update(**data)
-        status = self._solver.solve()
-        result = self._solver.result
+            layout.solver.update(**data)
+        return self._result(layout.solver)
+
+    def _new_solver(self):
+        solver = self._piqp.SparseSolver()
+        settings = solver.settings
+        settings.kkt_solver = self._piqp.sparse_multistage
+        settings.eps_abs = self._options.piqp_eps_abs
+        settings.eps_rel = self._options.piqp_eps_rel
+        settings.max_iter = self._options.piqp_max_iter
+        settings.eps_primal_inf = settings.eps_dual_inf = self._options.piqp_eps_infeasible
+        # Near the SQP's fixed point the steps and their objective go to zero and PIQP's
+        # duality-gap test stalls (gap 1e-5..1e-8 with residuals at 1e-10): residuals decide.
+        settings.check_duality_gap = False
+        # The variables and rows are scaled to order one already; the equilibration of the first
+        # QP serves the later ones (recomputing it took a third of a step).
+        settings.preconditioner_reuse_on_update = True
+        settings.verbose = False
+        # One thread: each MPC has a process (and a core) of its own already.
+        settings.num_threads = 1
+        return solver
+
+    def _result(self, solver):
+        """(dx (N+1, nx), du (N, nu), status, iterations) of the solve; dx, du None on failure."""
+        nx, nu, N = self.nx, self.nu, self.N
+        status = solver.solve()
+        result = solver.result
         iterations = int(result.info.iter)
         if status != self._piqp.PIQP_SOLVED or not np.all(np.isfinite(result.x)):
             return None, None, status.name, iterations
@@ -429,9 +457,9 @@ class RealTimeSqp:
         self.solver_name = solver
         N, nx, nu, ng = p.num_intervals, p.num_states, p.num_inputs, p.num_path_constraints
         self._sx, self._su = np.asarray(p.state_scale, float), np.asarray(p.input_scale, float)
-        self.qp = MultistageQp(N, nx, nu, ng, o, p.path_slots) if solver == "piqp" else \
+        self.qp = MultistageQp(N, nx, nu, ng, o) if solver == "piqp" else \
             ProgramQp(N, nx, nu, ng, solver, o)
-        self._hessians = {}  # name: (the arrays it was computed from, the Hessian)
+        self._gauss_newton_cache = {}  # name: (the arrays it was computed from, (J, H))
 
     def step(self, x0: np.ndarray, x_guess: np.ndarray, u_guess: np.ndarray, proximal_weight: float | None = None,
              iterations: int | None = None):
@@ -502,16 +530,22 @@ class RealTimeSqp:
         cost = 0.5 * (float(np.sum(r * r)) + float(r_terminal @ r_terminal))
         return cost + self.DEFECT_PENALTY * float(np.abs((x[1:] - F) / self._sx).sum())
 
-    def _hessian(self, name: str, key: tuple, compute):
-        """compute(), or the read-only array it returned last time when the arrays of `key` equal last
-        time's: the Gauss-Newton Hessian of linear residuals (the hybrid MPC's) is the same every step."""
-        cached = self._hessians.get(name)
+    def _gauss_newton(self, name: str, key: tuple, compute):
+        """compute() -> (scaled residual Jacobian, Gauss-Newton Hessian), or the read-only arrays it gave
+        last time when the arrays of `key` equal last time's: the hybrid MPC's tracking residuals are
+        linear, so both are the same every step (and the QP backend skips searching H for nonzeros)."""
+        cached = self._gauss_newton_cache.get(name)
         if cached is not None and all(np.array_equal(a, b) for a, b in zip(cached[0], key)):
             return cached[1]
-        hessian = compute()
-        hessian.setflags(write=False)
-        self._hessians[name] = (tuple(np.array(a) for a in key), hessian)
-        return hessian
+        value = compute()
+        for array in value:
+            array.setflags(write=False)
+        self._gauss_newton_cache[name] = (tuple(np.array(a) for a in key), value)
+        return value
+
+    def _stage_hessian(self, Jx, Ju, rho):
+        J = np.concatenate([Jx * self._sx, Ju * self._su], axis=2)  # (N, nr, nx + nu), scaled columns
+        return J, np.swapaxes(J, 1, 2) @ J + rho * np.eye(J.shape[2])
 
     def _solve_qp(self, x0, x, u, rho):
         return self.qp.solve(self.qp_data(x0, x, u, rho))
@@ -523,9 +557,11 @@ class RealTimeSqp:
         nx, nu = p.num_states, p.num_inputs
         dynamics, (r, Jx, Ju), path_rows = p.linearize(x[:-1], u)
         F, A, B = dynamics
-        J = np.concatenate([Jx * sx, Ju * su], axis=2)  # (N, nr, nx + nu), scaled columns
+        # matmul, not einsum: einsum's unoptimised contraction took 0.8 ms of a 1 ms qp_data here.
+        J, H = self._gauss_newton("stage", (Jx, Ju, rho), lambda: self._stage_hessian(Jx, Ju, rho))
         r_terminal, J_terminal = p.terminal_residuals(x[-1])
-        J_terminal = J_terminal * sx
+        J_terminal, H_N = self._gauss_newton("terminal", (J_terminal, rho), lambda: (
+            J_terminal * sx, (J_terminal * sx).T @ (J_terminal * sx) + rho * np.eye(nx)))
         # x_{k+1} + S dx_{k+1} = F + A S dx_k + B S du_k, each row divided by its state's scale so
         # that every constraint row is of order one (the QP solvers converge in far fewer iterations).
         row = 1.0 / sx[:, None]
@@ -538,9 +574,6 @@ class RealTimeSqp:
             path_lower, path_upper = (lower - G) * w, (upper - G) * w
         u_lower, u_upper = p.input_bounds()
         x_lower, x_upper = p.state_bounds()
-        # matmul, not einsum: einsum's unoptimised contraction took 0.8 ms of a 1 ms qp_data here.
-        H = self._hessian("stage", (Jx, Ju, rho), lambda: np.swapaxes(J, 1, 2) @ J + rho * np.eye(nx + nu))
-        H_N = self._hessian("terminal", (J_terminal, rho), lambda: J_terminal.T @ J_terminal + rho * np.eye(nx))
         return QpData(
             H=H, g=(r[:, None, :] @ J)[:, 0], H_N=H_N, g_N=J_terminal.T @ r_terminal,
             initial=(x0 - x[0]) / sx,
