@@ -362,7 +362,7 @@ class MultistageQp:
         return rows, qp.path_lower[stages, order], qp.path_upper[stages, order], used
 
     def solve(self, qp: QpData):
-        nx, nu, N = self.nx, self.nu, self.N
+        nx = self.nx
         equality = inequality = None
         slots = (0, 0)
         if self.ng:
@@ -554,7 +554,7 @@ class RealTimeSqp:
         """The QP of one Gauss-Newton step from (x, u) with proximal weight rho (scaled units)."""
         p = self.problem
         sx, su = self._sx, self._su
-        nx, nu = p.num_states, p.num_inputs
+        nx = p.num_states
         dynamics, (r, Jx, Ju), path_rows = p.linearize(x[:-1], u)
         F, A, B = dynamics
         # matmul, not einsum: einsum's unoptimised contraction took 0.8 ms of a 1 ms qp_data here.
