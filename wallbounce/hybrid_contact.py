@@ -102,26 +102,36 @@ def rows_and_jacobians(model: srb.SrbParameters, params: ContactParams, environm
     force = forces.reshape(n, layout.NUM_ARMS, 3)
     values = _rows(params, e_n, e_t, gap, velocity, force)
 
-    frame = np.stack([e_n, e_t, np.broadcast_to(E_Z, e_n.shape)], -2)  # rows e_n, e_t, e_z
-    v_dn, v_dt = (velocity[..., None, :] @ de_n)[..., 0, :], (velocity[..., None, :] @ de_t)[..., 0, :]
-    f_dn, f_dt = (force[..., None, :] @ de_n)[..., 0, :], (force[..., None, :] @ de_t)[..., 0, :]
-    mu = params.mu
-    R_p = np.zeros((n, layout.NUM_ARMS, CONSTRAINT_ROWS, 3))
-    R_p[..., VELOCITY, :] = -frame * inverse_dt
-    R_p[..., 0, :] += v_dn
-    R_p[..., 1, :] += v_dt
-    R_p[..., NORMAL, :] = f_dn
-    R_p[..., 5, :], R_p[..., 6, :] = f_dt - mu * f_dn, -f_dt - mu * f_dn
-    R_p[..., 7, :] = R_p[..., 8, :] = -mu * f_dn
+    frame_dt = np.stack([e_n, e_t, np.broadcast_to(E_Z, e_n.shape)], -2) * inverse_dt  # rows e_n, e_t, e_z
+    # d/dp of the rows through the frame's turn: (v, f) . d(e_n, e_t)/dp.
+    motion = np.stack([velocity, force], -2)  # (n, 2, 2, 3)
+    turns = np.concatenate([motion @ de_n, motion @ de_t], -2)  # rows v de_n, f de_n, v de_t, f de_t
+    by_position, by_force = _coefficients(params.mu)
+    R_p = by_position @ np.concatenate([-frame_dt, turns], -2)
     R_next = np.zeros_like(R_p)
-    R_next[..., VELOCITY, :] = frame * inverse_dt
+    R_next[..., VELOCITY, :] = frame_dt
     R_next[..., GAP, :] = gradient  # zero where no wall is near (gap inf, no normal)
-    R_f = np.zeros_like(R_p)
-    R_f[..., NORMAL, :] = e_n
-    R_f[..., 5, :], R_f[..., 6, :] = e_t - mu * e_n, -e_t - mu * e_n
-    R_f[..., 7, :], R_f[..., 8, :] = E_Z - mu * e_n, -E_Z - mu * e_n
-    R_f[..., FORCE, :] = np.eye(3)
+    R_f = by_force @ np.stack([e_n, e_t], -2)
+    R_f[..., VERTICAL_PYRAMID, 2] += (1.0, -1.0)  # +-e_z
+    R_f[..., FORCE, :] += np.eye(3)
     return values, R_p, R_next, R_f
+
+
+def _coefficients(mu: float):
+    """The rows' Jacobians as combinations: with respect to the hand centre (12, 7) of [-e_n / dt,
+    -e_t / dt, -e_z / dt, v de_n, f de_n, v de_t, f de_t], and with respect to the force (12, 2) of
+    [e_n, e_t] (the e_z and identity parts added apart)."""
+    by_position = np.zeros((CONSTRAINT_ROWS, 7))
+    by_position[VELOCITY, 0:3] = np.eye(3)
+    by_position[0, 3] = by_position[1, 5] = 1.0  # v . e_n, v . e_t turn with the frame
+    by_position[NORMAL, 4] = 1.0
+    by_position[5, 4:7:2], by_position[6, 4:7:2] = (-mu, 1.0), (-mu, -1.0)
+    by_position[7, 4] = by_position[8, 4] = -mu
+    by_force = np.zeros((CONSTRAINT_ROWS, 2))
+    by_force[NORMAL] = (1.0, 0.0)
+    by_force[5], by_force[6] = (-mu, 1.0), (-mu, -1.0)
+    by_force[7], by_force[8] = (-mu, 0.0), (-mu, 0.0)
+    return by_position, by_force
 
 
 def bounds(closed: bool, params: ContactParams) -> tuple[np.ndarray, np.ndarray]:

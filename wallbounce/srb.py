@@ -272,6 +272,21 @@ class Kinematics:
         return np.stack([d0, d1, d2], -1)
 
     @functools.cached_property
+    def yaw_torque_normal(self):
+        """N = W_1 x W_2 (n, 3), normal to the pitch and roll axes: the yaw torque's axis is N / N_z."""
+        return cross(self.W[:, :, 1], self.W[:, :, 2])
+
+    @functools.cached_property
+    def yaw_torque_axis(self):
+        """World torque (n, 3) on the body per N m of the yaw actuator (`yaw_torque_axis`)."""
+        return _unit_z(self.yaw_torque_normal)
+
+    @functools.cached_property
+    def arm_jacobians_world(self):
+        """R da/dq (n, 2, 3, 3): `arm_jacobians` in world axes."""
+        return self.R[:, None] @ self.arm_jacobians
+
+    @functools.cached_property
     def _hand_offsets(self):
         return (self.R[:, None] @ self._arms[0][..., None])[..., 0]
 
@@ -309,7 +324,7 @@ class Kinematics:
         J[:, :, 0, layout.POSITION.start] = J[:, :, 1, layout.POSITION.start + 1] = 1.0
         W_columns = np.swapaxes(self.W, 1, 2)  # [knot, j, xyz]
         J[:, :, :, layout.EULER] = np.swapaxes(cross(W_columns[:, None, :, :], offsets[:, :, None, :]), 2, 3)
-        arm_jacobians_W = self.R[:, None] @ self.arm_jacobians
+        arm_jacobians_W = self.arm_jacobians_world
         for arm in range(layout.NUM_ARMS):
             J[:, arm, :, _arm_columns(arm)] = arm_jacobians_W[:, arm]
         return J
@@ -383,7 +398,7 @@ def dynamics(params: SrbParameters, x: np.ndarray, u: np.ndarray,
     gravity = np.array([0.0, 0.0, params.upper_mass * params.gravity])
     xdot[:, layout.ANGULAR_MOMENTUM] = (
         cross(k.hand_offsets(), forces).sum(1) + cross(r, gravity)
-        + f_imbd[:, 2:3] * _yaw_torque_axis(k.W)
+        + f_imbd[:, 2:3] * k.yaw_torque_axis
         - params.upper_mass * cross(k.ball_velocity, cross(k.omega, r)))
     xdot[:, layout.BASE_POSE] = k.base_velocity
     xdot[:, layout.ARM_POSITIONS] = u[:, HybridInput.JOINT_VELOCITY]
@@ -397,11 +412,12 @@ def yaw_torque_axis(euler: np.ndarray) -> np.ndarray:
     own axes, so the torque reaching the body is orthogonal to both and has unit e_z component:
     e_z upright, tilted with the body when it leans (the paper's tau_yaw e_z is its upright limit).
     """
-    return _yaw_torque_axis(euler_rate_map(euler))
+    W = euler_rate_map(euler)
+    return _unit_z(cross(W[:, :, 1], W[:, :, 2]))
 
 
-def _yaw_torque_axis(W):
-    normal = cross(W[:, :, 1], W[:, :, 2])
+def _unit_z(normal):
+    """normal (n, 3) scaled to a unit z component."""
     return normal / normal[:, 2:3]
 
 
@@ -415,18 +431,28 @@ def input_matrix(params: SrbParameters, x: np.ndarray, kinematics: Kinematics | 
     enter Newton's rows directly and the angular-momentum rows through their moment arms (the hand
     offsets from the ball centre), the yaw torque along W^-T e1, joint rates the joint angles."""
     k = kinematics or Kinematics(params, x)
-    n = x.shape[0]
-    B = np.zeros((n, layout.STATE_SIZE, HybridInput.SIZE))
-    momentum, angular = layout.MOMENTUM, layout.ANGULAR_MOMENTUM
-    B[:, momentum, HybridInput.IMBD.start:HybridInput.IMBD.start + 2] = np.eye(2)
-    B[:, angular, HybridInput.IMBD.start + 2] = _yaw_torque_axis(k.W).real
-    offsets = k.hand_offsets().real
+    B = np.repeat(_CONSTANT_INPUT_MATRIX[None], x.shape[0], axis=0)
+    angular = layout.ANGULAR_MOMENTUM
+    B[:, angular, HybridInput.IMBD.start + 2] = k.yaw_torque_axis.real
+    arms = _skew(k.hand_offsets().real)  # d(a x f)/df
+    for arm in range(layout.NUM_ARMS):
+        B[:, angular, HybridInput.contact_force(arm)] = arms[:, arm]
+    return B
+
+
+def _constant_input_matrix() -> np.ndarray:
+    """The state-independent entries of `input_matrix` (16, 15): forces and the drive force into the
+    momentum rows, joint rates into the joint angles."""
+    B = np.zeros((layout.STATE_SIZE, HybridInput.SIZE))
+    B[layout.MOMENTUM, HybridInput.IMBD.start:HybridInput.IMBD.start + 2] = np.eye(2)
     for arm in range(layout.NUM_ARMS):
         force = HybridInput.contact_force(arm)
-        B[:, momentum, force.start:force.start + 2] = np.eye(2)
-        B[:, angular, force] = _skew(offsets[:, arm])  # d(a x f)/df
-    B[:, layout.ARM_POSITIONS, HybridInput.JOINT_VELOCITY] = np.eye(6)
+        B[layout.MOMENTUM, force.start:force.start + 2] = np.eye(2)
+    B[layout.ARM_POSITIONS, HybridInput.JOINT_VELOCITY] = np.eye(6)
     return B
+
+
+_CONSTANT_INPUT_MATRIX = _constant_input_matrix()
 
 
 def _euler_rate_map_derivatives(euler: np.ndarray) -> np.ndarray:
@@ -465,7 +491,7 @@ def hand_velocity_jacobians(params: SrbParameters, x: np.ndarray, v_j: np.ndarra
     d_offsets[..., layout.POSITION] = 0.0  # the ball's position moves the hands, not their offsets
     J = _skew(k.omega)[:, None] @ d_offsets - _skew(k.hand_offsets()) @ d_omega[:, None]
     J[:, :, 0:2] += dv[:, None, 0:2]
-    arm_jacobians_W = k.R[:, None] @ k.arm_jacobians
+    arm_jacobians_W = k.arm_jacobians_world
     adot_W = (arm_jacobians_W @ v_j.reshape(n, layout.NUM_ARMS, 3, 1))[..., 0]
     J[..., layout.EULER] += np.swapaxes(cross(W_j[:, None], adot_W[:, :, None]), 2, 3)
     dadot_W = k.R[:, None] @ k.arm_jacobian_derivative(v_j)
@@ -500,9 +526,8 @@ def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray, kine
     D_v[:, :, 2:5] = m * (_skew(v_ball) @ _skew(r) @ W)
     W_j, dW, omega_j, r_j = k.euler_derivatives
     # The yaw-torque axis n = N / N_z with N = W_1 x W_2.
-    N = cross(W[:, :, 1], W[:, :, 2])
+    N, axis = k.yaw_torque_normal, k.yaw_torque_axis
     dN = cross(dW[:, :, :, 1], W[:, None, :, 2]) + cross(W[:, None, :, 1], dW[:, :, :, 2])
-    axis = N / N[:, 2:3]
     d_axis = (dN - axis[:, None] * dN[:, :, 2:3]) / N[:, None, 2:3]
     explicit = (cross(cross(W_j[:, :, None], offsets[:, None]), forces[:, None]).sum(2)
                 + cross(r_j, gravity) + u[:, None, HybridInput.IMBD.start + 2, None] * d_axis
@@ -513,7 +538,7 @@ def dynamics_jacobians(params: SrbParameters, x: np.ndarray, u: np.ndarray, kine
     A[:, angular] = D_v @ dv
     A[:, angular, layout.EULER] += np.swapaxes(explicit, 1, 2)
     A[:, pose] = dv
-    moment_arms = -_skew(forces) @ (R[:, None] @ k.arm_jacobians)  # d(a x f)/da = -[f]x
+    moment_arms = -_skew(forces) @ k.arm_jacobians_world  # d(a x f)/da = -[f]x
     for arm in range(layout.NUM_ARMS):
         A[:, angular, _arm_columns(arm)] = moment_arms[:, arm]
     return f, A, input_matrix(params, x, k)

@@ -460,6 +460,15 @@ class RealTimeSqp:
         self.qp = MultistageQp(N, nx, nu, ng, o) if solver == "piqp" else \
             ProgramQp(N, nx, nu, ng, solver, o)
         self._gauss_newton_cache = {}  # name: (the arrays it was computed from, (J, H))
+        # x_{k+1} + S dx_{k+1} = F + A S dx_k + B S du_k, each row divided by its state's scale so that
+        # every constraint row is of order one (the QP solvers converge in far fewer iterations); each
+        # path row divided by its typical magnitude.
+        columns = np.concatenate([self._sx, self._su])
+        self._dynamics_scale = columns[None, :] / self._sx[:, None]  # (nx, nx + nu)
+        if ng:
+            w = 1.0 / (p.path_scale if p.path_scale is not None else np.ones(ng))
+            self._path_weights = w
+            self._path_scale = w[:, None] * columns[None, :]  # (ng, nx + nu)
 
     def step(self, x0: np.ndarray, x_guess: np.ndarray, u_guess: np.ndarray, proximal_weight: float | None = None,
              iterations: int | None = None):
@@ -562,22 +571,19 @@ class RealTimeSqp:
         r_terminal, J_terminal = p.terminal_residuals(x[-1])
         J_terminal, H_N = self._gauss_newton("terminal", (J_terminal, rho), lambda: (
             J_terminal * sx, (J_terminal * sx).T @ (J_terminal * sx) + rho * np.eye(nx)))
-        # x_{k+1} + S dx_{k+1} = F + A S dx_k + B S du_k, each row divided by its state's scale so
-        # that every constraint row is of order one (the QP solvers converge in far fewer iterations).
-        row = 1.0 / sx[:, None]
         path = path_lower = path_upper = None
         if p.num_path_constraints:
             G, Gx, Gu = path_rows
             lower, upper = p.path_bounds()
-            w = 1.0 / (p.path_scale if p.path_scale is not None else np.ones(p.num_path_constraints))
-            path = np.concatenate([Gx * sx, Gu * su], axis=2) * w[:, None]
+            w = self._path_weights
+            path = np.concatenate([Gx, Gu], axis=2) * self._path_scale
             path_lower, path_upper = (lower - G) * w, (upper - G) * w
         u_lower, u_upper = p.input_bounds()
         x_lower, x_upper = p.state_bounds()
         return QpData(
             H=H, g=(r[:, None, :] @ J)[:, 0], H_N=H_N, g_N=J_terminal.T @ r_terminal,
             initial=(x0 - x[0]) / sx,
-            dynamics=np.concatenate([A * sx * row, B * su * row], axis=2), dynamics_rhs=(x[1:] - F) / sx,
+            dynamics=np.concatenate([A, B], axis=2) * self._dynamics_scale, dynamics_rhs=(x[1:] - F) / sx,
             path=path, path_lower=path_lower, path_upper=path_upper,
             u_lower=(u_lower - u) / su, u_upper=(u_upper - u) / su,
             x_lower=(x_lower - x[1:]) / sx, x_upper=(x_upper - x[1:]) / sx)
