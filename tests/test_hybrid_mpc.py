@@ -11,6 +11,7 @@ from wallbounce import hybrid_contact, mpc_common, srb
 from wallbounce.contact_params import ContactParams
 from wallbounce.environment import BoxFootprint, Environment
 from wallbounce.hybrid_mpc import HybridMpc, HybridProblem, default_params, knots_with_events, make_hybrid_plan
+from wallbounce.layout import HybridInput
 from wallbounce.model_plant import model_in_the_loop, srb_model_plant
 from wallbounce.mpc_common import MpcParams, reference_states, warm_start
 from wallbounce.plan import Plan
@@ -80,6 +81,13 @@ def test_a_hybrid_plan_derives_its_normal_forces_and_hands_when_first_read(fig6)
     np.testing.assert_allclose(plan.normal_forces[closed, 0], -plan.contact_forces[closed, 0, 0], atol=1e-9)
     assert plan.normal_forces[closed, 0].max() > 10.0
     assert copy == plan and not plan.hand_positions.flags.writeable
+    # An open arm's force is zero by its rows, to the QP's tolerance: the plan's is exactly zero.
+    noisy = u.copy()
+    noisy[:, HybridInput.CONTACT_FORCE] += 1e-3
+    noisy_plan = make_hybrid_plan(problem, times, x, noisy)
+    open_knots = ~np.vstack([problem.modes, problem.modes[-1:]])
+    assert open_knots.any() and not np.any(noisy_plan.contact_forces[open_knots])
+    np.testing.assert_array_equal(noisy_plan.contact_forces[~open_knots], plan.contact_forces[~open_knots] + 1e-3)
     with pytest.raises(ValueError, match="geometry"):
         Plan(times=times, states=x, inputs=plan.inputs, contact_forces=plan.contact_forces, normal_forces=None,
              hand_positions=None)

@@ -9,6 +9,7 @@ import signal
 import socket
 import time
 import weakref
+from multiprocessing.connection import Connection
 
 import numpy as np
 import pytest
@@ -22,7 +23,6 @@ from wallbounce.scenario import DEFAULT_SCENARIO, load_scenario
 from wallbounce.simulation import ScenarioRun
 from wallbounce.srb import SrbParameters
 from wallbounce.environment import Environment
-from multiprocessing.connection import Connection
 
 # Past the shove at 0.5 s and the hand's touch-down on the wall: ticks with contact schedules.
 DURATION = 0.75

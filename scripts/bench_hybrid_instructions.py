@@ -1,0 +1,112 @@
+"""Instructions per hybrid MPC tick, counted by valgrind (callgrind): a measure of a tick's work that,
+unlike its time, does not depend on how busy this shared host is (the same code and inputs count the
+same to a few parts in ten thousand, whatever else the machine does).
+
+Records the hybrid MPC's ticks (its memory before and its inputs) over the first seconds of the
+default scenario solved inline, then replays --ticks of them in a process under callgrind with the
+instrumentation switched on for the replay only (`callgrind_control -i on`), and divides the count
+by the ticks. Each replayed tick starts from the recorded memory, so code that changes what a tick
+solves is compared on the same inputs. Needs valgrind (Debian's package). Prints the count and writes
+docs/benchmarks/bench_hybrid_instructions.json.
+Usage: python3 scripts/bench_hybrid_instructions.py [--ticks 100] [--seconds 2] [--output FILE]
+"""
+
+import argparse
+import logging
+import os
+import pickle
+import re
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_common import write_results  # noqa: E402
+
+from wallbounce.hybrid_mpc import HybridMpc  # noqa: E402
+from wallbounce.scenario import DEFAULT_SCENARIO, load_scenario  # noqa: E402
+from wallbounce.simulation import ScenarioRun  # noqa: E402
+
+WARM_UP = 5  # ticks replayed before counting: the QP solvers' first set-ups
+
+
+def _scenario_run(seconds: float) -> ScenarioRun:
+    scenario = load_scenario(DEFAULT_SCENARIO)
+    scenario.duration = seconds
+    scenario.visualization.meshcat = False
+    scenario.latency.worker_processes = False
+    return ScenarioRun(scenario)
+
+
+def record(seconds: float) -> list:
+    """(memory before, TickInputs) of every periodic hybrid tick of the default scenario's first seconds."""
+    records = []
+    advance = HybridMpc.advance
+
+    def recording(self, previous, inputs, converge=False):
+        if not converge:
+            records.append((previous, inputs))
+        return advance(self, previous, inputs, converge)
+
+    HybridMpc.advance = recording
+    try:
+        run = _scenario_run(seconds)
+        run.simulator.Initialize()
+        run.simulator.AdvanceTo(seconds)
+    finally:
+        HybridMpc.advance = advance
+    return records
+
+
+def replay(path: str, ticks: int) -> None:
+    """Under callgrind: the recorded ticks, instrumented from the first counted one to the last."""
+    with open(path, "rb") as file:
+        records = pickle.load(file)
+    mpc = _scenario_run(0.01).system.hybrid_mpc
+    for previous, inputs in records[:WARM_UP]:
+        mpc.advance(previous, inputs)
+    control = ["callgrind_control", "-i"]
+    subprocess.run([*control, "on", str(os.getpid())], check=True, capture_output=True)
+    for previous, inputs in records[WARM_UP:WARM_UP + ticks]:
+        mpc.advance(previous, inputs)
+    subprocess.run([*control, "off", str(os.getpid())], check=True, capture_output=True)
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--ticks", type=int, default=100)
+    parser.add_argument("--seconds", type=float, default=2.0)
+    parser.add_argument("--output", type=Path)
+    parser.add_argument("--replay", help=argparse.SUPPRESS)  # internal: the process under callgrind
+    args = parser.parse_args()
+    logging.getLogger("wallbounce").setLevel(logging.ERROR)  # the scenario's few failed ticks
+    if args.replay:
+        replay(args.replay, args.ticks)
+        return
+    records = record(args.seconds)
+    if len(records) < WARM_UP + args.ticks:
+        raise SystemExit(f"{len(records)} ticks recorded in {args.seconds} s, fewer than {WARM_UP + args.ticks}")
+    with tempfile.TemporaryDirectory() as directory:
+        ticks_file = os.path.join(directory, "ticks.pkl")
+        with open(ticks_file, "wb") as file:
+            pickle.dump(records, file)
+        command = ["valgrind", "--tool=callgrind", "--instr-atstart=no",
+                   f"--callgrind-out-file={os.path.join(directory, 'callgrind.out')}",
+                   sys.executable, __file__, "--replay", ticks_file, "--ticks", str(args.ticks)]
+        # Hash randomisation changes dict layouts and so the count in its last digits.
+        done = subprocess.run(command, capture_output=True, text=True, env=dict(os.environ, PYTHONHASHSEED="0"))
+    counts = re.findall(r"Collected : (\d+)", done.stderr)
+    if done.returncode != 0 or not counts:
+        raise SystemExit(f"the replay under callgrind failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    per_tick = int(counts[-1]) / args.ticks
+    print(f"hybrid MPC: {per_tick / 1e6:.2f} M instructions a tick, over {args.ticks} recorded ticks "
+          f"of the default scenario")
+    path = write_results("bench_hybrid_instructions", {
+        "scenario": str(DEFAULT_SCENARIO.name), "ticks": args.ticks, "recorded_seconds": args.seconds,
+        "instructions_per_tick": per_tick}, args.output)
+    print(f"wrote {path}")
+
+
+if __name__ == "__main__":
+    main()
