@@ -178,7 +178,7 @@ def test_mode_switch_rewrites_bounds_only(model, solver):
     def structure():
         if solver == "clarabel":
             return len(sqp.qp.program.GetAllConstraints())
-        layout = sqp.qp.layout  # PIQP: each count of binding rows has its layout, set up once
+        layout = sqp.qp.slot_layout  # PIQP: each count of binding rows has its layout, set up once
         return [(m.indptr.tobytes(), m.indices.tobytes()) for m, _ in (layout.P, layout.A, layout.G)], \
             layout.solver
 

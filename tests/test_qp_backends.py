@@ -63,9 +63,9 @@ def test_piqp_and_clarabel_find_the_same_minimiser(seed):
 def test_updates_reuse_the_solver_and_follow_new_data():
     backend = MultistageQp(N, NX, NU, NG, OPTIONS)
     first = backend.solve(_random_qp(3))
-    solver = backend.layout.solver
+    solver = backend.slot_layout.solver
     second = backend.solve(_random_qp(4))
-    assert backend.layout.solver is solver
+    assert backend.slot_layout.solver is solver
     expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(_random_qp(4))
     np.testing.assert_allclose(second[1], expected[1], atol=1e-5)
     assert np.abs(first[1] - second[1]).max() > 1e-3
@@ -83,11 +83,11 @@ def test_a_nonzero_outside_the_pattern_grows_it_and_sets_the_solver_up_again():
     sparse = _random_qp(6, unused_input=NU - 1)
     backend = MultistageQp(N, NX, NU, NG, OPTIONS)
     assert backend.solve(sparse)[0] is not None
-    solver = backend.layout.solver
-    assert backend.solve(sparse)[0] is not None and backend.layout.solver is solver  # same pattern: updated
+    solver = backend.slot_layout.solver
+    assert backend.solve(sparse)[0] is not None and backend.slot_layout.solver is solver  # same pattern: updated
     dense = _random_qp(7)
     dx, du, _, _ = backend.solve(dense)
-    assert backend.layout.solver is not solver
+    assert backend.slot_layout.solver is not solver
     expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(dense)
     np.testing.assert_allclose(dx, expected[0], atol=1e-5)
     np.testing.assert_allclose(du, expected[1], atol=1e-5)
@@ -98,21 +98,21 @@ def test_binding_rows_fill_as_many_slots_as_the_stage_that_needs_most_each_count
     qp.path_lower[2:, 1], qp.path_upper[2:, 1] = -np.inf, np.inf  # stages 2.. have one inequality
     backend = MultistageQp(N, NX, NU, NG, OPTIONS)
     dx, du, _, _ = backend.solve(qp)
-    assert backend.layout.slots == (1, 2)
-    assert backend.layout.G[0].shape[0] == 2 * N and backend.layout.A[0].shape[0] == (N + 1) * NX + N
+    assert backend.slot_layout.slots == (1, 2)
+    assert backend.slot_layout.G[0].shape[0] == 2 * N and backend.slot_layout.A[0].shape[0] == (N + 1) * NX + N
     expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(qp)
     np.testing.assert_allclose(dx, expected[0], atol=1e-5)
     np.testing.assert_allclose(du, expected[1], atol=1e-5)
     # Fewer binding rows on a later step: a smaller layout and a solver of its own; the first comes back.
-    two_rows = backend.layout
+    two_rows = backend.slot_layout
     looser = _random_qp(8)
     looser.path_lower[:, 2], looser.path_upper[:, 2] = -np.inf, np.inf
     dx, du, _, _ = backend.solve(looser)
-    assert backend.layout.slots == (1, 1) and backend.layout.solver is not two_rows.solver
+    assert backend.slot_layout.slots == (1, 1) and backend.slot_layout.solver is not two_rows.solver
     expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(looser)
     np.testing.assert_allclose(du, expected[1], atol=1e-4)
     backend.solve(qp)
-    assert backend.layout is two_rows
+    assert backend.slot_layout is two_rows
 
 
 def test_the_same_read_only_hessians_are_neither_passed_on_nor_searched_for_nonzeros_again():
@@ -124,11 +124,11 @@ def test_the_same_read_only_hessians_are_neither_passed_on_nor_searched_for_nonz
     masks = dict(backend._masks)
     assert backend._seen_hessians == (qp.H, qp.H_N)
     # On the same pattern, the solver keeps the Hessians it has: only g and the rest are passed on.
-    solver = backend.layout.solver
+    solver = backend.slot_layout.solver
     same_pattern = _random_qp(12, unused_input=NU - 1)
     same_pattern.H, same_pattern.H_N = qp.H, qp.H_N
     dx, du, _, _ = backend.solve(same_pattern)
-    assert backend.layout.solver is solver and backend.layout.hessians == (qp.H, qp.H_N)
+    assert backend.slot_layout.solver is solver and backend.slot_layout.hessians == (qp.H, qp.H_N)
     expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(same_pattern)
     np.testing.assert_allclose(du, expected[1], atol=1e-5)
     # The same arrays again are trusted to hold no new nonzeros; new arrays are searched.

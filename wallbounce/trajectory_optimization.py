@@ -278,7 +278,7 @@ class MultistageQp:
         ns = nx + nu
         self.num_variables = N * ns + nx
         self._layouts: dict[tuple[int, int], _SlotLayout] = {}
-        self.layout: _SlotLayout | None = None  # of the last QP solved
+        self.slot_layout: _SlotLayout | None = None  # of the last QP solved
         self._seen_hessians = (None, None)  # the last read-only H and H_N whose nonzeros are in the masks
         self._options = options
         # The diagonals always: PIQP's proximal terms live there.
@@ -374,7 +374,7 @@ class MultistageQp:
             self._layouts.clear()
         if slots not in self._layouts:
             self._layouts[slots] = self._layout(slots)
-        layout = self.layout = self._layouts[slots]
+        layout = self.slot_layout = self._layouts[slots]
         dr, dc = self._entries["dynamics"]
         data = {"c": np.concatenate([qp.g.ravel(), qp.g_N])}
         hessians = None if qp.H.flags.writeable or qp.H_N.flags.writeable else (qp.H, qp.H_N)
