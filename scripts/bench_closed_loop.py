@@ -24,10 +24,10 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import host_probe_ms, summarize, write_results  # noqa: E402
+from bench_common import default_scenario, host_probe_ms, summarize, write_results  # noqa: E402
 
 from wallbounce import mpc_common  # noqa: E402
-from wallbounce.scenario import DEFAULT_SCENARIO, load_scenario  # noqa: E402
+from wallbounce.scenario import DEFAULT_SCENARIO  # noqa: E402
 from wallbounce.simulation import ScenarioRun  # noqa: E402
 
 # The Python systems other than the MPCs, by the callbacks the simulator calls (module of wallbounce,
@@ -50,14 +50,6 @@ SYSTEM_CALLBACKS = {
 MPCS = ("contact_implicit_mpc", "hybrid_mpc")
 
 
-def _scenario(seconds, worker_processes):
-    scenario = load_scenario(DEFAULT_SCENARIO)
-    scenario.duration = seconds
-    scenario.visualization.meshcat = False
-    scenario.latency.worker_processes = worker_processes
-    return scenario
-
-
 def _cpu_seconds(pid: int) -> float:
     """User and system CPU time of a process so far (Linux /proc), s."""
     fields = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()
@@ -67,7 +59,7 @@ def _cpu_seconds(pid: int) -> float:
 def _run(seconds, worker_processes=True):
     """(run, wall time of AdvanceTo, {process: CPU s}, {MPC: s waited for its worker}); Initialize
     (which starts the workers) and the first ticks (solved to convergence) are outside the timing."""
-    run = ScenarioRun(_scenario(seconds, worker_processes))
+    run = ScenarioRun(default_scenario(seconds, worker_processes))
     run.simulator.Initialize()
     for name in MPCS:  # the first ticks, solved to convergence, are part of initializing
         mpc = getattr(run.system, name)

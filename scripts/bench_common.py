@@ -86,6 +86,18 @@ def exact_on_states(records, make_problem, count: int, max_iterations: int) -> d
     return results
 
 
+def default_scenario(seconds: float, worker_processes: bool):
+    """The default scenario (diagrams/disturbance_rejection.yaml) for `seconds`, Meshcat off, each MPC
+    in a worker process or not."""
+    from wallbounce.scenario import DEFAULT_SCENARIO, load_scenario
+
+    scenario = load_scenario(DEFAULT_SCENARIO)
+    scenario.duration = seconds
+    scenario.visualization.meshcat = False
+    scenario.latency.worker_processes = worker_processes
+    return scenario
+
+
 def wall_ahead_world():
     """The benchmarks' set-up: the shmoobot's SRB model, a wall whose face is 0.7 m ahead of the ball
     centre (x = 0.7, facing -x), default contact parameters. Returns (model, environment, contact)."""

@@ -22,21 +22,13 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import write_results  # noqa: E402
+from bench_common import default_scenario, write_results  # noqa: E402
 
 from wallbounce.hybrid_mpc import HybridMpc  # noqa: E402
-from wallbounce.scenario import DEFAULT_SCENARIO, load_scenario  # noqa: E402
+from wallbounce.scenario import DEFAULT_SCENARIO  # noqa: E402
 from wallbounce.simulation import ScenarioRun  # noqa: E402
 
 WARM_UP = 5  # ticks replayed before counting: the QP solvers' first set-ups
-
-
-def _scenario_run(seconds: float) -> ScenarioRun:
-    scenario = load_scenario(DEFAULT_SCENARIO)
-    scenario.duration = seconds
-    scenario.visualization.meshcat = False
-    scenario.latency.worker_processes = False
-    return ScenarioRun(scenario)
 
 
 def record(seconds: float) -> list:
@@ -51,7 +43,7 @@ def record(seconds: float) -> list:
 
     HybridMpc.advance = recording
     try:
-        run = _scenario_run(seconds)
+        run = ScenarioRun(default_scenario(seconds, False))
         run.simulator.Initialize()
         run.simulator.AdvanceTo(seconds)
     finally:
@@ -63,7 +55,7 @@ def replay(path: str, ticks: int) -> None:
     """Under callgrind: the recorded ticks, instrumented from the first counted one to the last."""
     with open(path, "rb") as file:
         records = pickle.load(file)
-    mpc = _scenario_run(0.01).system.hybrid_mpc
+    mpc = ScenarioRun(default_scenario(0.01, False)).system.hybrid_mpc
     for previous, inputs in records[:WARM_UP]:
         mpc.advance(previous, inputs)
     control = ["callgrind_control", "-i"]

@@ -138,7 +138,7 @@ def test_the_same_read_only_hessians_are_neither_passed_on_nor_searched_for_nonz
     assert backend._masks["H"] is masks["H"]
     writeable = _random_qp(11)
     dx, du, _, _ = backend.solve(writeable)
-    assert backend._seen_hessians == (None, None)
+    assert backend._seen_hessians is None  # a writeable H is not remembered
     np.testing.assert_array_equal(backend._masks["H"], np.triu(np.ones((NX + NU, NX + NU), bool)))
     expected = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(writeable)
     np.testing.assert_allclose(du, expected[1], atol=1e-5)

@@ -19,6 +19,8 @@ closed interval has no solution.
 Functions are batched over knots and complex-step safe.
 """
 
+import functools
+
 import numpy as np
 
 from wallbounce import layout, srb
@@ -117,8 +119,9 @@ def rows_and_jacobians(model: srb.SrbParameters, params: ContactParams, environm
     return values, R_p, R_next, R_f
 
 
+@functools.lru_cache(maxsize=8)
 def _coefficients(mu: float):
-    """The rows' Jacobians as combinations: with respect to the hand centre (12, 7) of [-e_n / dt,
+    """(read-only; made once per friction coefficient) The rows' Jacobians as combinations: with respect to the hand centre (12, 7) of [-e_n / dt,
     -e_t / dt, -e_z / dt, v de_n, f de_n, v de_t, f de_t], and with respect to the force (12, 2) of
     [e_n, e_t] (the e_z and identity parts added apart)."""
     by_position = np.zeros((CONSTRAINT_ROWS, 7))
@@ -131,6 +134,8 @@ def _coefficients(mu: float):
     by_force[NORMAL] = (1.0, 0.0)
     by_force[5], by_force[6] = (-mu, 1.0), (-mu, -1.0)
     by_force[7], by_force[8] = (-mu, 0.0), (-mu, 0.0)
+    by_position.setflags(write=False)
+    by_force.setflags(write=False)
     return by_position, by_force
 
 

@@ -303,8 +303,9 @@ def _serve(connection: Connection) -> None:
     connection ends it."""
     (cls, arguments), key = connection.recv()
     system = cls(*arguments)
-    connection = SharingChannel(connection, key, system.shared_values())
-    connection.send((0, True, _type_names(system.shared_values())))
+    shared = system.shared_values()
+    connection = SharingChannel(connection, key, shared)
+    connection.send((0, True, _type_names(shared)))
     memories = {}
     received = {}  # the latest reference and port values, by name: what SAME stands for
     while True:

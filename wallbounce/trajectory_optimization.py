@@ -279,7 +279,7 @@ class MultistageQp:
         self.num_variables = N * ns + nx
         self._layouts: dict[tuple[int, int], _SlotLayout] = {}
         self.slot_layout: _SlotLayout | None = None  # of the last QP solved
-        self._seen_hessians = (None, None)  # the last read-only H and H_N whose nonzeros are in the masks
+        self._seen_hessians = None  # the last read-only (H, H_N) whose nonzeros are in the masks
         self._options = options
         # The diagonals always: PIQP's proximal terms live there.
         self._masks = {"H": np.eye(ns, dtype=bool), "H_N": np.eye(nx, dtype=bool),
@@ -291,15 +291,13 @@ class MultistageQp:
         self._x_index = ((np.arange(N)[:, None] + 1) * ns + np.arange(nx)).ravel()
         self._minus_ones = np.full((N, nx), -1.0)  # the -I blocks' entries
 
-    def _grow(self, qp: QpData) -> bool:
-        """Adds the QP's nonzeros to the masks; True when any grew."""
+    def _grow(self, qp: QpData, hessians) -> bool:
+        """Adds the QP's nonzeros to the masks; True when any grew. `hessians`: `_read_only_hessians(qp)`."""
         grew = False
         blocks = {"dynamics": np.any(qp.dynamics != 0, axis=0)}
-        if not (qp.H is self._seen_hessians[0] and qp.H_N is self._seen_hessians[1]):
+        if not _same_hessians(self._seen_hessians, qp):
             blocks.update(H=np.triu(np.any(qp.H != 0, axis=0)), H_N=np.triu(qp.H_N != 0))
-            # Read-only Hessians (RealTimeSqp's, while unchanged) come again as the same arrays.
-            frozen = not (qp.H.flags.writeable or qp.H_N.flags.writeable)
-            self._seen_hessians = (qp.H, qp.H_N) if frozen else (None, None)
+            self._seen_hessians = hessians
         if self.ng:
             blocks["path"] = np.any(qp.path != 0, axis=(0, 1))  # the columns any row touches
         for name, nonzero in blocks.items():
@@ -369,7 +367,8 @@ class MultistageQp:
             # Equalities are posed in A: an interior-point method converges poorly on l = g = u.
             equality, inequality = binding_rows(qp.path_lower, qp.path_upper)
             slots = (int(equality.sum(axis=1).max()), int(inequality.sum(axis=1).max()))
-        if self._grow(qp) or self._entries is None:
+        hessians = _read_only_hessians(qp)
+        if self._grow(qp, hessians) or self._entries is None:
             self._entries = {name: np.nonzero(mask) for name, mask in self._masks.items()}
             self._layouts.clear()
         if slots not in self._layouts:
@@ -377,9 +376,7 @@ class MultistageQp:
         layout = self.slot_layout = self._layouts[slots]
         dr, dc = self._entries["dynamics"]
         data = {"c": np.concatenate([qp.g.ravel(), qp.g_N])}
-        hessians = None if qp.H.flags.writeable or qp.H_N.flags.writeable else (qp.H, qp.H_N)
-        if (layout.solver is None or hessians is None or layout.hessians is None
-                or not (layout.hessians[0] is qp.H and layout.hessians[1] is qp.H_N)):
+        if layout.solver is None or not _same_hessians(layout.hessians, qp):
             (hr, hc), (tr, tc) = self._entries["H"], self._entries["H_N"]
             data["P"] = self._filled(layout.P, np.concatenate([qp.H[:, hr, hc].ravel(), qp.H_N[tr, tc]]))
             layout.hessians = hessians  # the same read-only arrays next time: the solver has them
@@ -439,6 +436,17 @@ class MultistageQp:
         stages = z[:N * ns].reshape(N, ns)
         dx = np.vstack([stages[:, :nx], z[N * ns:][None]])
         return dx, stages[:, nx:].copy(), status.name, iterations
+
+
+def _read_only_hessians(qp: QpData) -> tuple | None:
+    """(H, H_N) when both are read-only (RealTimeSqp's, which come again as the same arrays while they
+    do not change), else None."""
+    return None if qp.H.flags.writeable or qp.H_N.flags.writeable else (qp.H, qp.H_N)
+
+
+def _same_hessians(seen: tuple | None, qp: QpData) -> bool:
+    """Whether the QP's Hessians are the very read-only arrays `seen` (from `_read_only_hessians`)."""
+    return seen is not None and seen[0] is qp.H and seen[1] is qp.H_N
 
 
 QP_SOLVERS = ("osqp", "clarabel", "piqp")
@@ -554,7 +562,12 @@ class RealTimeSqp:
 
     def _stage_hessian(self, Jx, Ju, rho):
         J = np.concatenate([Jx * self._sx, Ju * self._su], axis=2)  # (N, nr, nx + nu), scaled columns
+        # matmul, not einsum: einsum's unoptimised contraction took 0.8 ms of a 1 ms qp_data here.
         return J, np.swapaxes(J, 1, 2) @ J + rho * np.eye(J.shape[2])
+
+    def _terminal_hessian(self, J_terminal, rho):
+        J = J_terminal * self._sx
+        return J, J.T @ J + rho * np.eye(J.shape[1])
 
     def _solve_qp(self, x0, x, u, rho):
         return self.qp.solve(self.qp_data(x0, x, u, rho))
@@ -563,14 +576,12 @@ class RealTimeSqp:
         """The QP of one Gauss-Newton step from (x, u) with proximal weight rho (scaled units)."""
         p = self.problem
         sx, su = self._sx, self._su
-        nx = p.num_states
         dynamics, (r, Jx, Ju), path_rows = p.linearize(x[:-1], u)
         F, A, B = dynamics
-        # matmul, not einsum: einsum's unoptimised contraction took 0.8 ms of a 1 ms qp_data here.
         J, H = self._gauss_newton("stage", (Jx, Ju, rho), lambda: self._stage_hessian(Jx, Ju, rho))
         r_terminal, J_terminal = p.terminal_residuals(x[-1])
-        J_terminal, H_N = self._gauss_newton("terminal", (J_terminal, rho), lambda: (
-            J_terminal * sx, (J_terminal * sx).T @ (J_terminal * sx) + rho * np.eye(nx)))
+        J_terminal, H_N = self._gauss_newton("terminal", (J_terminal, rho),
+                                             lambda: self._terminal_hessian(J_terminal, rho))
         path = path_lower = path_upper = None
         if p.num_path_constraints:
             G, Gx, Gu = path_rows
