@@ -1,0 +1,119 @@
+"""The compiled hybrid linearisation against the numpy model it repeats (srb, hybrid_contact,
+environment: the model the other tests hold to the MultibodyPlant and the complex step)."""
+
+import numpy as np
+import pytest
+from derivative_checks import random_states
+
+from wallbounce import hybrid_linearization, layout, srb
+from wallbounce.contact_params import ContactParams
+from wallbounce.environment import BoxFootprint, Environment
+from wallbounce.hybrid_mpc import HybridProblem
+from wallbounce.layout import HybridInput
+from wallbounce.mpc_common import MpcParams
+from wallbounce.robot import NOMINAL_ARM_POSITIONS
+
+NAMES = ("F", "dF/dx", "dF/du", "rows", "d rows/dx", "d rows/du")
+
+
+@pytest.fixture(scope="module")
+def model():
+    return srb.SrbParameters.from_model()
+
+
+def _numpy_linearization(problem: HybridProblem, x, u):
+    """HybridProblem's numpy path: `dynamics` and the rows chained through it (`path_constraints`)."""
+    kinematics = srb.Kinematics(problem.model, x)
+    dynamics = problem.dynamics(x, u, None, kinematics)
+    return dynamics, problem._chained_rows(x, u, dynamics, None, kinematics)
+
+
+def _assert_same(problem, x, u):
+    compiled, expected = problem.linearize(x, u)[::2], _numpy_linearization(problem, x, u)
+    for name, a, b in zip(NAMES, (*compiled[0], *compiled[1]), (*expected[0], *expected[1])):
+        assert a.shape == b.shape, name
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-12 * max(1.0, np.abs(b).max()), err_msg=name)
+    return compiled
+
+
+def _hands_at(model, rng, n, targets):
+    """States whose left hand sits at one of `targets` (world xy) plus a few cm, the right arm free."""
+    x = random_states(rng, n)
+    x[:, layout.EULER] = np.column_stack([rng.uniform(-3, 3, n), rng.uniform(-0.2, 0.2, (n, 2))])
+    x[:, layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS + rng.uniform(-0.4, 0.4, (n, 6))
+    hands = srb.hand_positions(model, x)
+    goal = np.asarray(targets)[rng.integers(len(targets), size=n)] + rng.uniform(-0.06, 0.06, (n, 2))
+    x[:, layout.POSITION] += goal - hands[:, 0, :2]
+    return x
+
+
+def _inputs(rng, n):
+    """Random hybrid inputs: drive and contact forces up to 30 N, joint rates up to 1 rad/s."""
+    u = rng.uniform(-30, 30, (n, HybridInput.SIZE))
+    u[:, HybridInput.JOINT_VELOCITY] /= 30.0
+    return u
+
+
+def _problem(model, environment, contact=None, dts=None):
+    problem = HybridProblem(model, environment, contact or ContactParams(), MpcParams(rate=200.0))
+    if dts is not None:
+        problem._dts = np.asarray(dts, float)[:, None]
+    return problem
+
+
+def test_equals_numpy_beside_a_wall_its_faces_and_its_edge_and_inside_it(model):
+    rng = np.random.default_rng(1)
+    wall = BoxFootprint.from_segment((0.6, -1.0), (0.6, 1.0), 0.3, 2.5)  # faces x = 0.45 and 0.75, ends y = +-1
+    problem = _problem(model, Environment([wall]))
+    n = problem.num_intervals
+    turns = {}
+    for case, target in {"face": (0.42, 0.0), "end face": (0.6, 1.03), "vertical edge": (0.42, 1.03),
+                         "inside": (0.6, 0.0)}.items():
+        x = _hands_at(model, rng, n, [target])
+        (_, _, _), (g, G_x, _) = _assert_same(problem, x, _inputs(rng, n))
+        # The normal-force row depends on the hand's position only through the frame's turn.
+        turns[case] = np.abs(G_x[:, 4]).max()
+        if case == "inside":  # most hands end the stage inside the box (the rest moved out of it)
+            assert np.mean(g[:, 3] < 0.0) > 0.7
+    assert max(turns["face"], turns["end face"]) < 1e-12 and turns["vertical edge"] > 1.0
+
+
+def test_equals_numpy_among_several_walls_at_any_yaw(model):
+    rng = np.random.default_rng(2)
+    walls = [BoxFootprint.from_segment((0.5, -1.0), (0.5, 1.0), 0.1, 1.2),
+             BoxFootprint.from_segment((-0.3, 0.6), (0.4, 0.2), 0.05, 0.4),  # an oblique low box
+             BoxFootprint.from_segment((-0.6, -0.6), (-0.6, -0.1), 0.2, 2.0)]
+    problem = _problem(model, Environment(walls))
+    n = problem.num_intervals
+    x = _hands_at(model, rng, n, [(0.42, 0.3), (0.05, 0.45), (-0.45, -0.3), (0.0, 0.0)])
+    _assert_same(problem, x, _inputs(rng, n))
+
+
+def test_equals_numpy_with_no_walls_and_far_from_them(model):
+    rng = np.random.default_rng(3)
+    for environment in (Environment([]), Environment([BoxFootprint.from_segment((5, -1), (5, 1), 0.1, 1.0)])):
+        problem = _problem(model, environment)
+        n = problem.num_intervals
+        x, u = random_states(rng, n), _inputs(rng, n)
+        (_, _, _), (g, G_x, G_u) = _assert_same(problem, x, u)
+        if not environment.walls:
+            assert np.all(g[:, 3] == 1e3) and np.all(G_x[:, 3] == 0.0)  # no wall: the gap row is inert
+
+
+def test_equals_numpy_with_uneven_stages_and_another_friction(model):
+    # The hybrid MPC warps its knots onto the schedule's events: stages differ in length.
+    rng = np.random.default_rng(4)
+    environment = Environment([BoxFootprint.from_segment((0.5, -1.0), (0.5, 1.0), 0.1, 1.2)])
+    n = _problem(model, environment).num_intervals
+    problem = _problem(model, environment, ContactParams(mu=0.9), rng.uniform(0.001, 0.02, n))
+    x = _hands_at(model, rng, n, [(0.43, 0.0)])
+    _assert_same(problem, x, _inputs(rng, n))
+
+
+def test_compiled_model_carries_the_walls_and_parameters(model):
+    wall = BoxFootprint.from_segment((1.0, 0.0), (1.0, 2.0), 0.2, 1.5)
+    compiled = hybrid_linearization.CompiledModel.build(model, Environment([wall]), ContactParams(mu=0.7))
+    np.testing.assert_allclose(compiled.walls, [[1.0, 1.0, 0.75, 0.0, 1.0, 1.0, 0.1, 0.75]], atol=1e-15)
+    assert compiled.constants.tolist() == [model.effective_mass, model.upper_mass, model.ball_radius,
+                                           model.gravity, model.arms.hand_radius, 0.7]
+    assert hybrid_linearization.CompiledModel.build(model, Environment([]), ContactParams()).walls.shape == (0, 8)
