@@ -1,5 +1,6 @@
 """Shared by the benchmark scripts: a machine description and the JSON they write."""
 
+import contextlib
 import json
 import os
 import platform
@@ -107,3 +108,36 @@ def wall_ahead_world():
 
     environment = Environment([BoxFootprint.from_segment((0.75, -1.5), (0.75, 1.5), 0.1, 2.0)])
     return srb.SrbParameters.from_model(), environment, ContactParams()
+
+
+def run_under_callgrind(arguments: list[str], directory: str) -> tuple[int, str]:
+    """Runs `python3 arguments...` under valgrind's callgrind with instrumentation off until the
+    process switches it on (`instrumented`); child processes it starts are not traced. Returns (the
+    instructions collected, the path of callgrind's output file); raises SystemExit when it fails."""
+    import re
+    import subprocess
+    import sys
+
+    out_file = os.path.join(directory, "callgrind.out")
+    command = ["valgrind", "--tool=callgrind", "--instr-atstart=no", f"--callgrind-out-file={out_file}",
+               sys.executable, *arguments]
+    # Hash randomisation changes dict layouts and so the count in its last digits.
+    done = subprocess.run(command, capture_output=True, text=True, env=dict(os.environ, PYTHONHASHSEED="0"))
+    counts = re.findall(r"Collected : (\d+)", done.stderr)
+    if done.returncode != 0 or not counts:
+        raise SystemExit(f"the run under callgrind failed ({done.returncode}):\n{done.stderr[-3000:]}")
+    return int(counts[-1]), out_file
+
+
+@contextlib.contextmanager
+def instrumented():
+    """Callgrind's instrumentation of this process on while active (the process runs under
+    `run_under_callgrind`)."""
+    import subprocess
+
+    control = ["callgrind_control", "-i"]
+    subprocess.run([*control, "on", str(os.getpid())], check=True, capture_output=True)
+    try:
+        yield
+    finally:
+        subprocess.run([*control, "off", str(os.getpid())], check=True, capture_output=True)

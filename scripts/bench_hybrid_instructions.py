@@ -15,14 +15,12 @@ import argparse
 import logging
 import os
 import pickle
-import re
-import subprocess
 import sys
 import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_common import default_scenario, write_results  # noqa: E402
+from bench_common import default_scenario, instrumented, run_under_callgrind, write_results  # noqa: E402
 
 from wallbounce.hybrid_mpc import HybridMpc  # noqa: E402
 from wallbounce.scenario import DEFAULT_SCENARIO  # noqa: E402
@@ -58,11 +56,9 @@ def replay(path: str, ticks: int) -> None:
     mpc = ScenarioRun(default_scenario(0.01, False)).system.hybrid_mpc
     for previous, inputs in records[:WARM_UP]:
         mpc.advance(previous, inputs)
-    control = ["callgrind_control", "-i"]
-    subprocess.run([*control, "on", str(os.getpid())], check=True, capture_output=True)
-    for previous, inputs in records[WARM_UP:WARM_UP + ticks]:
-        mpc.advance(previous, inputs)
-    subprocess.run([*control, "off", str(os.getpid())], check=True, capture_output=True)
+    with instrumented():
+        for previous, inputs in records[WARM_UP:WARM_UP + ticks]:
+            mpc.advance(previous, inputs)
 
 
 def main():
@@ -83,15 +79,9 @@ def main():
         ticks_file = os.path.join(directory, "ticks.pkl")
         with open(ticks_file, "wb") as file:
             pickle.dump(records, file)
-        command = ["valgrind", "--tool=callgrind", "--instr-atstart=no",
-                   f"--callgrind-out-file={os.path.join(directory, 'callgrind.out')}",
-                   sys.executable, __file__, "--replay", ticks_file, "--ticks", str(args.ticks)]
-        # Hash randomisation changes dict layouts and so the count in its last digits.
-        done = subprocess.run(command, capture_output=True, text=True, env=dict(os.environ, PYTHONHASHSEED="0"))
-    counts = re.findall(r"Collected : (\d+)", done.stderr)
-    if done.returncode != 0 or not counts:
-        raise SystemExit(f"the replay under callgrind failed ({done.returncode}):\n{done.stderr[-3000:]}")
-    per_tick = int(counts[-1]) / args.ticks
+        collected, _ = run_under_callgrind([__file__, "--replay", ticks_file, "--ticks", str(args.ticks)],
+                                           directory)
+    per_tick = collected / args.ticks
     print(f"hybrid MPC: {per_tick / 1e6:.2f} M instructions a tick, over {args.ticks} recorded ticks "
           f"of the default scenario")
     path = write_results("bench_hybrid_instructions", {

@@ -24,8 +24,8 @@ def test_plant_error_changes_the_simulated_body_only():
     np.testing.assert_allclose(
         simulated.Shift(simulated.get_com()).CalcRotationalInertia().CopyToFullMatrix3(),
         1.05 * nominal.Shift(nominal.get_com()).CalcRotationalInertia().CopyToFullMatrix3())
-    # The controllers' model is the model file's: the body controller's own plant context is nominal.
-    controller_context = run.system.body_controller._context
+    # The controllers' model is the model file's: their (shared) plant context is nominal.
+    controller_context = run.system.body_controller._kinematics.context
     assert body.CalcSpatialInertiaInBodyFrame(controller_context).get_mass() == nominal.get_mass()
 
 

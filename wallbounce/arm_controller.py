@@ -8,6 +8,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from wallbounce.cache import PlantKinematics
 from wallbounce.robot import END_EFFECTOR_BODIES, NOMINAL_ARM_POSITIONS, RobotIndices
 from wallbounce.safety import NonFiniteGuard
 
@@ -46,7 +47,7 @@ class ArmController(LeafSystem):
         super().__init__()
         self.params = params or ArmControllerParams()
         self._plant = plant
-        self._context = plant.CreateDefaultContext()
+        self._kinematics = PlantKinematics.of(plant)
         self._reference_context = plant.CreateDefaultContext()
         self._indices = RobotIndices.from_plant(plant, instance)
         self._body_frame = plant.GetBodyByName("body", instance).body_frame()
@@ -54,6 +55,9 @@ class ArmController(LeafSystem):
         self.guard = NonFiniteGuard("ArmController")
         self._effort_limits = np.array([plant.get_joint_actuator(i).effort_limit()
                                         for i in plant.GetJointActuatorIndices(instance)])[self._indices.arm_actuators]
+        self._negative_effort_limits = -self._effort_limits
+        self._zeros = np.zeros(6)
+        self._zeros.setflags(write=False)
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._desired = self.DeclareVectorInputPort("desired_arm_positions", 6)
         self._force = self.DeclareVectorInputPort("contact_force", 6)
@@ -62,30 +66,31 @@ class ArmController(LeafSystem):
     def _calc_torque(self, context, output: BasicVector):
         state = self._state.Eval(context)
         desired = self._desired.Eval(context) if self._desired.HasValue(context) else NOMINAL_ARM_POSITIONS
-        force_W = self._force.Eval(context) if self._force.HasValue(context) else np.zeros(6)
+        force_W = self._force.Eval(context) if self._force.HasValue(context) else self._zeros
         if not self.guard.check(plant_state=state, desired_arm_positions=desired, contact_force=force_W):
-            output.SetFromVector(np.zeros(6))
+            output.SetFromVector(self._zeros)
             return
-        plant, idx = self._plant, self._indices
-        plant.SetPositionsAndVelocities(self._context, state)
+        plant, idx, body = self._plant, self._indices, self._body_frame
+        plant_context = self._kinematics.at(state)
         reference_q = state[: idx.nq].copy()
         reference_q[idx.arm_q] = desired
         plant.SetPositions(self._reference_context, reference_q)
-        R_WB = self._body_frame.CalcPoseInWorld(self._context).rotation().matrix()
-        # Both arms at once, arm-major: p (2, 3), J (2, 3, nv), body frame.
-        body = self._body_frame
-        p_BH = np.array([hand.CalcPose(self._context, body).translation() for hand in self._hand_frames])
+        R_WB = body.CalcPoseInWorld(plant_context).rotation().matrix()
+        # Both arms at once, arm-major: p (2, 3), J (6, nv), body frame.
+        p_BH = np.array([hand.CalcPose(plant_context, body).translation() for hand in self._hand_frames])
         p_BH_ref = np.array([hand.CalcPose(self._reference_context, body).translation()
                              for hand in self._hand_frames])
-        J_BH = np.array([plant.CalcJacobianTranslationalVelocity(
-            self._context, JacobianWrtVariable.kV, hand, np.zeros(3), body, body) for hand in self._hand_frames])
+        J_BH = np.vstack([plant.CalcJacobianTranslationalVelocity(
+            plant_context, JacobianWrtVariable.kV, hand, self._zeros[:3], body, body) for hand in self._hand_frames])
         f_imp = (np.asarray(self.params.stiffness) * (p_BH_ref - p_BH)
-                 - np.asarray(self.params.damping) * (J_BH @ state[idx.nq:]))
+                 - np.asarray(self.params.damping) * (J_BH @ state[idx.nq:]).reshape(2, 3))
         f_c = np.reshape(force_W, (2, 3)) @ R_WB  # each row R_WB^T f_W
-        torque = (f_imp - f_c).ravel() @ J_BH.reshape(6, idx.nv)
+        torque = (f_imp - f_c).ravel() @ J_BH
         if self.params.compensate_gravity:
-            torque -= plant.CalcGravityGeneralizedForces(self._context)
-        arm_torque = np.clip(torque[idx.arm_v], -self._effort_limits, self._effort_limits)
+            torque -= plant.CalcGravityGeneralizedForces(plant_context)
+        # np.minimum/np.maximum rather than np.clip: the same values (NaN included), np.clip's Python-level
+        # dispatch cost several times more on a 6-vector.
+        arm_torque = np.minimum(np.maximum(torque[idx.arm_v], self._negative_effort_limits), self._effort_limits)
         if not self.guard.check(arm_torque=arm_torque):  # finite inputs can still overflow
-            arm_torque = np.zeros(6)
+            arm_torque = self._zeros
         output.SetFromVector(arm_torque)

@@ -19,7 +19,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import LeafSystem
 
-from wallbounce.cache import declare_cached_vector_output, declare_object_cache
+from wallbounce.cache import PlantKinematics, declare_cached_vector_output, declare_object_cache
 from wallbounce.robot import RobotIndices
 from wallbounce.safety import NonFiniteGuard
 
@@ -87,7 +87,7 @@ class BodyController(LeafSystem):
         self.params = params or BodyControllerParams()
         self._plant = plant
         self._instance = instance
-        self._context = plant.CreateDefaultContext()
+        self._kinematics = PlantKinematics.of(plant)
         self._indices = RobotIndices.from_plant(plant, instance)
         self.guard = NonFiniteGuard("BodyController")
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
@@ -128,8 +128,8 @@ class BodyController(LeafSystem):
 
     def _lean(self, state, c, s, x, y):
         """The CoM's lean (forward, right; rad) about the ball centre, in the heading frame."""
-        self._plant.SetPositions(self._context, state[: self._indices.nq])
-        com_x, com_y, com_z = self._plant.CalcCenterOfMassPositionInWorld(self._context, [self._instance]).tolist()
+        com_x, com_y, com_z = self._plant.CalcCenterOfMassPositionInWorld(
+            self._kinematics.at(state), [self._instance]).tolist()
         return heading_frame_lean(*to_heading(c, s, com_x - x, com_y - y), com_z - self._indices.ball_radius)
 
     def _integrate(self, context, state):

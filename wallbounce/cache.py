@@ -2,8 +2,12 @@
 
 from __future__ import annotations
 
+import weakref
+
+import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import CacheEntry, LeafSystem, ValueProducer
+from pydrake.multibody.plant import MultibodyPlant
+from pydrake.systems.framework import CacheEntry, Context, LeafSystem, ValueProducer
 
 
 def declare_object_cache(system: LeafSystem, description: str, make, calc, prerequisites) -> CacheEntry:
@@ -27,3 +31,39 @@ def declare_cached_vector_output(system: LeafSystem, name: str, size: int, entry
         output.SetFromVector(getattr(entry.Eval(context), attribute))
 
     return system.DeclareVectorOutputPort(name, size, calc)
+
+
+class PlantKinematics:
+    """A scratch context of a plant, shared by the systems that compute kinematics from one state.
+
+    The estimator and the body, arm and drive controllers all read the same plant state each step;
+    with one context per system each SetPositionsAndVelocities discarded what the plant had cached and
+    the tree's kinematics were computed four times a step. `at(state)` sets the state only when it
+    differs (bit for bit) from the one set last, so the kinematics Drake caches in the context are
+    computed once per state, and every result is the same as from a context of one's own.
+    A user must call `at` again after anything that may have evaluated another system (an input
+    port) before reading the context; systems sharing one are not to be evaluated from two threads.
+    """
+
+    _shared: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
+
+    def __init__(self, plant: MultibodyPlant):
+        self.plant = plant
+        self.context = plant.CreateDefaultContext()
+        self._state = None  # bytes of the state set last
+
+    @classmethod
+    def of(cls, plant: MultibodyPlant) -> "PlantKinematics":
+        """The one shared by every system of this plant."""
+        kinematics = cls._shared.get(plant)
+        if kinematics is None:
+            kinematics = cls._shared[plant] = cls(plant)
+        return kinematics
+
+    def at(self, state: np.ndarray) -> Context:
+        """The context with the plant's positions and velocities `state` (nq + nv)."""
+        key = state.tobytes()
+        if key != self._state:
+            self.plant.SetPositionsAndVelocities(self.context, state)
+            self._state = key
+        return self.context

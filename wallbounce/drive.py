@@ -7,6 +7,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from wallbounce.cache import PlantKinematics
 from wallbounce.robot import RobotIndices
 from wallbounce.safety import NonFiniteGuard
 
@@ -32,7 +33,7 @@ class MouseBallDrive(LeafSystem):
     def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex):
         super().__init__()
         self._plant = plant
-        self._context = plant.CreateDefaultContext()
+        self._kinematics = PlantKinematics.of(plant)
         self._body_frame = plant.GetBodyByName("body", instance).body_frame()
         self._indices = RobotIndices.from_plant(plant, instance)
         self.guard = NonFiniteGuard("MouseBallDrive")
@@ -57,8 +58,7 @@ class MouseBallDrive(LeafSystem):
         if not self.guard.check(ball_torque=tau, plant_state=state):
             output.SetFromVector(np.zeros(self._plant.num_velocities()))
             return
-        self._plant.SetPositionsAndVelocities(self._context, state)
         world = self._plant.world_frame()
         J_w = self._plant.CalcJacobianAngularVelocity(
-            self._context, JacobianWrtVariable.kV, self._body_frame, world, world)
+            self._kinematics.at(state), JacobianWrtVariable.kV, self._body_frame, world, world)
         output.SetFromVector(-J_w.T @ tau)

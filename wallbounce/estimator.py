@@ -8,7 +8,7 @@ from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import LeafSystem
 
 from wallbounce import layout
-from wallbounce.cache import declare_cached_vector_output, declare_object_cache
+from wallbounce.cache import PlantKinematics, declare_cached_vector_output, declare_object_cache
 from wallbounce.robot import END_EFFECTOR_BODIES, RobotIndices
 
 
@@ -33,7 +33,7 @@ class SrbStateEstimator(LeafSystem):
         super().__init__()
         self._plant = plant
         self._instance = instance
-        self._context = plant.CreateDefaultContext()
+        self._kinematics = PlantKinematics.of(plant)
         self._indices = RobotIndices.from_plant(plant, instance)
         self._hands = [plant.GetBodyByName(name, instance) for name in END_EFFECTOR_BODIES]
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
@@ -51,20 +51,20 @@ class SrbStateEstimator(LeafSystem):
         if bad.size:
             raise RuntimeError(f"SrbStateEstimator: non-finite plant state at indices {bad.tolist()}")
         plant, idx = self._plant, self._indices
-        plant.SetPositionsAndVelocities(self._context, state)
+        plant_context = self._kinematics.at(state)
         q, v = state[: idx.nq], state[idx.nq:]
         p_ball = np.array([q[idx.base_q[0]], q[idx.base_q[1]], idx.ball_radius])
-        momentum = plant.CalcSpatialMomentumInWorldAboutPoint(self._context, [self._instance], p_ball)
+        momentum = plant.CalcSpatialMomentumInWorldAboutPoint(plant_context, [self._instance], p_ball)
         x = np.empty(layout.STATE_SIZE)
-        x[layout.MOMENTUM] = (plant.CalcMassMatrix(self._context) @ v)[idx.base_v[:2]]
+        x[layout.MOMENTUM] = (plant.CalcMassMatrix(plant_context) @ v)[idx.base_v[:2]]
         x[layout.ANGULAR_MOMENTUM] = momentum.rotational()
         x[layout.BASE_POSE] = q[idx.base_q]  # ball_x, ball_y, yaw, pitch, roll
         x[layout.ARM_POSITIONS] = q[idx.arm_q]
         estimate.x = x
         estimate.p_hands = np.concatenate(
-            [plant.EvalBodyPoseInWorld(self._context, b).translation() for b in self._hands])
+            [plant.EvalBodyPoseInWorld(plant_context, b).translation() for b in self._hands])
         estimate.v_hands = np.concatenate(
-            [plant.EvalBodySpatialVelocityInWorld(self._context, b).translational() for b in self._hands])
+            [plant.EvalBodySpatialVelocityInWorld(plant_context, b).translational() for b in self._hands])
 
 
 class _Estimate:
