@@ -77,10 +77,20 @@ def _random_states(indices, count, seed=2):
     return states
 
 
-def test_plant_kinematics_is_shared_per_plant_and_follows_the_state(shmoobot):
+def test_build_controller_gives_its_four_plant_readers_one_context(shmoobot):
+    from wallbounce.builder import build_controller
+    from wallbounce.scenario import parse_scenario
+
+    plant, instance, _ = shmoobot
+    controller = build_controller(plant, instance, parse_scenario("{duration: 1.0}"))
+    systems = (controller.estimator, controller.body_controller, controller.arm_controller, controller.drive)
+    assert len({id(system._kinematics) for system in systems}) == 1
+    assert ArmController(plant, instance)._kinematics is not controller.arm_controller._kinematics
+
+
+def test_plant_kinematics_follows_the_state(shmoobot):
     plant, instance, indices = shmoobot
-    kinematics = PlantKinematics.of(plant)
-    assert PlantKinematics.of(plant) is kinematics
+    kinematics = PlantKinematics(plant)
     reference = plant.CreateDefaultContext()
     for state in _random_states(indices, 5):
         plant.SetPositionsAndVelocities(reference, state)
@@ -119,8 +129,9 @@ def test_controllers_sharing_the_context_match_the_reference_computation(shmoobo
     context holding another system's state or its own: each output is what a context of its own gives."""
     plant, instance, indices = shmoobot
     params = ArmControllerParams(compensate_gravity=gravity, stiffness=[400.0, 300.0, 200.0])
-    arms, body, drive = ArmController(plant, instance, params), BodyController(plant, instance), MouseBallDrive(plant, instance)
-    estimator = SrbStateEstimator(plant, instance)
+    shared = PlantKinematics(plant)
+    arms, body = ArmController(plant, instance, params, shared), BodyController(plant, instance, None, shared)
+    drive, estimator = MouseBallDrive(plant, instance, shared), SrbStateEstimator(plant, instance, shared)
     contexts = {s: s.CreateDefaultContext() for s in (arms, body, drive, estimator)}
     rng = np.random.default_rng(3)
     own = plant.CreateDefaultContext()
@@ -152,8 +163,7 @@ def test_controllers_sharing_the_context_match_the_reference_computation(shmoobo
         plant.SetPositionsAndVelocities(own, drive_state)
         J_w = plant.CalcJacobianAngularVelocity(own, JacobianWrtVariable.kV, body_frame, world, world)
         np.testing.assert_array_equal(reaction, -J_w.T @ np.array([*ball_torque, 0.0]))
-        fresh = SrbStateEstimator(plant, instance)
-        fresh._kinematics = PlantKinematics(plant)  # a context of its own
+        fresh = SrbStateEstimator(plant, instance)  # a context of its own
         fresh_context = fresh.CreateDefaultContext()
         fresh.GetInputPort("plant_state").FixValue(fresh_context, other)
         np.testing.assert_array_equal(x, fresh.GetOutputPort("x").Eval(fresh_context))

@@ -40,14 +40,16 @@ class ArmController(LeafSystem):
     Output port:
       arm_torque (6): joint torques, N m, ARM_JOINTS order, within the actuators' effort limits.
     Non-finite inputs (or a non-finite result) give zero torque (logged and counted in `guard.count`).
+    `kinematics`: the plant context it computes kinematics in, shared with the other systems of the
+    controller (cache.PlantKinematics); default: one of its own.
     """
 
     def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex,
-                 params: ArmControllerParams | None = None):
+                 params: ArmControllerParams | None = None, kinematics: PlantKinematics | None = None):
         super().__init__()
         self.params = params or ArmControllerParams()
         self._plant = plant
-        self._kinematics = PlantKinematics.of(plant)
+        self._kinematics = kinematics or PlantKinematics(plant)
         self._reference_context = plant.CreateDefaultContext()
         self._indices = RobotIndices.from_plant(plant, instance)
         self._body_frame = plant.GetBodyByName("body", instance).body_frame()

@@ -79,15 +79,17 @@ class BodyController(LeafSystem):
     of the yaw error (rad s), updated every `update_period` (an unrestricted update, from the errors
     of the command output at that time).
     Non-finite inputs give zero torque (logged and counted in `guard.count`).
+    `kinematics`: the plant context it computes kinematics in, shared with the other systems of the
+    controller (cache.PlantKinematics); default: one of its own.
     """
 
     def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex,
-                 params: BodyControllerParams | None = None):
+                 params: BodyControllerParams | None = None, kinematics: PlantKinematics | None = None):
         super().__init__()
         self.params = params or BodyControllerParams()
         self._plant = plant
         self._instance = instance
-        self._kinematics = PlantKinematics.of(plant)
+        self._kinematics = kinematics or PlantKinematics(plant)
         self._indices = RobotIndices.from_plant(plant, instance)
         self.guard = NonFiniteGuard("BodyController")
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())

@@ -23,6 +23,7 @@ from pydrake.systems.primitives import ConstantVectorSource, Multiplexer
 
 from wallbounce.arm_controller import ArmController
 from wallbounce.body_controller import BodyController, standing_still
+from wallbounce.cache import PlantKinematics
 from wallbounce.disturbance import PushDisturbance
 from wallbounce.drive import MouseBallDrive
 from wallbounce.environment import (
@@ -178,10 +179,14 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     """
     idx = RobotIndices.from_plant(plant, instance)
     builder = DiagramBuilder()
-    estimator = builder.AddNamedSystem("estimator", SrbStateEstimator(plant, instance))
-    body = builder.AddNamedSystem("body_controller", BodyController(plant, instance, scenario.body_controller))
-    arms = builder.AddNamedSystem("arm_controller", ArmController(plant, instance, scenario.arm_controller))
-    drive = builder.AddNamedSystem("mouse_ball_drive", MouseBallDrive(plant, instance))
+    # One plant context for the four: each step's kinematics are computed once, not four times.
+    kinematics = PlantKinematics(plant)
+    estimator = builder.AddNamedSystem("estimator", SrbStateEstimator(plant, instance, kinematics))
+    body = builder.AddNamedSystem("body_controller", BodyController(plant, instance, scenario.body_controller,
+                                                                     kinematics))
+    arms = builder.AddNamedSystem("arm_controller", ArmController(plant, instance, scenario.arm_controller,
+                                                                  kinematics))
+    drive = builder.AddNamedSystem("mouse_ball_drive", MouseBallDrive(plant, instance, kinematics))
     # The plant's actuation input is ordered [ball_x, ball_y, yaw, arm joints]; the mux relies on it.
     expected = [*idx.ball_actuators, idx.yaw_actuator, *idx.arm_actuators]
     if expected != list(range(plant.num_actuators())):

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import weakref
-
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.multibody.plant import MultibodyPlant
@@ -41,24 +39,16 @@ class PlantKinematics:
     the tree's kinematics were computed four times a step. `at(state)` sets the state only when it
     differs (bit for bit) from the one set last, so the kinematics Drake caches in the context are
     computed once per state, and every result is the same as from a context of one's own.
-    A user must call `at` again after anything that may have evaluated another system (an input
-    port) before reading the context; systems sharing one are not to be evaluated from two threads.
+    The systems take one as an optional constructor argument (`build_controller` gives the four of a
+    controller the same one; without it each makes its own). A user must call `at` again after
+    anything that may have evaluated another system (an input port) before reading the context;
+    systems sharing one are not to be evaluated from two threads.
     """
-
-    _shared: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
     def __init__(self, plant: MultibodyPlant):
         self.plant = plant
         self.context = plant.CreateDefaultContext()
         self._state = None  # bytes of the state set last
-
-    @classmethod
-    def of(cls, plant: MultibodyPlant) -> "PlantKinematics":
-        """The one shared by every system of this plant."""
-        kinematics = cls._shared.get(plant)
-        if kinematics is None:
-            kinematics = cls._shared[plant] = cls(plant)
-        return kinematics
 
     def at(self, state: np.ndarray) -> Context:
         """The context with the plant's positions and velocities `state` (nq + nv)."""

@@ -28,12 +28,14 @@ class MouseBallDrive(LeafSystem):
       ball_actuation (2): forces on the ball_x, ball_y actuators, N (= tau / r).
       body_reaction (nv): generalized forces of -tau_b on the body.
     A non-finite torque or state gives zero on both outputs (logged and counted in `guard.count`).
+    `kinematics`: the plant context it computes kinematics in, shared with the other systems of the
+    controller (cache.PlantKinematics); default: one of its own.
     """
 
-    def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex):
+    def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex, kinematics: PlantKinematics | None = None):
         super().__init__()
         self._plant = plant
-        self._kinematics = PlantKinematics.of(plant)
+        self._kinematics = kinematics or PlantKinematics(plant)
         self._body_frame = plant.GetBodyByName("body", instance).body_frame()
         self._indices = RobotIndices.from_plant(plant, instance)
         self.guard = NonFiniteGuard("MouseBallDrive")

@@ -27,13 +27,15 @@ class SrbStateEstimator(LeafSystem):
       end_effector_positions (6): left then right hand-sphere centre in world, m.
       end_effector_velocities (6): their translational velocities in world, m/s.
     A non-finite plant state raises RuntimeError naming the entries: an estimate is never made of it.
+    `kinematics`: the plant context it computes kinematics in, shared with the other systems of the
+    controller (cache.PlantKinematics); default: one of its own.
     """
 
-    def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex):
+    def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex, kinematics: PlantKinematics | None = None):
         super().__init__()
         self._plant = plant
         self._instance = instance
-        self._kinematics = PlantKinematics.of(plant)
+        self._kinematics = kinematics or PlantKinematics(plant)
         self._indices = RobotIndices.from_plant(plant, instance)
         self._hands = [plant.GetBodyByName(name, instance) for name in END_EFFECTOR_BODIES]
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
