@@ -19,7 +19,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import LeafSystem
 
-from wallbounce.cache import declare_cached_vector_output, declare_object_cache
+from wallbounce.cache import PlantKinematics, declare_cached_vector_output, declare_object_cache
 from wallbounce.robot import RobotIndices
 from wallbounce.safety import NonFiniteGuard
 
@@ -79,15 +79,17 @@ class BodyController(LeafSystem):
     of the yaw error (rad s), updated every `update_period` (an unrestricted update, from the errors
     of the command output at that time).
     Non-finite inputs give zero torque (logged and counted in `guard.count`).
+    `kinematics`: the plant context it computes kinematics in, shared with the other systems of the
+    controller (cache.PlantKinematics); default: one of its own.
     """
 
     def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex,
-                 params: BodyControllerParams | None = None):
+                 params: BodyControllerParams | None = None, kinematics: PlantKinematics | None = None):
         super().__init__()
         self.params = params or BodyControllerParams()
         self._plant = plant
         self._instance = instance
-        self._context = plant.CreateDefaultContext()
+        self._kinematics = kinematics or PlantKinematics(plant)
         self._indices = RobotIndices.from_plant(plant, instance)
         self.guard = NonFiniteGuard("BodyController")
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
@@ -128,8 +130,8 @@ class BodyController(LeafSystem):
 
     def _lean(self, state, c, s, x, y):
         """The CoM's lean (forward, right; rad) about the ball centre, in the heading frame."""
-        self._plant.SetPositions(self._context, state[: self._indices.nq])
-        com_x, com_y, com_z = self._plant.CalcCenterOfMassPositionInWorld(self._context, [self._instance]).tolist()
+        com_x, com_y, com_z = self._plant.CalcCenterOfMassPositionInWorld(
+            self._kinematics.at(state), [self._instance]).tolist()
         return heading_frame_lean(*to_heading(c, s, com_x - x, com_y - y), com_z - self._indices.ball_radius)
 
     def _integrate(self, context, state):

@@ -7,6 +7,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import JacobianWrtVariable, ModelInstanceIndex
 from pydrake.systems.framework import BasicVector, LeafSystem
 
+from wallbounce.cache import PlantKinematics
 from wallbounce.robot import RobotIndices
 from wallbounce.safety import NonFiniteGuard
 
@@ -27,12 +28,14 @@ class MouseBallDrive(LeafSystem):
       ball_actuation (2): forces on the ball_x, ball_y actuators, N (= tau / r).
       body_reaction (nv): generalized forces of -tau_b on the body.
     A non-finite torque or state gives zero on both outputs (logged and counted in `guard.count`).
+    `kinematics`: the plant context it computes kinematics in, shared with the other systems of the
+    controller (cache.PlantKinematics); default: one of its own.
     """
 
-    def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex):
+    def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex, kinematics: PlantKinematics | None = None):
         super().__init__()
         self._plant = plant
-        self._context = plant.CreateDefaultContext()
+        self._kinematics = kinematics or PlantKinematics(plant)
         self._body_frame = plant.GetBodyByName("body", instance).body_frame()
         self._indices = RobotIndices.from_plant(plant, instance)
         self.guard = NonFiniteGuard("MouseBallDrive")
@@ -57,8 +60,7 @@ class MouseBallDrive(LeafSystem):
         if not self.guard.check(ball_torque=tau, plant_state=state):
             output.SetFromVector(np.zeros(self._plant.num_velocities()))
             return
-        self._plant.SetPositionsAndVelocities(self._context, state)
         world = self._plant.world_frame()
         J_w = self._plant.CalcJacobianAngularVelocity(
-            self._context, JacobianWrtVariable.kV, self._body_frame, world, world)
+            self._kinematics.at(state), JacobianWrtVariable.kV, self._body_frame, world, world)
         output.SetFromVector(-J_w.T @ tau)
