@@ -56,9 +56,10 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def _run(seconds, worker_processes=True):
+def _run(seconds, worker_processes=True, timer=None):
     """(run, wall time of AdvanceTo, {process: CPU s}, {MPC: s waited for its worker}); Initialize
-    (which starts the workers) and the first ticks (solved to convergence) are outside the timing."""
+    (which starts the workers) and the first ticks (solved to convergence) are outside the timing,
+    and outside `timer`'s (a CallbackTimer, reset before AdvanceTo)."""
     run = ScenarioRun(default_scenario(seconds, worker_processes))
     run.simulator.Initialize()
     for name in MPCS:  # the first ticks, solved to convergence, are part of initializing
@@ -68,6 +69,8 @@ def _run(seconds, worker_processes=True):
     pids = {"simulation": os.getpid(), **{name: w.pid for name, w in workers.items()}}
     cpu = {name: _cpu_seconds(pid) for name, pid in pids.items()}
     waited = {name: w.wait_time for name, w in workers.items()}
+    if timer is not None:
+        timer.reset()
     start = time.perf_counter()
     run.simulator.AdvanceTo(seconds)
     wall = time.perf_counter() - start
@@ -80,9 +83,13 @@ class CallbackTimer:
     timed callbacks it triggers (an output evaluating an upstream system's output through an input)."""
 
     def __init__(self):
+        self.reset()
+        self._nested = []  # per active call, the time of the timed calls it made
+
+    def reset(self):
+        """Forgets the time and calls so far."""
         self.seconds = dict.fromkeys(SYSTEM_CALLBACKS, 0.0)
         self.calls = dict.fromkeys(SYSTEM_CALLBACKS, 0)
-        self._nested = []  # per active call, the time of the timed calls it made
 
     def _timed(self, system, callback):
         def timed(*args, **kwargs):
@@ -155,7 +162,7 @@ def main():
             del run
     # One more run with the callbacks timed; every share of this breakdown is taken from that run.
     with CallbackTimer().installed() as timer:
-        timed, timed_wall, _, _ = _run(args.seconds)
+        timed, timed_wall, _, _ = _run(args.seconds, timer=timer)
     breakdown = {name: seconds / timed_wall for name, seconds in timer.seconds.items()}
     breakdown["plant_and_framework"] = 1.0 - sum(breakdown.values())
     per_call = {name: 1e6 * timer.seconds[name] / max(timer.calls[name], 1) for name in SYSTEM_CALLBACKS}

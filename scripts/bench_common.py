@@ -110,10 +110,10 @@ def wall_ahead_world():
     return srb.SrbParameters.from_model(), environment, ContactParams()
 
 
-def run_under_callgrind(arguments: list[str], directory: str) -> tuple[int, str]:
-    """Runs `python3 arguments...` under valgrind's callgrind with instrumentation off until the
-    process switches it on (`instrumented`); child processes it starts are not traced. Returns (the
-    instructions collected, the path of callgrind's output file); raises SystemExit when it fails."""
+def run_under_callgrind(arguments: list[str], directory: str) -> int:
+    """Runs `python3 arguments...` under valgrind's callgrind (its output file in `directory`) with
+    instrumentation off until the process switches it on (`instrumented`); child processes it starts
+    are not traced. Returns the instructions collected; raises SystemExit when the run fails."""
     import re
     import subprocess
     import sys
@@ -126,7 +126,7 @@ def run_under_callgrind(arguments: list[str], directory: str) -> tuple[int, str]
     counts = re.findall(r"Collected : (\d+)", done.stderr)
     if done.returncode != 0 or not counts:
         raise SystemExit(f"the run under callgrind failed ({done.returncode}):\n{done.stderr[-3000:]}")
-    return int(counts[-1]), out_file
+    return int(counts[-1])
 
 
 @contextlib.contextmanager

@@ -79,7 +79,7 @@ def main():
         ticks_file = os.path.join(directory, "ticks.pkl")
         with open(ticks_file, "wb") as file:
             pickle.dump(records, file)
-        collected, _ = run_under_callgrind([__file__, "--replay", ticks_file, "--ticks", str(args.ticks)],
+        collected = run_under_callgrind([__file__, "--replay", ticks_file, "--ticks", str(args.ticks)],
                                            directory)
     per_tick = collected / args.ticks
     print(f"hybrid MPC: {per_tick / 1e6:.2f} M instructions a tick, over {args.ticks} recorded ticks "

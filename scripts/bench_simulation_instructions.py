@@ -52,7 +52,7 @@ def main():
         return
     traced = [__file__, "--simulate", "--seconds", str(args.seconds)]
     with tempfile.TemporaryDirectory() as directory:
-        collected, _ = run_under_callgrind(traced, directory)
+        collected = run_under_callgrind(traced, directory)
     per_second = collected / args.seconds
     print(f"simulating process: {per_second / 1e9:.3f} G instructions per simulated second, over "
           f"{args.seconds} s of the default scenario with the MPCs in worker processes", flush=True)
