@@ -4,7 +4,8 @@ For each model function: complex step over all knots in one batch, against centr
 batching), the analytic Jacobians where the MPCs use them (SRB dynamics, the hands' forward
 kinematics), and, for the forward kinematics, AutoDiffXd through the MultibodyPlant, knot by knot (the
 Drake-native alternative). Then everything each MPC's real-time iteration differentiates per tick,
-analytically (what the MPCs use) and by complex step. Prints medians (ms) and writes
+analytically (what the MPCs use: for the hybrid MPC compiled, wallbounce.hybrid_linearization, and
+the numpy model's analytic Jacobians beside it) and by complex step. Prints medians (ms) and writes
 docs/benchmarks/bench_models.json.
 Usage: python3 scripts/bench_models.py [--repeats 30] [--output FILE]
 """
@@ -126,6 +127,7 @@ def main():
         problem = HybridProblem(model, environment, params, MpcParams(num_intervals=n, rate=200.0))
         row["hybrid_tick_all_jacobians_analytic_ms"] = timed(
             lambda: problem.linearize(x, u), args.repeats)
+        row["hybrid_tick_all_jacobians_numpy_ms"] = timed(lambda: problem.path_constraints(x, u), args.repeats)
         results[f"N{n}"] = row
         print(f"N = {n}")
         for name, timings in row.items():

@@ -17,6 +17,7 @@ process, such as an MPC worker, loads them instead of compiling.
 from __future__ import annotations
 
 import dataclasses
+import functools
 
 import numba
 import numpy as np
@@ -27,7 +28,8 @@ from wallbounce.environment import Environment
 from wallbounce.hybrid_contact import CONSTRAINT_ROWS
 from wallbounce.layout import HybridInput
 
-_jit = numba.njit(cache=True, nogil=True, error_model="numpy")
+# error_model="numpy": a division by zero gives inf or NaN, as in the numpy model, instead of raising.
+_jit = numba.njit(cache=True, error_model="numpy")
 
 NX, NU, ROWS = layout.STATE_SIZE, HybridInput.SIZE, CONSTRAINT_ROWS
 # The layout's offsets as plain ints, which numba folds as constants.
@@ -36,6 +38,7 @@ _POSITION = layout.POSITION.start
 _ARM_Q = layout.ARM_POSITIONS.start
 _FORCE = HybridInput.CONTACT_FORCE.start
 _JOINT_RATE = HybridInput.JOINT_VELOCITY.start
+_floats = functools.partial(np.ascontiguousarray, dtype=float)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,13 +65,12 @@ class CompiledModel:
         arms = model.arms
         walls = [[*w.center_xy, w.half_extents[2], np.cos(w.yaw), np.sin(w.yaw), *w.half_extents]
                  for w in environment.walls]
-        contiguous = lambda a: np.ascontiguousarray(a, float)  # noqa: E731
         compiled = CompiledModel(
             constants=np.array([model.effective_mass, model.upper_mass, model.ball_radius, model.gravity,
                                 arms.hand_radius, contact.mu], float),
-            com_B=contiguous(model.com_B), inertia_B=contiguous(model.inertia_B),
-            shoulder=contiguous(arms.shoulder), axes=contiguous(arms.axes), elbow=contiguous(arms.elbow),
-            wrist=contiguous(arms.wrist), walls=np.array(walls, float).reshape(-1, 8))
+            com_B=_floats(model.com_B), inertia_B=_floats(model.inertia_B), shoulder=_floats(arms.shoulder),
+            axes=_floats(arms.axes), elbow=_floats(arms.elbow), wrist=_floats(arms.wrist),
+            walls=np.array(walls, float).reshape(-1, 8))
         # Compiled (or loaded from numba's cache) here, where the MPC is built, not at its first tick.
         linearize(compiled, np.zeros((1, NX)), np.zeros((1, NU)), np.ones(1))
         return compiled
@@ -83,8 +85,7 @@ def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndar
     dynamics = np.empty((n, NX)), np.empty((n, NX, NX)), np.empty((n, NX, NU))
     rows = np.empty((n, 2 * ROWS)), np.empty((n, 2 * ROWS, NX)), np.empty((n, 2 * ROWS, NU))
     c = compiled
-    _linearize(np.ascontiguousarray(x, float), np.ascontiguousarray(u, float),
-               np.ascontiguousarray(dt, float).reshape(-1), c.constants, c.com_B, c.inertia_B, c.shoulder,
+    _linearize(_floats(x), _floats(u), _floats(dt).reshape(-1), c.constants, c.com_B, c.inertia_B, c.shoulder,
                c.axes, c.elbow, c.wrist, c.walls, *dynamics, *rows)
     return dynamics, rows
 
