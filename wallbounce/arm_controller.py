@@ -60,6 +60,10 @@ class ArmController(LeafSystem):
         self._negative_effort_limits = -self._effort_limits
         self._zeros = np.zeros(6)
         self._zeros.setflags(write=False)
+        self._origin = self._zeros[:3]  # of each hand's frame: the point whose Jacobian is taken
+        # The gains as arrays once: converting the lists took a tenth of a call.
+        self._stiffness = np.array(self.params.stiffness, float)
+        self._damping = np.array(self.params.damping, float)
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._desired = self.DeclareVectorInputPort("desired_arm_positions", 6)
         self._force = self.DeclareVectorInputPort("contact_force", 6)
@@ -79,15 +83,16 @@ class ArmController(LeafSystem):
         plant.SetPositions(self._reference_context, reference_q)
         R_WB = body.CalcPoseInWorld(plant_context).rotation().matrix()
         # Both arms at once, arm-major: p (2, 3), J (6, nv), body frame.
-        p_BH = np.array([hand.CalcPose(plant_context, body).translation() for hand in self._hand_frames])
-        p_BH_ref = np.array([hand.CalcPose(self._reference_context, body).translation()
-                             for hand in self._hand_frames])
-        J_BH = np.vstack([plant.CalcJacobianTranslationalVelocity(
-            plant_context, JacobianWrtVariable.kV, hand, self._zeros[:3], body, body) for hand in self._hand_frames])
-        f_imp = (np.asarray(self.params.stiffness) * (p_BH_ref - p_BH)
-                 - np.asarray(self.params.damping) * (J_BH @ state[idx.nq:]).reshape(2, 3))
-        f_c = np.reshape(force_W, (2, 3)) @ R_WB  # each row R_WB^T f_W
-        torque = (f_imp - f_c).ravel() @ J_BH
+        left, right = self._hand_frames
+        p_BH = np.array([left.CalcPose(plant_context, body).translation(),
+                         right.CalcPose(plant_context, body).translation()])
+        p_BH_ref = np.array([left.CalcPose(self._reference_context, body).translation(),
+                             right.CalcPose(self._reference_context, body).translation()])
+        J_BH = np.concatenate([plant.CalcJacobianTranslationalVelocity(
+            plant_context, JacobianWrtVariable.kV, hand, self._origin, body, body) for hand in self._hand_frames])
+        f_imp = self._stiffness * (p_BH_ref - p_BH) - self._damping * (J_BH @ state[idx.nq:]).reshape(2, 3)
+        f_c = force_W.reshape(2, 3) @ R_WB  # each row R_WB^T f_W
+        torque = (f_imp - f_c).reshape(6) @ J_BH
         if self.params.compensate_gravity:
             torque -= plant.CalcGravityGeneralizedForces(plant_context)
         # np.minimum/np.maximum rather than np.clip: the same values (NaN included), np.clip's Python-level

@@ -37,6 +37,7 @@ class MouseBallDrive(LeafSystem):
         self._plant = plant
         self._kinematics = kinematics or PlantKinematics(plant)
         self._body_frame = plant.GetBodyByName("body", instance).body_frame()
+        self._world_frame = plant.world_frame()
         self._indices = RobotIndices.from_plant(plant, instance)
         self.guard = NonFiniteGuard("MouseBallDrive")
         nx = plant.num_multibody_states()
@@ -60,7 +61,7 @@ class MouseBallDrive(LeafSystem):
         if not self.guard.check(ball_torque=tau, plant_state=state):
             output.SetFromVector(np.zeros(self._plant.num_velocities()))
             return
-        world = self._plant.world_frame()
+        world = self._world_frame
         J_w = self._plant.CalcJacobianAngularVelocity(
             self._kinematics.at(state), JacobianWrtVariable.kV, self._body_frame, world, world)
         output.SetFromVector(-J_w.T @ tau)
