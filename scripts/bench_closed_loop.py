@@ -56,15 +56,22 @@ def _cpu_seconds(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
+def initialized_run(seconds, worker_processes=True) -> ScenarioRun:
+    """The default scenario's run, initialized (which starts the workers) and with each MPC's first
+    tick, solved to convergence, done: what the timed and the counted runs leave out."""
+    run = ScenarioRun(default_scenario(seconds, worker_processes))
+    run.simulator.Initialize()
+    for name in MPCS:
+        mpc = getattr(run.system, name)
+        mpc.memory(mpc.GetMyContextFromRoot(run.context))
+    return run
+
+
 def _run(seconds, worker_processes=True, timer=None):
     """(run, wall time of AdvanceTo, {process: CPU s}, {MPC: s waited for its worker}); Initialize
     (which starts the workers) and the first ticks (solved to convergence) are outside the timing,
     and outside `timer`'s (a CallbackTimer, reset before AdvanceTo)."""
-    run = ScenarioRun(default_scenario(seconds, worker_processes))
-    run.simulator.Initialize()
-    for name in MPCS:  # the first ticks, solved to convergence, are part of initializing
-        mpc = getattr(run.system, name)
-        mpc.memory(mpc.GetMyContextFromRoot(run.context))
+    run = initialized_run(seconds, worker_processes)
     workers = {name: getattr(run.system, name).worker() for name in MPCS} if worker_processes else {}
     pids = {"simulation": os.getpid(), **{name: w.pid for name, w in workers.items()}}
     cpu = {name: _cpu_seconds(pid) for name, pid in pids.items()}

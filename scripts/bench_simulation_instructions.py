@@ -22,20 +22,15 @@ import tempfile
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_closed_loop import MPCS  # noqa: E402
-from bench_common import default_scenario, instrumented, run_under_callgrind, write_results  # noqa: E402
+from bench_closed_loop import initialized_run  # noqa: E402
+from bench_common import instrumented, run_under_callgrind, write_results  # noqa: E402
 
 from wallbounce.scenario import DEFAULT_SCENARIO  # noqa: E402
-from wallbounce.simulation import ScenarioRun  # noqa: E402
 
 
 def simulate(seconds: float) -> None:
     """Under callgrind: the default scenario, instrumented during AdvanceTo(seconds) only."""
-    run = ScenarioRun(default_scenario(seconds, True))
-    run.simulator.Initialize()
-    for name in MPCS:  # the first ticks, solved to convergence, are part of initializing
-        mpc = getattr(run.system, name)
-        mpc.memory(mpc.GetMyContextFromRoot(run.context))
+    run = initialized_run(seconds, worker_processes=True)
     with instrumented():
         run.simulator.AdvanceTo(seconds)
 

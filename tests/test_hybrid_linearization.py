@@ -12,6 +12,7 @@ from wallbounce.hybrid_mpc import HybridProblem
 from wallbounce.layout import HybridInput
 from wallbounce.mpc_common import MpcParams
 from wallbounce.robot import NOMINAL_ARM_POSITIONS
+from wallbounce.schedule import ContactSchedule
 
 NAMES = ("F", "dF/dx", "dF/du", "rows", "d rows/dx", "d rows/du")
 
@@ -55,9 +56,10 @@ def _inputs(rng, n):
 
 
 def _problem(model, environment, contact=None, dts=None):
+    """A hybrid problem, its stages `dts` (s) long when given (set through its schedule's knot times)."""
     problem = HybridProblem(model, environment, contact or ContactParams(), MpcParams(rate=200.0))
     if dts is not None:
-        problem._dts = np.asarray(dts, float)[:, None]
+        problem.set_schedule(ContactSchedule(), np.concatenate([[0.0], np.cumsum(dts)]))
     return problem
 
 
