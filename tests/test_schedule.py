@@ -302,6 +302,19 @@ def test_extractor_fixed_input_matches_extract_schedule(params):
     assert got != ContactSchedule()
 
 
+def test_extractor_reuses_the_schedule_of_the_same_draft_and_extracts_a_new_one():
+    plan = make_plan(np.arange(4), [0, 10, 10, 0])
+    system = ContactScheduleExtractor()
+    context = system.CreateDefaultContext()
+    system.GetInputPort("draft_plan").FixValue(context, AbstractValue.Make(plan))
+    first = system.GetOutputPort("contact_schedule").Eval(context)
+    context.SetTime(0.5)  # invalidates the output: it is computed again, from the same draft
+    assert system.GetOutputPort("contact_schedule").Eval(context) is first
+    later = make_plan(np.arange(4) + 1.0, [0, 10, 10, 0])
+    system.GetInputPort("draft_plan").FixValue(context, AbstractValue.Make(later))
+    assert system.GetOutputPort("contact_schedule").Eval(context) == extract_schedule(later, DEFAULT) != first
+
+
 def test_extractor_nan_plan_raises_on_eval():
     system = ContactScheduleExtractor()
     context = system.CreateDefaultContext()

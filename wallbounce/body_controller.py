@@ -15,6 +15,7 @@ import dataclasses
 import math
 
 import numpy as np
+from numba.extending import register_jitable
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import LeafSystem
@@ -76,8 +77,8 @@ class BodyController(LeafSystem):
       ball_torque (2): drive torque on the ball about world x, y, N m (feeds MouseBallDrive).
       yaw_torque (1): torque of the yaw actuator, N m.
     Discrete state (3): integrals of the forward and lateral position error (heading frame, m s) and
-    of the yaw error (rad s), updated every `update_period` (an unrestricted update, from the errors
-    of the command output at that time).
+    of the yaw error (rad s), updated every `update_period` (a discrete update, from the errors of the
+    command output at that time).
     Non-finite inputs give zero torque (logged and counted in `guard.count`).
     `kinematics`: the plant context it computes kinematics in, shared with the other systems of the
     controller (cache.PlantKinematics); default: one of its own.
@@ -98,10 +99,9 @@ class BodyController(LeafSystem):
         self._base_q = self._indices.base_q
         self._base_v = self._indices.nq + self._indices.base_v  # in the plant state
         self._integral = self.DeclareDiscreteState(3)
-        # Unrestricted, as the plant's own step is (its sampled output ports): both then read the
-        # same pre-step context, and the integrators reuse the command's cached errors. A discrete
-        # update would come after the plant's step and evaluate the whole plan chain again.
-        self.DeclarePeriodicUnrestrictedUpdateEvent(self.params.update_period, 0.0, self._integrate)
+        # A discrete update, as the plant's own step is: both read the same pre-step context, and the
+        # integrators reuse the errors of the command that the step applies.
+        self.DeclarePeriodicDiscreteUpdateEvent(self.params.update_period, 0.0, self._integrate)
         self._command = declare_object_cache(
             self, "command", _Command, self._calc_command,
             {self.all_input_ports_ticket(), self.xd_ticket()})
@@ -134,14 +134,16 @@ class BodyController(LeafSystem):
             self._kinematics.at(state), [self._instance]).tolist()
         return heading_frame_lean(*to_heading(c, s, com_x - x, com_y - y), com_z - self._indices.ball_radius)
 
-    def _integrate(self, context, state):
+    def _integrate(self, context, discrete_state):
         errors = self._command.Eval(context).errors
         if errors is None:  # non-finite inputs: the integrals hold
             return
         p = self.params
-        integral = context.get_discrete_state(self._integral).get_value()
-        integral = integral + p.update_period * errors
-        state.get_mutable_discrete_state(self._integral).set_value(np.clip(integral, -p.max_integral, p.max_integral))
+        integral = discrete_state.get_mutable_value(self._integral)  # holds the current values
+        integral += p.update_period * errors
+        # In place, and np.minimum/np.maximum rather than np.clip (the same values), whose Python-level
+        # dispatch cost more than the rest of the update.
+        np.minimum(np.maximum(integral, -p.max_integral, out=integral), p.max_integral, out=integral)
 
     def _calc_command(self, context, command):
         command.ball_torque = np.zeros(2)
@@ -188,12 +190,14 @@ class BodyController(LeafSystem):
             command.ball_torque, command.yaw_torque = ball_torque, yaw_torque
 
 
+@register_jitable  # a Python function here, and callable from compiled code (the plan follower's)
 def heading_frame_lean(forward: float, left: float, up: float) -> tuple[float, float]:
     """The lean (forward in the pitch sense, right in the roll sense; rad) of a CoM at (forward, left,
     up) from the ball centre, heading frame, m."""
     return math.atan2(forward, up), -math.atan2(left, up)
 
 
+@register_jitable
 def to_heading(c: float, s: float, x: float, y: float) -> tuple[float, float]:
     """World (x, y) in the heading frame of the yaw with cosine c and sine s: R_WH^T (x, y)."""
     return c * x + s * y, -s * x + c * y

@@ -39,19 +39,24 @@ class SrbStateEstimator(LeafSystem):
         self._indices = RobotIndices.from_plant(plant, instance)
         self._hands = [plant.GetBodyByName(name, instance) for name in END_EFFECTOR_BODIES]
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
-        # One cache entry, so the three outputs share a single kinematics update per state.
-        self._estimate = declare_object_cache(
-            self, "estimate", _Estimate, self._calc_estimate,
-            {self.input_port_ticket(self._state.get_index())})
-        declare_cached_vector_output(self, "x", layout.STATE_SIZE, self._estimate, "x")
-        declare_cached_vector_output(self, "end_effector_positions", 6, self._estimate, "p_hands")
-        declare_cached_vector_output(self, "end_effector_velocities", 6, self._estimate, "v_hands")
+        # The hands apart from x: the MPCs read x only (at their rates), the hands are for monitoring.
+        # Each entry serves its outputs with one kinematics update per state.
+        state_ticket = {self.input_port_ticket(self._state.get_index())}
+        estimate = declare_object_cache(self, "estimate", _Estimate, self._calc_estimate, state_ticket)
+        hands = declare_object_cache(self, "hands", _Hands, self._calc_hands, state_ticket)
+        declare_cached_vector_output(self, "x", layout.STATE_SIZE, estimate, "x")
+        declare_cached_vector_output(self, "end_effector_positions", 6, hands, "positions")
+        declare_cached_vector_output(self, "end_effector_velocities", 6, hands, "velocities")
 
-    def _calc_estimate(self, context, estimate):
+    def _finite_state(self, context) -> np.ndarray:
         state = self._state.Eval(context)
         bad = np.flatnonzero(~np.isfinite(state))
         if bad.size:
             raise RuntimeError(f"SrbStateEstimator: non-finite plant state at indices {bad.tolist()}")
+        return state
+
+    def _calc_estimate(self, context, estimate):
+        state = self._finite_state(context)
         plant, idx = self._plant, self._indices
         plant_context = self._kinematics.at(state)
         q, v = state[: idx.nq], state[idx.nq:]
@@ -63,16 +68,26 @@ class SrbStateEstimator(LeafSystem):
         x[layout.BASE_POSE] = q[idx.base_q]  # ball_x, ball_y, yaw, pitch, roll
         x[layout.ARM_POSITIONS] = q[idx.arm_q]
         estimate.x = x
-        estimate.p_hands = np.concatenate(
+
+    def _calc_hands(self, context, hands):
+        plant = self._plant
+        plant_context = self._kinematics.at(self._finite_state(context))
+        hands.positions = np.concatenate(
             [plant.EvalBodyPoseInWorld(plant_context, b).translation() for b in self._hands])
-        estimate.v_hands = np.concatenate(
+        hands.velocities = np.concatenate(
             [plant.EvalBodySpatialVelocityInWorld(plant_context, b).translational() for b in self._hands])
 
 
 class _Estimate:
-    """Cached outputs of one SrbStateEstimator evaluation."""
+    """Cached x of one SrbStateEstimator evaluation."""
 
     def __init__(self):
         self.x = np.zeros(layout.STATE_SIZE)
-        self.p_hands = np.zeros(6)
-        self.v_hands = np.zeros(6)
+
+
+class _Hands:
+    """Cached hand positions and velocities (6 each, left then right) of one evaluation."""
+
+    def __init__(self):
+        self.positions = np.zeros(6)
+        self.velocities = np.zeros(6)

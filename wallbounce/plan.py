@@ -1,9 +1,9 @@
 """Plans are values: what an MPC hands on, evaluable at any time."""
 
-import bisect
 import dataclasses
 import functools
 
+import numba
 import numpy as np
 
 
@@ -16,6 +16,25 @@ def interpolate(knot_times: np.ndarray, values: np.ndarray, times) -> np.ndarray
     k = np.clip(np.searchsorted(knot_times, times, side="right") - 1, 0, len(knot_times) - 2)
     weight = ((times - knot_times[k]) / (knot_times[k + 1] - knot_times[k])).reshape(-1, *[1] * (values.ndim - 1))
     return values[k] + weight * (values[k + 1] - values[k])
+
+
+@numba.njit(cache=True)
+def knot_before(times: np.ndarray, t: float) -> int:
+    """Index of the last of the knot times (K,) at or before t, clamped to the knots."""
+    return max(np.searchsorted(times, t, side="right") - 1, 0)
+
+
+@numba.njit(cache=True)
+def linear_at(times: np.ndarray, rows: np.ndarray, t: float) -> np.ndarray:
+    """The rows (K, n) at knot times (K,) interpolated linearly at t, held beyond the ends: (n,), new.
+    `interpolate` for one time, compiled: the plan follower evaluates a plan every step."""
+    if t <= times[0] or len(times) == 1:
+        return rows[0].copy()
+    if t >= times[-1]:
+        return rows[-1].copy()
+    k = knot_before(times, t)
+    weight = (t - times[k]) / (times[k + 1] - times[k])
+    return rows[k] + weight * (rows[k + 1] - rows[k])
 
 
 _DERIVED = ("normal_forces", "hand_positions")
@@ -111,24 +130,14 @@ class Plan:
         """Whether all its states and inputs are finite."""
         return bool(np.all(np.isfinite(self.states)) and np.all(np.isfinite(self.inputs)))
 
-    @functools.cached_property
-    def _knots(self) -> list[float]:
-        return self.times.tolist()
-
     def _before(self, t: float) -> int:
-        """Index of the last knot at or before t (clamped to the knots)."""
-        return max(bisect.bisect_right(self._knots, t) - 1, 0)
+        return knot_before(self.times, t)
 
     def _linear(self, values: np.ndarray, t: float) -> np.ndarray:
         """Rows of `values` (K, ...) interpolated linearly at t, held beyond the ends: a copy."""
-        knots = self._knots
-        if t <= knots[0] or len(knots) == 1:
-            return np.array(values[0], float)
-        if t >= knots[-1]:
-            return np.array(values[-1], float)
-        k = self._before(t)
-        weight = (t - knots[k]) / (knots[k + 1] - knots[k])
-        return values[k] + weight * (values[k + 1] - values[k])
+        if not len(values):  # the compiled code does not check bounds
+            raise IndexError("a plan with no knots has no values")
+        return linear_at(self.times, values.reshape(len(values), -1), t).reshape(values.shape[1:])
 
     def state_at(self, t: float) -> np.ndarray:
         """State (16,) at time t (held at the ends)."""

@@ -5,6 +5,7 @@ import dataclasses
 import fractions
 import math
 
+import numba
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
@@ -15,15 +16,42 @@ from wallbounce.body_controller import (D_LEAN, D_LEAN_RATE, D_POSITION, D_VELOC
 from wallbounce.cache import declare_cached_vector_output, declare_object_cache
 from wallbounce.mpc_common import STAT_SOLVE_TIME
 from wallbounce.mpc_worker import PendingPlan
-from wallbounce.plan import Plan
+from wallbounce.plan import Plan, knot_before, linear_at
 from wallbounce.robot import NOMINAL_ARM_POSITIONS
 
 
-def com_lean(euler: np.ndarray, com_B: np.ndarray) -> np.ndarray:
+@numba.njit(cache=True)
+def com_lean(euler: np.ndarray, com_B: np.ndarray) -> tuple[float, float]:
     """The CoM's lean (forward, right) in the heading frame, rad, for ZYX angles (3,): BodyController's
     lean, from a body orientation instead of a plant state."""
-    x, y, z = (srb.rotation_zyx_one(euler) @ com_B).tolist()
-    return np.array(heading_frame_lean(*to_heading(math.cos(euler[0]), math.sin(euler[0]), x, y), z))
+    R = srb.rotation_zyx_one(euler)
+    x, y, z = [R[i, 0] * com_B[0] + R[i, 1] * com_B[1] + R[i, 2] * com_B[2] for i in range(3)]
+    forward, left = to_heading(math.cos(euler[0]), math.sin(euler[0]), x, y)
+    return heading_frame_lean(forward, left, z)
+
+
+@numba.njit(cache=True)
+def desired_values(times, states, inputs, contact_forces, com_B, inertia_B, effective_mass, upper_mass, t):
+    """PlanFollower's outputs from a plan's arrays (times (K,), states (K, 16), inputs (K, m),
+    contact_forces (K, 6)) at time t, for the SRB model with these SrbParameters fields: (desired_state
+    (10), desired_arm_positions (6), contact_force (6), drive_force (3)), as its ports document them.
+    Compiled: in numpy these few maps of one state took a tenth of a closed-loop step."""
+    x = linear_at(times, states, t)
+    qdot = srb.base_velocity_compiled(com_B, inertia_B, effective_mass, upper_mass, x)
+    desired = np.empty(DESIRED_SIZE)
+    desired[_D_POSITION], desired[_D_POSITION + 1] = x[_POSITION], x[_POSITION + 1]
+    desired[_D_VELOCITY], desired[_D_VELOCITY + 1] = qdot[0], qdot[1]
+    desired[_D_LEAN], desired[_D_LEAN + 1] = com_lean(x[_EULER:_EULER + 3], com_B)
+    desired[_D_LEAN_RATE], desired[_D_LEAN_RATE + 1] = qdot[3], qdot[4]
+    desired[D_YAW], desired[D_YAW_RATE] = x[_EULER], qdot[2]
+    k = knot_before(times, t)  # the input and the force are held over each stage
+    return desired, x[_ARMS:_ARMS + 6], contact_forces[k].copy(), inputs[k, _IMBD:_IMBD + 3].copy()
+
+
+# Slices' starts as ints, which numba compiles in as constants.
+_D_POSITION, _D_VELOCITY, _D_LEAN, _D_LEAN_RATE = D_POSITION.start, D_VELOCITY.start, D_LEAN.start, D_LEAN_RATE.start
+_POSITION, _EULER, _ARMS = layout.POSITION.start, layout.EULER.start, layout.ARM_POSITIONS.start
+_IMBD = layout.HybridInput.IMBD.start  # both MPCs' inputs start with f_IMBD
 
 
 class PlanFollower(LeafSystem):
@@ -49,6 +77,7 @@ class PlanFollower(LeafSystem):
         self._stale_after = stale_after
         self._plan = self.DeclareAbstractInputPort("plan", AbstractValue.Make(Plan.empty()))
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
+        self._desired_values(_STILL_PLAN, 0.0)  # compiles it (or loads it from numba's cache) now, not mid-run
         # One evaluation of the plan per time step, shared by the three outputs.
         self._values = declare_object_cache(self, "desired values", _Desired, self._calc_values,
                                             {self.all_input_ports_ticket(), self.time_ticket()})
@@ -66,6 +95,11 @@ class PlanFollower(LeafSystem):
             return None
         return plan
 
+    def _desired_values(self, plan: Plan, t: float) -> tuple:
+        model = self._model
+        return desired_values(plan.times, plan.states, plan.inputs, plan.contact_forces.reshape(-1, 6),
+                              model.com_B, model.inertia_B, model.effective_mass, model.upper_mass, t)
+
     def _calc_values(self, context, values):
         plan = self._usable_plan(context)
         if plan is None:
@@ -77,20 +111,14 @@ class PlanFollower(LeafSystem):
             values.contact_force = np.zeros(6)
             values.drive_force = np.zeros(3)
             return
-        t = context.get_time()
-        x = plan.state_at(t)
-        qdot = srb.base_velocity_one(self._model, x)
-        desired = np.zeros(DESIRED_SIZE)
-        desired[D_POSITION] = x[layout.POSITION]
-        desired[D_VELOCITY] = qdot[:2]
-        desired[D_LEAN] = com_lean(x[layout.EULER], self._model.com_B)
-        desired[D_LEAN_RATE] = qdot[3:5]
-        desired[D_YAW] = x[layout.YAW]
-        desired[D_YAW_RATE] = qdot[2]
-        values.state = desired
-        values.arm_positions = x[layout.ARM_POSITIONS]
-        values.contact_force = plan.held_contact_force_at(t).ravel()
-        values.drive_force = plan.input_at(t)[layout.HybridInput.IMBD]  # both MPCs' inputs start with it
+        values.state, values.arm_positions, values.contact_force, values.drive_force = self._desired_values(
+            plan, context.get_time())
+
+
+# Two knots of standing still, with a hybrid plan's input size: the types the compiled code sees.
+_STILL_PLAN = Plan(times=np.array([0.0, 1.0]), states=np.zeros((2, layout.STATE_SIZE)),
+                   inputs=np.zeros((2, layout.HybridInput.SIZE)), contact_forces=np.zeros((2, 2, 3)),
+                   normal_forces=np.zeros((2, 2)), hand_positions=np.zeros((2, 2, 3)))
 
 
 class _Desired:

@@ -10,16 +10,26 @@ from wallbounce import layout
 @dataclasses.dataclass(frozen=True, eq=False)
 class Reference:
     """Reference states (K, 16) (layout of wallbounce.layout) at absolute times (K,), linear in between,
-    held beyond the ends. One knot is a constant reference."""
+    held beyond the ends. One knot is a constant reference. A value: it keeps read-only copies of the
+    arrays it is given, so a deep copy of it can be the reference itself."""
 
     times: np.ndarray
     states: np.ndarray
 
     def __post_init__(self):
+        for name in ("times", "states"):
+            array = np.array(getattr(self, name), float)
+            array.setflags(write=False)
+            object.__setattr__(self, name, array)
         if len(self.times) == 0 or np.shape(self.states) != (len(self.times), layout.STATE_SIZE):
             raise ValueError(f"Reference needs K >= 1 times and (K, 16) states, got {np.shape(self.states)}")
         if not np.all(np.isfinite(self.states)) or not np.all(np.diff(self.times) > 0):
             raise ValueError("Reference states must be finite and its times increasing")
+
+    def __deepcopy__(self, memo) -> "Reference":
+        # Drake deep-copies a Python abstract state around every unrestricted update of its system:
+        # the planner's reference would be a new object each time, sent again to each MPC worker.
+        return self
 
     def states_at(self, times) -> np.ndarray:
         """(n, 16) reference states at the given times."""

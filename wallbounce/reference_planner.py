@@ -239,4 +239,7 @@ class _Planned:
     obstacles: tuple
     plans: int
 
+    def __deepcopy__(self, memo) -> "_Planned":
+        return self  # a value of values (see Reference.__deepcopy__)
+
 

@@ -122,8 +122,12 @@ class Visualization:
 def _default_plant_config() -> MultibodyPlantConfig:
     # Point contact: a hand on a wall is a sphere-box point pair. SAP's "lagged" approximation, since
     # TAMSI is deprecated in this Drake and pure "sap" adds rolling resistance to round contacts.
+    # Unsampled output ports: the plant steps in a discrete update rather than an unrestricted one.
+    # After each unrestricted update the simulator asks every system for its witness functions again
+    # (a sixteenth of a closed-loop step's work, in the Python systems' trampolines), so stepping the
+    # plant in one made that happen every step.
     return MultibodyPlantConfig(time_step=0.001, contact_model="point",
-                                discrete_contact_approximation="lagged")
+                                discrete_contact_approximation="lagged", use_sampled_output_ports=False)
 
 
 @dataclasses.dataclass

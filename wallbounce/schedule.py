@@ -132,13 +132,19 @@ class ContactScheduleExtractor(LeafSystem):
     def __init__(self, params: ScheduleParams | None = None):
         super().__init__()
         self.params = params or ScheduleParams()
+        self._last = (None, None)  # (plan, its schedule): a memo of a pure function, not state
         self._plan = self.DeclareAbstractInputPort("draft_plan", AbstractValue.Make(_EMPTY_PLAN))
         self.DeclareAbstractOutputPort("contact_schedule", lambda: AbstractValue.Make(ContactSchedule()),
                                        self._calc_schedule)
 
     def _calc_schedule(self, context, output):
         plan = self._plan.Eval(context) if self._plan.HasValue(context) else _EMPTY_PLAN
-        output.set_value(extract_schedule(plan, self.params))
+        # Drake recomputes the output whenever time or state changes (the hybrid MPC reads it at
+        # 200 Hz) while the draft changes at 15 Hz: a plan is an immutable value, so the schedule of
+        # the one seen last is reused, the very same object (which a worker then need not be sent).
+        if plan is not self._last[0]:
+            self._last = (plan, extract_schedule(plan, self.params))
+        output.set_value(self._last[1])
 
 
 _EMPTY_PLAN = Plan.empty()

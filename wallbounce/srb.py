@@ -21,6 +21,7 @@ import dataclasses
 import functools
 import math
 
+import numba
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
@@ -568,36 +569,51 @@ def upright_states(params: SrbParameters, positions_xy, velocities_xy, yaw=0.0, 
     return x
 
 
-# --- one state at a time (the 1 kHz systems) -----------------------------------------------------------
+# --- one state at a time (the 1 kHz plan follower) ------------------------------------------------------
 # The batched functions above cost tens of µs per call on one state in numpy's per-call overhead; these
-# evaluate the same maps for a single state in float arithmetic (tests/test_srb.py compares them).
+# evaluate the same maps for a single state, compiled (tests/test_srb.py compares them).
 
+@numba.njit(cache=True)
 def rotation_zyx_one(euler) -> np.ndarray:
     """R_WB (3, 3) for one euler (3,) = [psi, theta, phi]: rotation_zyx of a single state."""
-    psi, theta, phi = euler
+    psi, theta, phi = euler[0], euler[1], euler[2]
     cz, sz, cy, sy = math.cos(psi), math.sin(psi), math.cos(theta), math.sin(theta)
     cx, sx = math.cos(phi), math.sin(phi)
-    return np.array([[cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx],
-                     [sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx],
-                     [-sy, cy * sx, cy * cx]])
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx
+    R[1, 0], R[1, 1], R[1, 2] = sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx
+    R[2, 0], R[2, 1], R[2, 2] = -sy, cy * sx, cy * cx
+    return R
 
 
 def base_velocity_one(params: SrbParameters, x: np.ndarray) -> np.ndarray:
-    """qdot_b (5,) = A_b^-1 h_b for one state x (16,): base_velocity of a single state.
+    """qdot_b (5,) = A_b^-1 h_b for one state x (16,): base_velocity of a single state."""
+    return base_velocity_compiled(params.com_B, params.inertia_B, params.effective_mass, params.upper_mass,
+                                  np.asarray(x, float))
+
+
+@numba.njit(cache=True)
+def base_velocity_compiled(com_B, inertia_B, effective_mass, upper_mass, x) -> np.ndarray:
+    """`base_velocity_one` with SrbParameters' fields as arguments, for compiled callers.
 
     With omega = W [psi_dot, theta_dot, phi_dot] and r = R com_B, A_b says m v = h - m_a (omega x r)_xy
     and l = I_P omega + m_a r x (v, 0); eliminating v leaves the symmetric 3 x 3 system
     (I_P + m_a^2 / m [r]x P [r]x) omega = l - m_a / m r x (h, 0), P = diag(1, 1, 0), solved by
     cofactors; the ZYX Euler rates follow from omega in closed form.
     """
-    R = rotation_zyx_one(x[layout.EULER])
-    r0, r1, r2 = (R @ params.com_B).tolist()
-    I_P = (R @ params.inertia_B @ R.T).tolist()
-    h0, h1, l0, l1, l2 = x[layout.BASE_MOMENTUM].tolist()
-    m, m_a = params.effective_mass, params.upper_mass
+    R = rotation_zyx_one(x[_EULER:_EULER + 3])
+    r0, r1, r2 = [R[i, 0] * com_B[0] + R[i, 1] * com_B[1] + R[i, 2] * com_B[2] for i in range(3)]
+    I_P = np.zeros((3, 3))  # R I_B R^T
+    for i in range(3):
+        for j in range(3):
+            for p in range(3):
+                for s in range(3):
+                    I_P[i, j] += R[i, p] * inertia_B[p, s] * R[j, s]
+    h0, h1, l0, l1, l2 = x[0], x[1], x[2], x[3], x[4]
+    m, m_a = effective_mass, upper_mass
     k, q = m_a * m_a / m, m_a / m
-    a, b, c = I_P[0][0] - k * r2 * r2, I_P[0][1], I_P[0][2] + k * r2 * r0
-    d, e, f = I_P[1][1] - k * r2 * r2, I_P[1][2] + k * r2 * r1, I_P[2][2] - k * (r0 * r0 + r1 * r1)
+    a, b, c = I_P[0, 0] - k * r2 * r2, I_P[0, 1], I_P[0, 2] + k * r2 * r0
+    d, e, f = I_P[1, 1] - k * r2 * r2, I_P[1, 2] + k * r2 * r1, I_P[2, 2] - k * (r0 * r0 + r1 * r1)
     b0, b1, b2 = l0 + q * r2 * h1, l1 - q * r2 * h0, l2 - q * (r0 * h1 - r1 * h0)
     C00, C01, C02 = d * f - e * e, c * e - b * f, b * e - c * d
     C11, C12, C22 = a * f - c * c, b * c - a * e, a * d - b * b
@@ -607,7 +623,12 @@ def base_velocity_one(params: SrbParameters, x: np.ndarray) -> np.ndarray:
     w2 = (C02 * b0 + C12 * b1 + C22 * b2) / det
     v0, v1 = (h0 + m_a * (r1 * w2 - r2 * w1)) / m, (h1 + m_a * (r2 * w0 - r0 * w2)) / m
     # omega in the yawed frame is (phi_dot cos(theta), theta_dot, psi_dot - phi_dot sin(theta)).
-    psi, theta = float(x[layout.YAW]), float(x[layout.PITCH])
+    psi, theta = x[_EULER], x[_EULER + 1]
     cz, sz = math.cos(psi), math.sin(psi)
     phi_dot = (cz * w0 + sz * w1) / math.cos(theta)
-    return np.array([v0, v1, w2 + phi_dot * math.sin(theta), -sz * w0 + cz * w1, phi_dot])
+    qdot = np.empty(5)
+    qdot[0], qdot[1], qdot[2], qdot[3], qdot[4] = v0, v1, w2 + phi_dot * math.sin(theta), -sz * w0 + cz * w1, phi_dot
+    return qdot
+
+
+_EULER = layout.EULER.start  # an int: numba compiles module-level ints in as constants
