@@ -10,7 +10,6 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from wallbounce.arm_controller import ArmController, ArmControllerParams
 from wallbounce.body_controller import BodyController, _Command
 from wallbounce.cache import PlantKinematics
-from wallbounce.drive import MouseBallDrive
 from wallbounce.estimator import SrbStateEstimator
 from wallbounce.robot import END_EFFECTOR_BODIES
 from wallbounce.safety import NonFiniteGuard
@@ -77,13 +76,13 @@ def _random_states(indices, count, seed=2):
     return states
 
 
-def test_build_controller_gives_its_four_plant_readers_one_context(shmoobot):
+def test_build_controller_gives_its_three_plant_readers_one_context(shmoobot):
     from wallbounce.builder import build_controller
     from wallbounce.scenario import parse_scenario
 
     plant, instance, _ = shmoobot
     controller = build_controller(plant, instance, parse_scenario("{duration: 1.0}"))
-    systems = (controller.estimator, controller.body_controller, controller.arm_controller, controller.drive)
+    systems = (controller.estimator, controller.body_controller, controller.arm_controller)
     assert len({id(system._kinematics) for system in systems}) == 1
     assert ArmController(plant, instance)._kinematics is not controller.arm_controller._kinematics
 
@@ -125,33 +124,32 @@ def _reference_arm_torque(plant, instance, params, state, desired, force_W, effo
 
 @pytest.mark.parametrize("gravity", [False, True])
 def test_controllers_sharing_the_context_match_the_reference_computation(shmoobot, gravity):
-    """The four systems evaluated in turn on random states, interleaved so that each finds the shared
+    """The three systems evaluated in turn on random states, interleaved so that each finds the shared
     context holding another system's state or its own: each output is what a context of its own gives."""
     plant, instance, indices = shmoobot
     params = ArmControllerParams(compensate_gravity=gravity, stiffness=[400.0, 300.0, 200.0])
     shared = PlantKinematics(plant)
     arms, body = ArmController(plant, instance, params, shared), BodyController(plant, instance, None, shared)
-    drive, estimator = MouseBallDrive(plant, instance, shared), SrbStateEstimator(plant, instance, shared)
-    contexts = {s: s.CreateDefaultContext() for s in (arms, body, drive, estimator)}
+    estimator = SrbStateEstimator(plant, instance, shared)
+    contexts = {s: s.CreateDefaultContext() for s in (arms, body, estimator)}
     rng = np.random.default_rng(3)
     own = plant.CreateDefaultContext()
-    world = plant.world_frame()
-    body_frame = plant.GetBodyByName("body", instance).body_frame()
     states = _random_states(indices, 12)
+    within_limits = 0
     for k, state in enumerate(states):
         other = states[(k + 1) % len(states)]
-        desired, force_W, ball_torque = rng.uniform(-0.5, 0.5, 6), rng.normal(0, 20, 6), rng.normal(0, 3, 2)
+        # Desired angles near the state's and moderate forces: most torques stay within the effort
+        # limits, so the arm law itself is compared, not only its clipping.
+        desired = state[indices.arm_q] + rng.uniform(-0.1, 0.1, 6)
+        force_W = rng.normal(0, 5, 6)
         arms.GetInputPort("plant_state").FixValue(contexts[arms], state)
         arms.GetInputPort("desired_arm_positions").FixValue(contexts[arms], desired)
         arms.GetInputPort("contact_force").FixValue(contexts[arms], force_W)
-        drive.GetInputPort("plant_state").FixValue(contexts[drive], other if k % 2 else state)
-        drive.GetInputPort("ball_torque").FixValue(contexts[drive], ball_torque)
         estimator.GetInputPort("plant_state").FixValue(contexts[estimator], other)
         body.GetInputPort("plant_state").FixValue(contexts[body], state)
 
         x = estimator.GetOutputPort("x").Eval(contexts[estimator]).copy()
         torque = arms.GetOutputPort("arm_torque").Eval(contexts[arms]).copy()
-        reaction = drive.GetOutputPort("body_reaction").Eval(contexts[drive]).copy()
         lean = body._lean(state, 1.0, 0.0, state[indices.base_q[0]], state[indices.base_q[1]])
         command = _Command()
         body._calc_command(contexts[body], command)
@@ -159,10 +157,7 @@ def test_controllers_sharing_the_context_match_the_reference_computation(shmoobo
         expected = _reference_arm_torque(plant, instance, params, state, desired, force_W,
                                          arms._effort_limits, indices)
         np.testing.assert_allclose(torque, expected, rtol=1e-12, atol=1e-12)
-        drive_state = other if k % 2 else state
-        plant.SetPositionsAndVelocities(own, drive_state)
-        J_w = plant.CalcJacobianAngularVelocity(own, JacobianWrtVariable.kV, body_frame, world, world)
-        np.testing.assert_array_equal(reaction, -J_w.T @ np.array([*ball_torque, 0.0]))
+        within_limits += np.sum(np.abs(expected) < arms._effort_limits)
         fresh = SrbStateEstimator(plant, instance)  # a context of its own
         fresh_context = fresh.CreateDefaultContext()
         fresh.GetInputPort("plant_state").FixValue(fresh_context, other)
@@ -171,6 +166,7 @@ def test_controllers_sharing_the_context_match_the_reference_computation(shmoobo
         com = plant.CalcCenterOfMassPositionInWorld(own, [instance]) - [*state[indices.base_q[:2]], indices.ball_radius]
         np.testing.assert_allclose(lean, [np.arctan2(com[0], com[2]), -np.arctan2(com[1], com[2])], rtol=1e-12)
         assert command.errors is not None
+    assert within_limits > 50  # of 72 arm torques
 
 
 def test_guard_is_not_fooled_by_sums_that_overflow_or_cancel():

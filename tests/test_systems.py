@@ -86,6 +86,13 @@ def test_drive_does_the_virtual_work_of_the_torque_pair(shmoobot):
         assert power == pytest.approx(np.append(tau, 0.0) @ (omega_ball - omega_body), rel=1e-12)
 
 
+def test_drive_refuses_a_plant_where_its_closed_form_is_not_the_plants_jacobian(shmoobot, monkeypatch):
+    plant, instance, indices = shmoobot
+    monkeypatch.setattr(MouseBallDrive, "_reaction", lambda self, tau, state: np.zeros(indices.nv))
+    with pytest.raises(ValueError, match="Euler rates"):
+        MouseBallDrive(plant, instance)
+
+
 # --- SrbStateEstimator ----------------------------------------------------------------------------
 
 def test_estimator_ports(shmoobot):

@@ -179,14 +179,14 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     """
     idx = RobotIndices.from_plant(plant, instance)
     builder = DiagramBuilder()
-    # One plant context for the four: each step's kinematics are computed once, not four times.
+    # One plant context for the three that read the plant: each step's kinematics are computed once.
     kinematics = PlantKinematics(plant)
     estimator = builder.AddNamedSystem("estimator", SrbStateEstimator(plant, instance, kinematics))
     body = builder.AddNamedSystem("body_controller", BodyController(plant, instance, scenario.body_controller,
                                                                      kinematics))
     arms = builder.AddNamedSystem("arm_controller", ArmController(plant, instance, scenario.arm_controller,
                                                                   kinematics))
-    drive = builder.AddNamedSystem("mouse_ball_drive", MouseBallDrive(plant, instance, kinematics))
+    drive = builder.AddNamedSystem("mouse_ball_drive", MouseBallDrive(plant, instance))
     # The plant's actuation input is ordered [ball_x, ball_y, yaw, arm joints]; the mux relies on it.
     expected = [*idx.ball_actuators, idx.yaw_actuator, *idx.arm_actuators]
     if expected != list(range(plant.num_actuators())):

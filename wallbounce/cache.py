@@ -34,12 +34,12 @@ def declare_cached_vector_output(system: LeafSystem, name: str, size: int, entry
 class PlantKinematics:
     """A scratch context of a plant, shared by the systems that compute kinematics from one state.
 
-    The estimator and the body, arm and drive controllers all read the same plant state each step;
-    with one context per system each SetPositionsAndVelocities discarded what the plant had cached and
-    the tree's kinematics were computed four times a step. `at(state)` sets the state only when it
+    The estimator and the body and arm controllers all read the same plant state each step; with one
+    context per system each SetPositionsAndVelocities discarded what the plant had cached and the
+    tree's kinematics were computed once per system a step. `at(state)` sets the state only when it
     differs (bit for bit) from the one set last, so the kinematics Drake caches in the context are
     computed once per state, and every result is the same as from a context of one's own.
-    The systems take one as an optional constructor argument (`build_controller` gives the four of a
+    The systems take one as an optional constructor argument (`build_controller` gives the three of a
     controller the same one; without it each makes its own). A user must call `at` again after
     anything that may have evaluated another system (an input port) before reading the context;
     systems sharing one are not to be evaluated from two threads.

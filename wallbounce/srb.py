@@ -52,6 +52,28 @@ class ArmKinematics:
     wrist: np.ndarray  # (2, 3) hand centre in the forearm frame
     hand_radius: float  # radius of the hand sphere
 
+    @staticmethod
+    def from_plant(plant: MultibodyPlant, instance: ModelInstanceIndex) -> "ArmKinematics":
+        """Both arms' joints and hand centre, read from the plant's joint frames."""
+        shoulder, axes, elbow, wrist = [], [], [], []
+        for arm in ARMS:
+            joints = [plant.GetJointByName(n, instance) for n in ARM_JOINTS if n.startswith(arm)]
+            offsets = []
+            for joint in joints + [plant.GetJointByName(f"{arm}_wrist_fixed", instance)]:
+                X = joint.frame_on_parent().GetFixedPoseInBodyFrame()
+                X_child = joint.frame_on_child().GetFixedPoseInBodyFrame()
+                if not (np.allclose(X.rotation().matrix(), np.eye(3)) and np.allclose(X_child.GetAsMatrix4(), np.eye(4))):
+                    raise ValueError(f"{joint.name()}: the SRB kinematics assume untwisted joint frames")
+                offsets.append(X.translation())
+            if np.linalg.norm(offsets[1]) > 0:
+                raise ValueError(f"{arm}: the shoulder's two joints must share an origin")
+            shoulder.append(offsets[0])
+            elbow.append(offsets[2])
+            wrist.append(offsets[3])
+            axes.append([j.revolute_axis() for j in joints])
+        radius = collision_sphere_radius("left_end_effector")
+        return ArmKinematics(np.array(shoulder), np.array(axes), np.array(elbow), np.array(wrist), radius)
+
     @functools.cached_property
     def skews(self) -> np.ndarray:
         """[axis]x of every joint, (2, 3, 3, 3)."""
@@ -103,7 +125,7 @@ class SrbParameters:
             inertia_B=np.array(inertia.CalcRotationalInertia().CopyToFullMatrix3()),
             ball_radius=indices.ball_radius,
             gravity=float(plant.gravity_field().gravity_vector()[2]),
-            arms=_arm_kinematics(plant, instance),
+            arms=ArmKinematics.from_plant(plant, instance),
             imbd_limit=np.array([plant.GetJointActuatorByName(n, instance).effort_limit()
                                  for n in ("ball_x", "ball_y", "yaw")]),
             arm_velocity_limit=np.array([plant.GetJointByName(n, instance).velocity_upper_limits()[0]
@@ -120,27 +142,6 @@ class SrbParameters:
         instance = add_shmoobot(plant)
         plant.Finalize()
         return SrbParameters.from_plant(plant, instance)
-
-
-def _arm_kinematics(plant, instance) -> ArmKinematics:
-    shoulder, axes, elbow, wrist = [], [], [], []
-    for arm in ARMS:
-        joints = [plant.GetJointByName(n, instance) for n in ARM_JOINTS if n.startswith(arm)]
-        offsets = []
-        for joint in joints + [plant.GetJointByName(f"{arm}_wrist_fixed", instance)]:
-            X = joint.frame_on_parent().GetFixedPoseInBodyFrame()
-            X_child = joint.frame_on_child().GetFixedPoseInBodyFrame()
-            if not (np.allclose(X.rotation().matrix(), np.eye(3)) and np.allclose(X_child.GetAsMatrix4(), np.eye(4))):
-                raise ValueError(f"{joint.name()}: the SRB kinematics assume untwisted joint frames")
-            offsets.append(X.translation())
-        if np.linalg.norm(offsets[1]) > 0:
-            raise ValueError(f"{arm}: the shoulder's two joints must share an origin")
-        shoulder.append(offsets[0])
-        elbow.append(offsets[2])
-        wrist.append(offsets[3])
-        axes.append([j.revolute_axis() for j in joints])
-    radius = collision_sphere_radius("left_end_effector")
-    return ArmKinematics(np.array(shoulder), np.array(axes), np.array(elbow), np.array(wrist), radius)
 
 
 # --- rotations (batched, complex safe) --------------------------------------------------------------
@@ -629,6 +630,35 @@ def base_velocity_compiled(com_B, inertia_B, effective_mass, upper_mass, x) -> n
     qdot = np.empty(5)
     qdot[0], qdot[1], qdot[2], qdot[3], qdot[4] = v0, v1, w2 + phi_dot * math.sin(theta), -sz * w0 + cz * w1, phi_dot
     return qdot
+
+
+@numba.njit(cache=True)
+def joint_rotation(axis, angle) -> np.ndarray:
+    """R(axis, angle) (3, 3) of one joint: Rodrigues, I + s K + (1 - c) K^2 (Kinematics._joint_rotations)."""
+    c, s = math.cos(angle), math.sin(angle)
+    t = 1.0 - c
+    x, y, z = axis[0], axis[1], axis[2]
+    R = np.empty((3, 3))
+    R[0, 0], R[0, 1], R[0, 2] = c + x * x * t, x * y * t - z * s, x * z * t + y * s
+    R[1, 0], R[1, 1], R[1, 2] = y * x * t + z * s, c + y * y * t, y * z * t - x * s
+    R[2, 0], R[2, 1], R[2, 2] = z * x * t - y * s, z * y * t + x * s, c + z * z * t
+    return R
+
+
+@numba.njit(cache=True)
+def arm_in_body(axes, shoulder, elbow, wrist, q) -> tuple[np.ndarray, np.ndarray]:
+    """One arm's hand centre a (3,) in the body frame and its Jacobian da/dq (3, 3), column per joint,
+    at joint angles q (3,), from that arm's ArmKinematics rows (axes (3, 3); shoulder, elbow, wrist
+    (3,)): Kinematics._arms and arm_jacobians for one arm of one state."""
+    R0, R1, R2 = joint_rotation(axes[0], q[0]), joint_rotation(axes[1], q[1]), joint_rotation(axes[2], q[2])
+    y2 = elbow + R2 @ wrist
+    y1 = R1 @ y2
+    R01 = R0 @ R1
+    J = np.empty((3, 3))
+    J[:, 0] = R0 @ np.cross(axes[0], y1)
+    J[:, 1] = R01 @ np.cross(axes[1], y2)
+    J[:, 2] = R01 @ (R2 @ np.cross(axes[2], wrist))
+    return shoulder + R0 @ y1, J
 
 
 _EULER = layout.EULER.start  # an int: numba compiles module-level ints in as constants
