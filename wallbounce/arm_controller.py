@@ -105,12 +105,13 @@ def impedance_torques(arm_q, arm_v, desired, euler, force_W, stiffness, damping,
     (3,), the wall's force on each hand f_c (6, world, N), the body-frame gains (3,) and the arms'
     srb.ArmKinematics arrays. FK and J = dFK/dq are srb.arm_in_body's: the hand centre in the body
     frame and its Jacobian, which the plant's give too (tests/test_shared_kinematics.py compares them)."""
-    R = srb.rotation_zyx_one(euler)
+    R_T = srb.rotation_zyx_one(euler).T
     torques = np.empty(6)
     for arm in range(2):
         joints = slice(3 * arm, 3 * arm + 3)
         p, J = srb.arm_in_body(axes[arm], shoulder[arm], elbow[arm], wrist[arm], arm_q[joints])
         p_reference, _ = srb.arm_in_body(axes[arm], shoulder[arm], elbow[arm], wrist[arm], desired[joints])
-        force_B = stiffness * (p_reference - p) - damping * (J @ arm_v[joints]) - R.T @ force_W[joints]
-        torques[joints] = J.T @ force_B
+        force_B = (stiffness * (p_reference - p) - damping * srb.matrix_vector(J, arm_v[joints])
+                   - srb.matrix_vector(R_T, force_W[joints]))
+        torques[joints] = srb.matrix_vector(J.T, force_B)
     return torques

@@ -3,8 +3,7 @@
 from __future__ import annotations
 
 import logging
-import math
-
+import numba
 import numpy as np
 
 _log = logging.getLogger("wallbounce.safety")
@@ -37,10 +36,31 @@ class NonFiniteGuard:
 
 
 def _all_finite(values) -> bool:
-    """Whether every entry of every array is finite. First one Python sum of all the entries: a sum
-    holding an inf or a NaN is not finite, so a finite sum proves them all finite, without numpy's
-    per-input calls (the guards run six times a step). A sum that overflowed is settled entry by entry."""
-    values = list(values)
-    if math.isfinite(sum(np.concatenate(values, axis=None).tolist())):
-        return True
-    return all(np.isfinite(value).all() for value in values)
+    """Whether every entry of every array is finite (the guards run six times a step: one compiled
+    call per input is a third of what numpy's reductions cost)."""
+    for value in values:
+        if not _finite(np.asarray(value)):
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _finite(array) -> bool:
+    # x * 0 is 0 for every finite x and NaN for an inf or a NaN, so the sum is 0 exactly when all are
+    # finite, with no overflow to mistake for an inf.
+    total = 0.0
+    for value in array.flat:
+        total += value * 0.0
+    return total == 0.0
+
+
+def _compile() -> None:
+    """Compiles `_finite` (or loads it from numba's cache) for the ports' vectors, writable and not, at
+    import rather than in a controller's first step."""
+    for writable in (True, False):
+        vector = np.zeros(3)
+        vector.setflags(write=writable)
+        _finite(vector)
+
+
+_compile()

@@ -649,16 +649,36 @@ def joint_rotation(axis, angle) -> np.ndarray:
 def arm_in_body(axes, shoulder, elbow, wrist, q) -> tuple[np.ndarray, np.ndarray]:
     """One arm's hand centre a (3,) in the body frame and its Jacobian da/dq (3, 3), column per joint,
     at joint angles q (3,), from that arm's ArmKinematics rows (axes (3, 3); shoulder, elbow, wrist
-    (3,)): Kinematics._arms and arm_jacobians for one arm of one state."""
+    (3,)): Kinematics._arms and arm_jacobians for one arm of one state. In scalar loops: numba's
+    matrix products call BLAS, whose call cost more than a 3 x 3 product."""
     R0, R1, R2 = joint_rotation(axes[0], q[0]), joint_rotation(axes[1], q[1]), joint_rotation(axes[2], q[2])
-    y2 = elbow + R2 @ wrist
-    y1 = R1 @ y2
-    R01 = R0 @ R1
+    y2 = elbow + matrix_vector(R2, wrist)
+    y1 = matrix_vector(R1, y2)
+    R01 = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            R01[i, j] = R0[i, 0] * R1[0, j] + R0[i, 1] * R1[1, j] + R0[i, 2] * R1[2, j]
     J = np.empty((3, 3))
-    J[:, 0] = R0 @ np.cross(axes[0], y1)
-    J[:, 1] = R01 @ np.cross(axes[1], y2)
-    J[:, 2] = R01 @ (R2 @ np.cross(axes[2], wrist))
-    return shoulder + R0 @ y1, J
+    J[:, 0] = matrix_vector(R0, cross3(axes[0], y1))
+    J[:, 1] = matrix_vector(R01, cross3(axes[1], y2))
+    J[:, 2] = matrix_vector(R01, matrix_vector(R2, cross3(axes[2], wrist)))
+    return shoulder + matrix_vector(R0, y1), J
 
+
+@numba.njit(cache=True)
+def matrix_vector(A, x) -> np.ndarray:
+    """A x for A (3, 3) and x (3,), compiled callers' product."""
+    out = np.empty(3)
+    for i in range(3):
+        out[i] = A[i, 0] * x[0] + A[i, 1] * x[1] + A[i, 2] * x[2]
+    return out
+
+
+@numba.njit(cache=True)
+def cross3(a, b) -> np.ndarray:
+    """a x b for two 3-vectors, compiled callers' product."""
+    out = np.empty(3)
+    out[0], out[1], out[2] = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+    return out
 
 _EULER = layout.EULER.start  # an int: numba compiles module-level ints in as constants
