@@ -122,6 +122,22 @@ def test_estimator_translating_robot_hand_solved(shmoobot):
     np.testing.assert_allclose(x[layout.ANGULAR_MOMENTUM], m * np.cross(r_com, [0.5, -0.2, 0.0]), atol=1e-12)
 
 
+def test_estimator_momentum_is_the_plants_generalized_momentum_of_the_ball_joints(shmoobot):
+    """Leaning, turning, arms swinging: m v is (M(q) v) at ball_x, ball_y, M the plant's mass matrix."""
+    plant, instance, indices = shmoobot
+    estimator = SrbStateEstimator(plant, instance)
+    context, plant_context = estimator.CreateDefaultContext(), plant.CreateDefaultContext()
+    rng = np.random.default_rng(11)
+    for _ in range(10):
+        state = _state(indices, rng.uniform(-0.4, 0.4, 5) * [5, 5, 8, 1, 1], rng.uniform(-1.5, 1.5, 6),
+                       rng.uniform(-1, 1, 5), rng.uniform(-2, 2, 6))
+        estimator.GetInputPort("plant_state").FixValue(context, state)
+        plant.SetPositionsAndVelocities(plant_context, state)
+        expected = (plant.CalcMassMatrix(plant_context) @ state[indices.nq:])[indices.base_v[:2]]
+        np.testing.assert_allclose(estimator.GetOutputPort("x").Eval(context)[layout.MOMENTUM], expected,
+                                   rtol=1e-12, atol=1e-12)
+
+
 def test_estimator_spinning_robot_angular_momentum(shmoobot):
     """Yaw spin with arms straight down: l_z = omega * sum of the bodies' inertia about the vertical axis."""
     plant, instance, indices = shmoobot

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 from pydrake.multibody.plant import MultibodyPlant
-from pydrake.multibody.tree import ModelInstanceIndex
+from pydrake.multibody.tree import JointActuatorIndex, ModelInstanceIndex
 from pydrake.systems.framework import LeafSystem
 
 from wallbounce import layout
@@ -38,6 +38,8 @@ class SrbStateEstimator(LeafSystem):
         self._kinematics = kinematics or PlantKinematics(plant)
         self._indices = RobotIndices.from_plant(plant, instance)
         self._hands = [plant.GetBodyByName(name, instance) for name in END_EFFECTOR_BODIES]
+        actuators = [plant.get_joint_actuator(JointActuatorIndex(int(i))) for i in self._indices.ball_actuators]
+        self._ball_reflected_inertia = np.array([a.default_reflected_inertia() for a in actuators])
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         # The hands apart from x: the MPCs read x only (at their rates), the hands are for monitoring.
         # Each entry serves its outputs with one kinematics update per state.
@@ -63,7 +65,9 @@ class SrbStateEstimator(LeafSystem):
         p_ball = np.array([q[idx.base_q[0]], q[idx.base_q[1]], idx.ball_radius])
         momentum = plant.CalcSpatialMomentumInWorldAboutPoint(plant_context, [self._instance], p_ball)
         x = np.empty(layout.STATE_SIZE)
-        x[layout.MOMENTUM] = (plant.CalcMassMatrix(plant_context) @ v)[idx.base_v[:2]]
+        # (M(q) v) at the ball joints, without the mass matrix: the bodies' linear momentum plus the
+        # ball actuators' reflected inertia (the ball's spin) times the ball joints' rates.
+        x[layout.MOMENTUM] = momentum.translational()[:2] + self._ball_reflected_inertia * v[idx.base_v[:2]]
         x[layout.ANGULAR_MOMENTUM] = momentum.rotational()
         x[layout.BASE_POSE] = q[idx.base_q]  # ball_x, ball_y, yaw, pitch, roll
         x[layout.ARM_POSITIONS] = q[idx.arm_q]
