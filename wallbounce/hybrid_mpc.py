@@ -56,6 +56,7 @@ class HybridProblem(TrackingProblem):
         self._input_bounds = hybrid_contact.input_bounds(model)
         self._mode_bounds = {closed: hybrid_contact.bounds(closed, contact) for closed in (False, True)}
         self.modes = np.zeros((N, layout.NUM_ARMS), bool)
+        self._path_bounds = None  # (the modes' bytes, (lower, upper)) of the last path_bounds
         self._dts = np.full((N, 1), self.dt)
         self.geometry = HybridPlanGeometry(model, environment)
         self._compiled = hybrid_linearization.CompiledModel.build(model, environment, contact)
@@ -120,7 +121,19 @@ class HybridProblem(TrackingProblem):
             G_u[:, arm * ROWS:(arm + 1) * ROWS, HybridInput.contact_force(arm)] += R_f[:, arm]
         return g.reshape(n, rows), (R_p @ P_x).reshape(n, rows, -1) + through_next @ A, G_u
 
+    def __getstate__(self):
+        # Copies (a tick's deferred cost, which goes to and from a worker) go without the kept path bounds.
+        return {**self.__dict__, "_path_bounds": None}
+
     def path_bounds(self):
+        # A function of the modes alone, which change a few times a horizon: kept for the last modes
+        # (read-only, so that no caller changes the kept arrays).
+        key = self.modes.tobytes()
+        if self._path_bounds is None or self._path_bounds[0] != key:
+            self._path_bounds = key, self._mode_path_bounds()
+        return self._path_bounds[1]
+
+    def _mode_path_bounds(self):
         lower = np.empty((self.num_intervals, self.num_path_constraints))
         upper = np.empty_like(lower)
         for arm in range(layout.NUM_ARMS):
@@ -139,6 +152,8 @@ class HybridProblem(TrackingProblem):
             # Knot 0 is the measured state: its hands are where they are and may still be arriving.
             for row in range(hybrid_contact.VELOCITY.start, hybrid_contact.VELOCITY.stop):
                 lower[0, arm * ROWS + row], upper[0, arm * ROWS + row] = -np.inf, np.inf
+        lower.setflags(write=False)
+        upper.setflags(write=False)
         return lower, upper
 
     def input_bounds(self):
