@@ -249,6 +249,7 @@ class _SlotLayout:
     G: tuple | None
     solver: object = None
     hessians: tuple | None = None  # the read-only (H, H_N) the solver holds, if they were read-only
+    sources: tuple | None = None  # `MultistageQp._sources` of the last binding rows, after their key
 
 
 class MultistageQp:
@@ -289,7 +290,6 @@ class MultistageQp:
         self._x_upper = np.full(self.num_variables, np.inf)
         self._u_index = (np.arange(N)[:, None] * ns + nx + np.arange(nu)).ravel()
         self._x_index = ((np.arange(N)[:, None] + 1) * ns + np.arange(nx)).ravel()
-        self._minus_ones = np.full((N, nx), -1.0)  # the -I blocks' entries
 
     def _grow(self, qp: QpData, hessians) -> bool:
         """Adds the QP's nonzeros to the masks; True when any grew. `hessians`: `_read_only_hessians(qp)`."""
@@ -348,25 +348,70 @@ class MultistageQp:
         matrix.data[:] = values[permutation]
         return matrix
 
-    @staticmethod
-    def _gather(qp: QpData, binding, slots: int, columns):
-        """The binding rows of each stage packed into `slots` (N, slots, len(columns)), their lower and
-        upper bounds (N, slots), and which slots hold a row (N, slots)."""
-        order = np.argsort(~binding, axis=1, kind="stable")[:, :slots]
-        stages = np.arange(len(order))[:, None]
-        used = binding[stages, order]
-        rows = qp.path[stages, order][:, :, columns]
-        rows[~used] = 0.0
-        return rows, qp.path_lower[stages, order], qp.path_upper[stages, order], used
+    def _sources(self, layout: _SlotLayout, equality, inequality):
+        """Where the entries of A's and G's data come from in `_values`, and those of b, h_l and h_u in
+        `_bounds`, with these binding rows: each stage's binding rows packed into its slots (unused
+        slots: zero rows with bounds [-1, 1], always met, and no unbounded rows). The binding rows
+        change only with the contact modes; one gather a QP then replaces sorting and packing them."""
+        N, nx, ng, ns = self.N, self.nx, self.ng, self.nx + self.nu
+        dr, dc = self._entries["dynamics"]
+        (pc,) = self._entries["path"]
+        path_start = N * nx * ns
+        one, minus_one, zero = path_start + N * ng * ns + np.arange(3)  # _VALUE_CONSTANTS
+        lower_start = nx + N * nx
+        upper_start = lower_start + N * ng
+        bound_zero, bound_minus_one, bound_one = upper_start + N * ng + np.arange(3)  # _BOUND_CONSTANTS
+        stages = np.arange(N)[:, None]
+
+        def slots(binding, count):
+            """The binding rows of each stage in `count` slots: their entries' sources (N, count,
+            len(pc)), their rows (N, count) and which slots hold one."""
+            order = np.argsort(~binding, axis=1, kind="stable")[:, :count]
+            used = binding[stages, order]
+            rows = stages * ng + order
+            entries = path_start + rows[:, :, None] * ns + pc
+            entries[~used] = zero
+            return entries, rows, used
+
+        equalities, inequalities = layout.slots
+        a_sources = [np.full(nx, one), np.concatenate([(stages * nx + dr) * ns + dc, np.full((N, nx), minus_one)],
+                                                      axis=1).ravel()]
+        b_sources = [np.arange(lower_start)]
+        if equalities:
+            entries, rows, used = slots(equality, equalities)
+            a_sources.append(entries.ravel())
+            b_sources.append(np.where(used, lower_start + rows, bound_zero).ravel())
+        g_index = lower_index = upper_index = None
+        if inequalities:
+            entries, rows, used = slots(inequality, inequalities)
+            g_index = entries.ravel()[layout.G[1]]
+            lower_index = np.where(used, lower_start + rows, bound_minus_one).ravel()
+            upper_index = np.where(used, upper_start + rows, bound_one).ravel()
+        return np.concatenate(a_sources)[layout.A[1]], g_index, np.concatenate(b_sources), lower_index, upper_index
+
+    _VALUE_CONSTANTS = np.array([1.0, -1.0, 0.0])
+    _BOUND_CONSTANTS = np.array([0.0, -1.0, 1.0])
+
+    def _values(self, qp: QpData):
+        """The dynamics' and path rows' entries, then _VALUE_CONSTANTS: what A and G are gathered from."""
+        path = [qp.path.ravel()] if self.ng else []
+        return np.concatenate([qp.dynamics.ravel(), *path, self._VALUE_CONSTANTS])
+
+    def _bounds(self, qp: QpData):
+        """The initial state, the dynamics' right-hand sides, the path rows' bounds, then
+        _BOUND_CONSTANTS: what b, h_l and h_u are gathered from."""
+        path = [qp.path_lower.ravel(), qp.path_upper.ravel()] if self.ng else []
+        return np.concatenate([qp.initial, qp.dynamics_rhs.ravel(), *path, self._BOUND_CONSTANTS])
 
     def solve(self, qp: QpData):
-        nx = self.nx
         equality = inequality = None
         slots = (0, 0)
+        key = b""
         if self.ng:
             # Equalities are posed in A: an interior-point method converges poorly on l = g = u.
             equality, inequality = binding_rows(qp.path_lower, qp.path_upper)
             slots = (int(equality.sum(axis=1).max()), int(inequality.sum(axis=1).max()))
+            key = equality.tobytes() + inequality.tobytes()
         hessians = _read_only_hessians(qp)
         if self._grow(qp, hessians) or self._entries is None:
             self._entries = {name: np.nonzero(mask) for name, mask in self._masks.items()}
@@ -374,26 +419,19 @@ class MultistageQp:
         if slots not in self._layouts:
             self._layouts[slots] = self._layout(slots)
         layout = self.slot_layout = self._layouts[slots]
-        dr, dc = self._entries["dynamics"]
+        if layout.sources is None or layout.sources[0] != key:
+            layout.sources = key, *self._sources(layout, equality, inequality)
+        _, a_index, g_index, b_index, lower_index, upper_index = layout.sources
         data = {"c": np.concatenate([qp.g.ravel(), qp.g_N])}
         if layout.solver is None or not _same_hessians(layout.hessians, qp):
             (hr, hc), (tr, tc) = self._entries["H"], self._entries["H_N"]
             data["P"] = self._filled(layout.P, np.concatenate([qp.H[:, hr, hc].ravel(), qp.H_N[tr, tc]]))
             layout.hessians = hessians  # the same read-only arrays next time: the solver has them
-        a_values = [np.ones(nx), np.concatenate([qp.dynamics[:, dr, dc], self._minus_ones], axis=1).ravel()]
-        b = [qp.initial, qp.dynamics_rhs.ravel()]
-        equalities, inequalities = slots
-        (columns,) = self._entries["path"]
-        if equalities:
-            rows, value, _, used = self._gather(qp, equality, equalities, columns)
-            a_values.append(rows.ravel())
-            b.append(np.where(used, value, 0.0).ravel())
-        if inequalities:
-            # An unused slot is a zero row with bounds [-1, 1] (always met, and no unbounded rows).
-            rows, row_lower, row_upper, used = self._gather(qp, inequality, inequalities, columns)
-            data.update(G=self._filled(layout.G, rows.ravel()), h_l=np.where(used, row_lower, -1.0).ravel(),
-                        h_u=np.where(used, row_upper, 1.0).ravel())
-        data.update(A=self._filled(layout.A, np.concatenate(a_values)), b=np.concatenate(b))
+        values, bounds = self._values(qp), self._bounds(qp)
+        if g_index is not None:
+            data.update(G=self._filled((layout.G[0], g_index), values), h_l=bounds[lower_index],
+                        h_u=bounds[upper_index])
+        data.update(A=self._filled((layout.A[0], a_index), values), b=bounds[b_index])
         self._x_lower[self._u_index], self._x_upper[self._u_index] = qp.u_lower.ravel(), qp.u_upper.ravel()
         self._x_lower[self._x_index], self._x_upper[self._x_index] = qp.x_lower.ravel(), qp.x_upper.ravel()
         data.update(x_l=self._x_lower, x_u=self._x_upper)
