@@ -64,6 +64,12 @@ class HybridProblem(TrackingProblem):
         nx, nu = self.num_states, self.num_inputs
         self._rx = np.concatenate([np.diag(self._state_weights), np.zeros((nu, nx))])
         self._ru = np.concatenate([np.zeros((nx, nu)), np.diag(self._input_weights)])
+        # Over all N stages as the same read-only arrays every call: RealTimeSqp then knows its
+        # Gauss-Newton Hessian unchanged without comparing them. Made here, they are among the
+        # values a worker shares (MpcSystem.shared_values), which its messages do not copy.
+        self._stage_jacobians = tuple(np.repeat(J[None], N, axis=0) for J in (self._rx, self._ru))
+        for J in self._stage_jacobians:
+            J.setflags(write=False)
 
     def set_schedule(self, schedule: ContactSchedule, knot_times: np.ndarray) -> None:
         """The stages' durations and modes: a stage is closed when the schedule holds it closed at its
@@ -82,8 +88,9 @@ class HybridProblem(TrackingProblem):
 
     def stage_residuals(self, x, u, stages=None):
         n = x.shape[0]
-        return (self._tracking(x, u, stages), np.broadcast_to(self._rx, (n, *self._rx.shape)),
-                np.broadcast_to(self._ru, (n, *self._ru.shape)))
+        jacobians = self._stage_jacobians if n == self.num_intervals else \
+            tuple(np.broadcast_to(J, (n, *J.shape)) for J in (self._rx, self._ru))
+        return self._tracking(x, u, stages), *jacobians
 
     def evaluate(self, x, u, stages=None):
         dt = self._dts[self.stage_rows(stages, x.shape[0])]

@@ -487,6 +487,14 @@ def _same_hessians(seen: tuple | None, qp: QpData) -> bool:
     return seen is not None and seen[0] is qp.H and seen[1] is qp.H_N
 
 
+def _kept(value):
+    """What a cache keeps of a key's value: the value itself when it cannot change (a number, a
+    read-only array that owns its data), else a copy."""
+    if isinstance(value, float) or isinstance(value, np.ndarray) and value.flags.owndata and not value.flags.writeable:
+        return value
+    return np.array(value)
+
+
 QP_SOLVERS = ("osqp", "clarabel", "piqp")
 
 
@@ -588,14 +596,16 @@ class RealTimeSqp:
     def _gauss_newton(self, name: str, key: tuple, compute):
         """compute() -> (scaled residual Jacobian, Gauss-Newton Hessian), or the read-only arrays it gave
         last time when the arrays of `key` equal last time's: the hybrid MPC's tracking residuals are
-        linear, so both are the same every step (and the QP backend skips searching H for nonzeros)."""
+        linear, so both are the same every step (and the QP backend skips searching H for nonzeros).
+        A key's read-only array that owns its data, or number, that comes again as the same object is
+        taken as unchanged without comparing it (as the QP backend takes read-only Hessians)."""
         cached = self._gauss_newton_cache.get(name)
-        if cached is not None and all(np.array_equal(a, b) for a, b in zip(cached[0], key)):
+        if cached is not None and all(a is b or np.array_equal(a, b) for a, b in zip(cached[0], key)):
             return cached[1]
         value = compute()
         for array in value:
             array.setflags(write=False)
-        self._gauss_newton_cache[name] = (tuple(np.array(a) for a in key), value)
+        self._gauss_newton_cache[name] = (tuple(_kept(a) for a in key), value)
         return value
 
     def _stage_hessian(self, Jx, Ju, rho):
