@@ -268,7 +268,7 @@ def knots_with_events(times: np.ndarray, events) -> np.ndarray:
     for event in sorted(events):
         if not times[0] < event < times[-1]:
             continue
-        j = int(np.clip(round((event - times[0]) / dt), 1, n - 1))
+        j = min(max(round((event - times[0]) / dt), 1), n - 1)  # builtins: np.clip on a number is slow
         if j <= anchors_index[-1]:
             continue
         anchors_index.append(j)
