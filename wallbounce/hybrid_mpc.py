@@ -312,9 +312,7 @@ def make_hybrid_plan(problem: HybridProblem, times, states, inputs) -> Plan:
     """The plan of a hybrid solution: an open arm's force, zero by its rows (eq. 15) only to the QP's
     tolerance (a few mN), made exactly zero; its normal forces and hand positions derived when first read."""
     held = np.vstack([inputs, inputs[-1:]])
-    open_stages = ~np.vstack([problem.modes, problem.modes[-1:]])
-    for arm in range(layout.NUM_ARMS):
-        held[open_stages[:, arm], HybridInput.contact_force(arm)] = 0.0
-    forces = held[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)
+    forces = held[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)  # a view into held
+    forces[~np.vstack([problem.modes, problem.modes[-1:]])] = 0.0
     return Plan(times=times, states=states, inputs=held, contact_forces=forces, normal_forces=None,
                 hand_positions=None, geometry=problem.geometry)
