@@ -294,12 +294,14 @@ class MultistageQp:
     def _grow(self, qp: QpData, hessians) -> bool:
         """Adds the QP's nonzeros to the masks; True when any grew. `hessians`: `_read_only_hessians(qp)`."""
         grew = False
-        blocks = {"dynamics": np.any(qp.dynamics != 0, axis=0)}
+        blocks = {"dynamics": qp.dynamics.any(axis=0)}
         if not _same_hessians(self._seen_hessians, qp):
-            blocks.update(H=np.triu(np.any(qp.H != 0, axis=0)), H_N=np.triu(qp.H_N != 0))
+            blocks.update(H=np.triu(qp.H.any(axis=0)), H_N=np.triu(qp.H_N != 0))
             self._seen_hessians = hessians
-        if self.ng:
-            blocks["path"] = np.any(qp.path != 0, axis=(0, 1))  # the columns any row touches
+        # The columns any path row touches; looked for only when a column outside the mask has a nonzero
+        # (a reduction over the stages and rows took several times as long as that test).
+        if self.ng and qp.path[:, :, ~self._masks["path"]].any():
+            blocks["path"] = qp.path.any(axis=(0, 1))
         for name, nonzero in blocks.items():
             if np.any(nonzero & ~self._masks[name]):
                 self._masks[name] = self._masks[name] | nonzero
