@@ -469,9 +469,9 @@ class MultistageQp:
         status = solver.solve()
         result = solver.result
         iterations = int(result.info.iter)
-        if status != self._piqp.PIQP_SOLVED or not np.all(np.isfinite(result.x)):
-            return None, None, status.name, iterations
         z = result.x
+        if status != self._piqp.PIQP_SOLVED or not np.isfinite(z).all():
+            return None, None, status.name, iterations
         ns = nx + nu
         stages = z[:N * ns].reshape(N, ns)
         dx = np.vstack([stages[:, :nx], z[N * ns:][None]])
