@@ -135,10 +135,10 @@ def _mm(a, b, out, accumulate):
 
 
 @_jit
-def _inverse(a, out):
-    """out = a^-1 by Gauss-Jordan elimination with partial pivoting (the 5 x 5 momentum matrix)."""
-    n = a.shape[0]
-    m = a.copy()
+def _inverse(m, out):
+    """out = m^-1 by Gauss-Jordan elimination with partial pivoting (the 5 x 5 momentum matrix); m is
+    reduced to the identity."""
+    n = m.shape[0]
     out[:] = 0.0
     for i in range(n):
         out[i, i] = 1.0
@@ -198,14 +198,15 @@ def _joint_rotation(axis, angle, out):
 
 
 @_jit
-def _hands(xk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands, offsets, J_world, P_x):
+def _hands(xk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands, offsets, J_world, P_x, work):
     """At state xk, into the arrays given: hand centres (2, 3, world), their offsets o = R a from the
     ball centre (2, 3), the arm Jacobians in world R da/dq as rows per joint (2, 3 joints, 3), and
     dFK/dx (2, 3, 16), whose entries outside its position, Euler and own-arm columns are left as
-    they are (zero). srb.hand_jacobians and srb.Kinematics.arm_jacobians_world."""
-    Rj = np.empty((3, 3, 3))
-    R01 = np.empty((3, 3))
-    y1, y2, a, t, t2 = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    they are (zero). srb.hand_jacobians and srb.Kinematics.arm_jacobians_world. `work`: scratch,
+    `_hands_work()`."""
+    vectors, matrices = work
+    y1, y2, a, t, t2 = vectors[0], vectors[1], vectors[2], vectors[3], vectors[4]
+    Rj, R01 = matrices[0:3], matrices[3]
     for arm in range(2):
         for j in range(3):
             _joint_rotation(axes[arm, j], xk[_ARM_Q + 3 * arm + j], Rj[j])
@@ -238,24 +239,35 @@ def _hands(xk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands, offsets
                 P_x[arm, i, _ARM_Q + 3 * arm + j] = J_world[arm, j, i]
 
 
+@_jit
+def _hands_work():
+    return np.empty((5, 3)), np.empty((4, 3, 3))
+
+
 # --- dynamics (srb.dynamics_jacobians) ------------------------------------------------------------------
 
 @_jit
-def _dynamics(xk, uk, R, W_T, offsets, J_world, constants, com_B, inertia_B, f, A, B):
+def _dynamics(xk, uk, R, W_T, offsets, J_world, constants, com_B, inertia_B, f, A, B, work):
     """f (16,), df/dx (16, 16) and df/du (16, 15) at one knot, into the arrays given; A's rows other
     than the angular momentum's and the base pose's, and B's state-independent entries, are left as
-    they are (srb.dynamics_jacobians sets the first zero, `_input_matrix_template` the second)."""
+    they are (srb.dynamics_jacobians sets the first zero, `_input_matrix_template` the second).
+    `work`: scratch, `_dynamics_work()`."""
     M, m, g = constants[0], constants[1], constants[3]
     tau_z = uk[2]
     force = (uk[_FORCE:_FORCE + 3], uk[_FORCE + 3:_FORCE + 6])
-    r, omega, v_ball, t, t2, s = np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3), np.empty(3)
-    W, I_P, temp = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    vectors, matrices, fives, A_b, A_inv, dv, D_v = work
+    r, omega, v_ball, t, t2, s = vectors[0], vectors[1], vectors[2], vectors[3], vectors[4], vectors[5]
+    gravity, N, axis, I_omega, omega_j, r_j, dN = (vectors[6], vectors[7], vectors[8], vectors[9], vectors[10],
+                                                   vectors[11], vectors[12])
+    W, I_P, temp, R_T, explicit, dW_T = matrices[0], matrices[1], matrices[2], matrices[3], matrices[4], matrices[5:8]
+    qd, dA_v = fives[0], fives[1]
     W[:] = W_T.T
     _mv(R, com_B, r)
     _mm(R, inertia_B, temp, False)
-    _mm(temp, R.T.copy(), I_P, False)
+    R_T[:] = R.T
+    _mm(temp, R_T, I_P, False)
     # The momentum matrix A_b (srb._momentum_matrix) and qdot_b = A_b^-1 h_b.
-    A_b, A_inv = np.zeros((5, 5)), np.empty((5, 5))
+    A_b[:] = 0.0
     A_b[0, 0] = A_b[1, 1] = M
     for j in range(3):
         _cross(W_T[j], r, t)  # [r]x W = -(W_j x r) column by column
@@ -265,12 +277,10 @@ def _dynamics(xk, uk, R, W_T, offsets, J_world, constants, com_B, inertia_B, f, 
     A_b[2, 1], A_b[3, 0] = -m * r[2], m * r[2]  # m_a [r]x, its columns x and y
     A_b[4, 0], A_b[4, 1] = -m * r[1], m * r[0]
     _inverse(A_b, A_inv)
-    qd = np.empty(5)
     _mv(A_inv, xk[0:5], qd)
     _mv(W, qd[2:5], omega)
     v_ball[0], v_ball[1], v_ball[2] = qd[0], qd[1], 0.0
-    gravity = np.array([0.0, 0.0, m * g])
-    N, axis = np.empty(3), np.empty(3)
+    gravity[0], gravity[1], gravity[2] = 0.0, 0.0, m * g
     _cross(W_T[1], W_T[2], N)
     for i in range(3):
         axis[i] = N[i] / N[2]
@@ -289,13 +299,11 @@ def _dynamics(xk, uk, R, W_T, offsets, J_world, constants, com_B, inertia_B, f, 
     f[10:16] = uk[_JOINT_RATE:_JOINT_RATE + 6]
 
     # d qdot_b / dx (srb.Kinematics.base_velocity_jacobian) and the explicit d l_dot / d e_j.
-    dW_T = np.empty((3, 3, 3))
     _rate_map_derivatives(xk[_EULER], xk[_EULER + 1], dW_T)
-    I_omega, omega_j, r_j, dA_v, dN = np.empty(3), np.empty(3), np.empty(3), np.empty(5), np.empty(3)
     _mv(I_P, omega, I_omega)
-    dv = np.zeros((5, NX))
+    dv[:] = 0.0
     dv[:, 0:5] = A_inv
-    explicit = np.zeros((3, 3))  # [j, xyz]
+    explicit[:] = 0.0  # [j, xyz]
     for j in range(3):
         W_j = W_T[j]
         omega_j[:] = 0.0
@@ -336,7 +344,6 @@ def _dynamics(xk, uk, R, W_T, offsets, J_world, constants, com_B, inertia_B, f, 
 
     # d l_dot / d qdot_b with qdot_b in the Coriolis term: m [omega x r]x on v_xy, m [v]x [r]x W on
     # the Euler rates ([v]x [r]x = r v^T - (v . r) I).
-    D_v = np.empty((3, 5))
     _cross(omega, r, t)
     D_v[0, 0], D_v[1, 0], D_v[2, 0] = 0.0, m * t[2], -m * t[1]
     D_v[0, 1], D_v[1, 1], D_v[2, 1] = -m * t[2], 0.0, m * t[0]
@@ -369,17 +376,23 @@ def _dynamics(xk, uk, R, W_T, offsets, J_world, constants, com_B, inertia_B, f, 
         B[2 + i, 2] = axis[i]
 
 
+@_jit
+def _dynamics_work():
+    return (np.empty((13, 3)), np.empty((8, 3, 3)), np.empty((2, 5)), np.empty((5, 5)), np.empty((5, 5)),
+            np.empty((5, NX)), np.empty((3, 5)))
+
+
 # --- walls (environment.Environment.distance_derivatives, frame_derivative) ------------------------------
 
 @_jit
-def _distance_derivatives(p, walls, gradient, derivative):
+def _distance_derivatives(p, walls, gradient, derivative, work):
     """D(p) of the nearest wall, returned, and its gradient (3,) and the gradient's derivative (3, 3),
     into the arrays given: Environment.distance_derivatives (box_distance_derivatives per wall); D inf
-    and both zero with no walls."""
+    and both zero with no walls. `work`: scratch (4, 3)."""
     nearest = np.inf
     gradient[:] = 0.0
     derivative[:] = 0.0
-    p_B, sign, q, direction = np.empty(3), np.empty(3), np.empty(3), np.empty(3)
+    p_B, sign, q, direction = work[0], work[1], work[2], work[3]
     for w in range(walls.shape[0]):
         c, s = walls[w, 3], walls[w, 4]
         dx, dy, dz = p[0] - walls[w, 0], p[1] - walls[w, 1], p[2] - walls[w, 2]
@@ -438,19 +451,20 @@ def _contact_frame(gradient, derivative, e_n, de_n):
 # --- contact rows (hybrid_contact.rows_and_jacobians) -----------------------------------------------------
 
 @_jit
-def _arm_rows(hand, hand_next, force, dt, walls, hand_radius, mu, rows, R_p, R_next, R_f):
+def _arm_rows(hand, hand_next, force, dt, walls, hand_radius, mu, rows, R_p, R_next, R_f, work):
     """One arm's rows (12,) over a stage and their Jacobians (12, 3) with respect to its hand at both
     ends and its force, into the arrays given (R_p and R_next zero outside the rows written, R_f
-    zero outside rows 4-8 and the identity of rows 9-11): hybrid_contact.rows_and_jacobians."""
-    gradient, derivative = np.empty(3), np.empty((3, 3))
-    e_n, de_n, e_t, de_t = np.empty(3), np.empty((3, 3)), np.empty(3), np.empty((3, 3))
-    _distance_derivatives(hand, walls, gradient, derivative)
+    zero outside rows 4-8 and the identity of rows 9-11): hybrid_contact.rows_and_jacobians.
+    `work`: scratch, `_arm_rows_work()`."""
+    vectors, matrices = work
+    gradient, e_n, e_t, velocity = vectors[0], vectors[1], vectors[2], vectors[3]
+    derivative, de_n, de_t = matrices[0], matrices[1], matrices[2]
+    _distance_derivatives(hand, walls, gradient, derivative, vectors[4:8])
     _contact_frame(gradient, derivative, e_n, de_n)
     e_t[0], e_t[1], e_t[2] = e_n[1], -e_n[0], 0.0  # e_n x e_z
     for k in range(3):
         de_t[0, k], de_t[1, k], de_t[2, k] = de_n[1, k], -de_n[0, k], 0.0
-    gap = _distance_derivatives(hand_next, walls, gradient, derivative) - hand_radius
-    velocity = np.empty(3)
+    gap = _distance_derivatives(hand_next, walls, gradient, derivative, vectors[4:8]) - hand_radius
     for i in range(3):
         velocity[i] = (hand_next[i] - hand[i]) / dt
     normal, tangent = _dot(force, e_n), _dot(force, e_t)
@@ -482,6 +496,11 @@ def _arm_rows(hand, hand_next, force, dt, walls, hand_radius, mu, rows, R_p, R_n
     R_f[8, 2] -= 1.0
 
 
+@_jit
+def _arm_rows_work():
+    return np.empty((8, 3)), np.empty((3, 3, 3))
+
+
 # --- the stages ------------------------------------------------------------------------------------------
 
 @_jit
@@ -499,11 +518,14 @@ def _linearize(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wri
     for i in range(3):
         R_f[9 + i, i] = 1.0
     through_next = np.empty((ROWS, NX))
+    # The helpers' scratch, allocated once, not at every knot: allocations cost more than the
+    # arithmetic on these 3-vectors.
+    hands_work, dynamics_work, rows_work = _hands_work(), _dynamics_work(), _arm_rows_work()
     for k in range(x.shape[0]):
         xk, uk, h = x[k], u[k], dt[k]
         _rotation(xk[_EULER], xk[_EULER + 1], xk[_EULER + 2], R, W_T)
-        _hands(xk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands, offsets, J_world, P_x)
-        _dynamics(xk, uk, R, W_T, offsets, J_world, constants, com_B, inertia_B, f, A, B)
+        _hands(xk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands, offsets, J_world, P_x, hands_work)
+        _dynamics(xk, uk, R, W_T, offsets, J_world, constants, com_B, inertia_B, f, A, B, dynamics_work)
         for i in range(NX):
             F[k, i] = xk[i] + h * f[i]
             for j in range(NX):
@@ -515,10 +537,11 @@ def _linearize(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wri
         Fk = F[k]
         _rotation(Fk[_EULER], Fk[_EULER + 1], Fk[_EULER + 2], R, W_T)
         _hands(Fk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands_next, offsets_next, J_world_next,
-               P_next_x)
+               P_next_x, hands_work)
         for arm in range(2):
             force = uk[_FORCE + 3 * arm:_FORCE + 3 * arm + 3]
-            _arm_rows(hands[arm], hands_next[arm], force, h, walls, hand_radius, mu, rows, R_p, R_next, R_f)
+            _arm_rows(hands[arm], hands_next[arm], force, h, walls, hand_radius, mu, rows, R_p, R_next, R_f,
+                      rows_work)
             first = arm * ROWS
             g[k, first:first + ROWS] = rows
             _mm(R_next, P_next_x[arm], through_next, False)  # d rows / d x_{k+1}
