@@ -56,6 +56,7 @@ class HybridProblem(TrackingProblem):
         self._input_bounds = hybrid_contact.input_bounds(model)
         self._mode_bounds = {closed: hybrid_contact.bounds(closed, contact) for closed in (False, True)}
         self.modes = np.zeros((N, layout.NUM_ARMS), bool)
+        self._path_bounds = None  # (the modes' bytes, (lower, upper)) of the last path_bounds
         self._dts = np.full((N, 1), self.dt)
         self.geometry = HybridPlanGeometry(model, environment)
         self._compiled = hybrid_linearization.CompiledModel.build(model, environment, contact)
@@ -63,6 +64,12 @@ class HybridProblem(TrackingProblem):
         nx, nu = self.num_states, self.num_inputs
         self._rx = np.concatenate([np.diag(self._state_weights), np.zeros((nu, nx))])
         self._ru = np.concatenate([np.zeros((nx, nu)), np.diag(self._input_weights)])
+        # Over all N stages as the same read-only arrays every call: RealTimeSqp then knows its
+        # Gauss-Newton Hessian unchanged without comparing them. Made here, they are among the
+        # values a worker shares (MpcSystem.shared_values), which its messages do not copy.
+        self._stage_jacobians = tuple(np.repeat(J[None], N, axis=0) for J in (self._rx, self._ru))
+        for J in self._stage_jacobians:
+            J.setflags(write=False)
 
     def set_schedule(self, schedule: ContactSchedule, knot_times: np.ndarray) -> None:
         """The stages' durations and modes: a stage is closed when the schedule holds it closed at its
@@ -81,8 +88,9 @@ class HybridProblem(TrackingProblem):
 
     def stage_residuals(self, x, u, stages=None):
         n = x.shape[0]
-        return (self._tracking(x, u, stages), np.broadcast_to(self._rx, (n, *self._rx.shape)),
-                np.broadcast_to(self._ru, (n, *self._ru.shape)))
+        jacobians = self._stage_jacobians if n == self.num_intervals else \
+            tuple(np.broadcast_to(J, (n, *J.shape)) for J in (self._rx, self._ru))
+        return self._tracking(x, u, stages), *jacobians
 
     def evaluate(self, x, u, stages=None):
         dt = self._dts[self.stage_rows(stages, x.shape[0])]
@@ -120,7 +128,19 @@ class HybridProblem(TrackingProblem):
             G_u[:, arm * ROWS:(arm + 1) * ROWS, HybridInput.contact_force(arm)] += R_f[:, arm]
         return g.reshape(n, rows), (R_p @ P_x).reshape(n, rows, -1) + through_next @ A, G_u
 
+    def __getstate__(self):
+        # Copies (a tick's deferred cost, which goes to and from a worker) go without the kept path bounds.
+        return {**self.__dict__, "_path_bounds": None}
+
     def path_bounds(self):
+        # A function of the modes alone, which change a few times a horizon: kept for the last modes
+        # (read-only, so that no caller changes the kept arrays).
+        key = self.modes.tobytes()
+        if self._path_bounds is None or self._path_bounds[0] != key:
+            self._path_bounds = key, self._mode_path_bounds()
+        return self._path_bounds[1]
+
+    def _mode_path_bounds(self):
         lower = np.empty((self.num_intervals, self.num_path_constraints))
         upper = np.empty_like(lower)
         for arm in range(layout.NUM_ARMS):
@@ -139,6 +159,8 @@ class HybridProblem(TrackingProblem):
             # Knot 0 is the measured state: its hands are where they are and may still be arriving.
             for row in range(hybrid_contact.VELOCITY.start, hybrid_contact.VELOCITY.stop):
                 lower[0, arm * ROWS + row], upper[0, arm * ROWS + row] = -np.inf, np.inf
+        lower.setflags(write=False)
+        upper.setflags(write=False)
         return lower, upper
 
     def input_bounds(self):
@@ -246,7 +268,7 @@ def knots_with_events(times: np.ndarray, events) -> np.ndarray:
     for event in sorted(events):
         if not times[0] < event < times[-1]:
             continue
-        j = int(np.clip(round((event - times[0]) / dt), 1, n - 1))
+        j = min(max(round((event - times[0]) / dt), 1), n - 1)  # builtins: np.clip on a number is slow
         if j <= anchors_index[-1]:
             continue
         anchors_index.append(j)
@@ -290,9 +312,7 @@ def make_hybrid_plan(problem: HybridProblem, times, states, inputs) -> Plan:
     """The plan of a hybrid solution: an open arm's force, zero by its rows (eq. 15) only to the QP's
     tolerance (a few mN), made exactly zero; its normal forces and hand positions derived when first read."""
     held = np.vstack([inputs, inputs[-1:]])
-    open_stages = ~np.vstack([problem.modes, problem.modes[-1:]])
-    for arm in range(layout.NUM_ARMS):
-        held[open_stages[:, arm], HybridInput.contact_force(arm)] = 0.0
-    forces = held[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)
+    forces = held[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)  # a view into held
+    forces[~np.vstack([problem.modes, problem.modes[-1:]])] = 0.0
     return Plan(times=times, states=states, inputs=held, contact_forces=forces, normal_forces=None,
                 hand_positions=None, geometry=problem.geometry)

@@ -249,6 +249,7 @@ class _SlotLayout:
     G: tuple | None
     solver: object = None
     hessians: tuple | None = None  # the read-only (H, H_N) the solver holds, if they were read-only
+    sources: tuple | None = None  # `MultistageQp._sources` of the last binding rows, after their key
 
 
 class MultistageQp:
@@ -289,17 +290,18 @@ class MultistageQp:
         self._x_upper = np.full(self.num_variables, np.inf)
         self._u_index = (np.arange(N)[:, None] * ns + nx + np.arange(nu)).ravel()
         self._x_index = ((np.arange(N)[:, None] + 1) * ns + np.arange(nx)).ravel()
-        self._minus_ones = np.full((N, nx), -1.0)  # the -I blocks' entries
 
     def _grow(self, qp: QpData, hessians) -> bool:
         """Adds the QP's nonzeros to the masks; True when any grew. `hessians`: `_read_only_hessians(qp)`."""
         grew = False
-        blocks = {"dynamics": np.any(qp.dynamics != 0, axis=0)}
+        blocks = {"dynamics": qp.dynamics.any(axis=0)}
         if not _same_hessians(self._seen_hessians, qp):
-            blocks.update(H=np.triu(np.any(qp.H != 0, axis=0)), H_N=np.triu(qp.H_N != 0))
+            blocks.update(H=np.triu(qp.H.any(axis=0)), H_N=np.triu(qp.H_N != 0))
             self._seen_hessians = hessians
-        if self.ng:
-            blocks["path"] = np.any(qp.path != 0, axis=(0, 1))  # the columns any row touches
+        # The columns any path row touches; looked for only when a column outside the mask has a nonzero
+        # (a reduction over the stages and rows took several times as long as that test).
+        if self.ng and qp.path[:, :, ~self._masks["path"]].any():
+            blocks["path"] = qp.path.any(axis=(0, 1))
         for name, nonzero in blocks.items():
             if np.any(nonzero & ~self._masks[name]):
                 self._masks[name] = self._masks[name] | nonzero
@@ -348,25 +350,70 @@ class MultistageQp:
         matrix.data[:] = values[permutation]
         return matrix
 
-    @staticmethod
-    def _gather(qp: QpData, binding, slots: int, columns):
-        """The binding rows of each stage packed into `slots` (N, slots, len(columns)), their lower and
-        upper bounds (N, slots), and which slots hold a row (N, slots)."""
-        order = np.argsort(~binding, axis=1, kind="stable")[:, :slots]
-        stages = np.arange(len(order))[:, None]
-        used = binding[stages, order]
-        rows = qp.path[stages, order][:, :, columns]
-        rows[~used] = 0.0
-        return rows, qp.path_lower[stages, order], qp.path_upper[stages, order], used
+    def _sources(self, layout: _SlotLayout, equality, inequality):
+        """Where the entries of A's and G's data come from in `_values`, and those of b, h_l and h_u in
+        `_bounds`, with these binding rows: each stage's binding rows packed into its slots (unused
+        slots: zero rows with bounds [-1, 1], always met, and no unbounded rows). The binding rows
+        change only with the contact modes; one gather a QP then replaces sorting and packing them."""
+        N, nx, ng, ns = self.N, self.nx, self.ng, self.nx + self.nu
+        dr, dc = self._entries["dynamics"]
+        (pc,) = self._entries["path"]
+        path_start = N * nx * ns
+        one, minus_one, zero = path_start + N * ng * ns + np.arange(3)  # _VALUE_CONSTANTS
+        lower_start = nx + N * nx
+        upper_start = lower_start + N * ng
+        bound_zero, bound_minus_one, bound_one = upper_start + N * ng + np.arange(3)  # _BOUND_CONSTANTS
+        stages = np.arange(N)[:, None]
+
+        def slots(binding, count):
+            """The binding rows of each stage in `count` slots: their entries' sources (N, count,
+            len(pc)), their rows (N, count) and which slots hold one."""
+            order = np.argsort(~binding, axis=1, kind="stable")[:, :count]
+            used = binding[stages, order]
+            rows = stages * ng + order
+            entries = path_start + rows[:, :, None] * ns + pc
+            entries[~used] = zero
+            return entries, rows, used
+
+        equalities, inequalities = layout.slots
+        a_sources = [np.full(nx, one), np.concatenate([(stages * nx + dr) * ns + dc, np.full((N, nx), minus_one)],
+                                                      axis=1).ravel()]
+        b_sources = [np.arange(lower_start)]
+        if equalities:
+            entries, rows, used = slots(equality, equalities)
+            a_sources.append(entries.ravel())
+            b_sources.append(np.where(used, lower_start + rows, bound_zero).ravel())
+        g_index = lower_index = upper_index = None
+        if inequalities:
+            entries, rows, used = slots(inequality, inequalities)
+            g_index = entries.ravel()[layout.G[1]]
+            lower_index = np.where(used, lower_start + rows, bound_minus_one).ravel()
+            upper_index = np.where(used, upper_start + rows, bound_one).ravel()
+        return np.concatenate(a_sources)[layout.A[1]], g_index, np.concatenate(b_sources), lower_index, upper_index
+
+    _VALUE_CONSTANTS = np.array([1.0, -1.0, 0.0])
+    _BOUND_CONSTANTS = np.array([0.0, -1.0, 1.0])
+
+    def _values(self, qp: QpData):
+        """The dynamics' and path rows' entries, then _VALUE_CONSTANTS: what A and G are gathered from."""
+        path = [qp.path.ravel()] if self.ng else []
+        return np.concatenate([qp.dynamics.ravel(), *path, self._VALUE_CONSTANTS])
+
+    def _bounds(self, qp: QpData):
+        """The initial state, the dynamics' right-hand sides, the path rows' bounds, then
+        _BOUND_CONSTANTS: what b, h_l and h_u are gathered from."""
+        path = [qp.path_lower.ravel(), qp.path_upper.ravel()] if self.ng else []
+        return np.concatenate([qp.initial, qp.dynamics_rhs.ravel(), *path, self._BOUND_CONSTANTS])
 
     def solve(self, qp: QpData):
-        nx = self.nx
         equality = inequality = None
         slots = (0, 0)
+        key = b""
         if self.ng:
             # Equalities are posed in A: an interior-point method converges poorly on l = g = u.
             equality, inequality = binding_rows(qp.path_lower, qp.path_upper)
             slots = (int(equality.sum(axis=1).max()), int(inequality.sum(axis=1).max()))
+            key = equality.tobytes() + inequality.tobytes()
         hessians = _read_only_hessians(qp)
         if self._grow(qp, hessians) or self._entries is None:
             self._entries = {name: np.nonzero(mask) for name, mask in self._masks.items()}
@@ -374,26 +421,19 @@ class MultistageQp:
         if slots not in self._layouts:
             self._layouts[slots] = self._layout(slots)
         layout = self.slot_layout = self._layouts[slots]
-        dr, dc = self._entries["dynamics"]
+        if layout.sources is None or layout.sources[0] != key:
+            layout.sources = key, *self._sources(layout, equality, inequality)
+        _, a_index, g_index, b_index, lower_index, upper_index = layout.sources
         data = {"c": np.concatenate([qp.g.ravel(), qp.g_N])}
         if layout.solver is None or not _same_hessians(layout.hessians, qp):
             (hr, hc), (tr, tc) = self._entries["H"], self._entries["H_N"]
             data["P"] = self._filled(layout.P, np.concatenate([qp.H[:, hr, hc].ravel(), qp.H_N[tr, tc]]))
             layout.hessians = hessians  # the same read-only arrays next time: the solver has them
-        a_values = [np.ones(nx), np.concatenate([qp.dynamics[:, dr, dc], self._minus_ones], axis=1).ravel()]
-        b = [qp.initial, qp.dynamics_rhs.ravel()]
-        equalities, inequalities = slots
-        (columns,) = self._entries["path"]
-        if equalities:
-            rows, value, _, used = self._gather(qp, equality, equalities, columns)
-            a_values.append(rows.ravel())
-            b.append(np.where(used, value, 0.0).ravel())
-        if inequalities:
-            # An unused slot is a zero row with bounds [-1, 1] (always met, and no unbounded rows).
-            rows, row_lower, row_upper, used = self._gather(qp, inequality, inequalities, columns)
-            data.update(G=self._filled(layout.G, rows.ravel()), h_l=np.where(used, row_lower, -1.0).ravel(),
-                        h_u=np.where(used, row_upper, 1.0).ravel())
-        data.update(A=self._filled(layout.A, np.concatenate(a_values)), b=np.concatenate(b))
+        values, bounds = self._values(qp), self._bounds(qp)
+        if g_index is not None:
+            data.update(G=self._filled((layout.G[0], g_index), values), h_l=bounds[lower_index],
+                        h_u=bounds[upper_index])
+        data.update(A=self._filled((layout.A[0], a_index), values), b=bounds[b_index])
         self._x_lower[self._u_index], self._x_upper[self._u_index] = qp.u_lower.ravel(), qp.u_upper.ravel()
         self._x_lower[self._x_index], self._x_upper[self._x_index] = qp.x_lower.ravel(), qp.x_upper.ravel()
         data.update(x_l=self._x_lower, x_u=self._x_upper)
@@ -429,9 +469,9 @@ class MultistageQp:
         status = solver.solve()
         result = solver.result
         iterations = int(result.info.iter)
-        if status != self._piqp.PIQP_SOLVED or not np.all(np.isfinite(result.x)):
-            return None, None, status.name, iterations
         z = result.x
+        if status != self._piqp.PIQP_SOLVED or not np.isfinite(z).all():
+            return None, None, status.name, iterations
         ns = nx + nu
         stages = z[:N * ns].reshape(N, ns)
         dx = np.vstack([stages[:, :nx], z[N * ns:][None]])
@@ -447,6 +487,14 @@ def _read_only_hessians(qp: QpData) -> tuple | None:
 def _same_hessians(seen: tuple | None, qp: QpData) -> bool:
     """Whether the QP's Hessians are the very read-only arrays `seen` (from `_read_only_hessians`)."""
     return seen is not None and seen[0] is qp.H and seen[1] is qp.H_N
+
+
+def _kept(value):
+    """What a cache keeps of a key's value: the value itself when it cannot change (a number, a
+    read-only array that owns its data), else a copy."""
+    if isinstance(value, float) or isinstance(value, np.ndarray) and value.flags.owndata and not value.flags.writeable:
+        return value
+    return np.array(value)
 
 
 QP_SOLVERS = ("osqp", "clarabel", "piqp")
@@ -550,14 +598,16 @@ class RealTimeSqp:
     def _gauss_newton(self, name: str, key: tuple, compute):
         """compute() -> (scaled residual Jacobian, Gauss-Newton Hessian), or the read-only arrays it gave
         last time when the arrays of `key` equal last time's: the hybrid MPC's tracking residuals are
-        linear, so both are the same every step (and the QP backend skips searching H for nonzeros)."""
+        linear, so both are the same every step (and the QP backend skips searching H for nonzeros).
+        A key's read-only array that owns its data, or number, that comes again as the same object is
+        taken as unchanged without comparing it (as the QP backend takes read-only Hessians)."""
         cached = self._gauss_newton_cache.get(name)
-        if cached is not None and all(np.array_equal(a, b) for a, b in zip(cached[0], key)):
+        if cached is not None and all(a is b or np.array_equal(a, b) for a, b in zip(cached[0], key)):
             return cached[1]
         value = compute()
         for array in value:
             array.setflags(write=False)
-        self._gauss_newton_cache[name] = (tuple(np.array(a) for a in key), value)
+        self._gauss_newton_cache[name] = (tuple(_kept(a) for a in key), value)
         return value
 
     def _stage_hessian(self, Jx, Ju, rho):
