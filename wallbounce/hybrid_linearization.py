@@ -187,17 +187,6 @@ def _rate_map_derivatives(psi, theta, dW_T):
 
 
 @_jit
-def _joint_rotation(axis, angle, out):
-    """R(axis, angle) (srb.Kinematics._joint_rotations: Rodrigues, I + s K + (1 - c) K^2)."""
-    c, s = np.cos(angle), np.sin(angle)
-    t = 1.0 - c
-    x, y, z = axis[0], axis[1], axis[2]
-    out[0, 0], out[0, 1], out[0, 2] = c + x * x * t, x * y * t - z * s, x * z * t + y * s
-    out[1, 0], out[1, 1], out[1, 2] = y * x * t + z * s, c + y * y * t, y * z * t - x * s
-    out[2, 0], out[2, 1], out[2, 2] = z * x * t - y * s, z * y * t + x * s, c + z * z * t
-
-
-@_jit
 def _hands(xk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands, offsets, J_world, P_x, work):
     """At state xk, into the arrays given: hand centres (2, 3, world), their offsets o = R a from the
     ball centre (2, 3), the arm Jacobians in world R da/dq as rows per joint (2, 3 joints, 3), and
@@ -209,7 +198,7 @@ def _hands(xk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands, offsets
     Rj, R01 = matrices[0:3], matrices[3]
     for arm in range(2):
         for j in range(3):
-            _joint_rotation(axes[arm, j], xk[_ARM_Q + 3 * arm + j], Rj[j])
+            srb.joint_rotation(axes[arm, j], xk[_ARM_Q + 3 * arm + j], Rj[j])
         # a = shoulder + R0 R1 (elbow + R2 wrist), and the joints' columns of da/dq (srb._arms).
         _mv(Rj[2], wrist[arm], y2)
         y2 += elbow[arm]

@@ -633,16 +633,15 @@ def base_velocity_compiled(com_B, inertia_B, effective_mass, upper_mass, x) -> n
 
 
 @numba.njit(cache=True)
-def joint_rotation(axis, angle) -> np.ndarray:
-    """R(axis, angle) (3, 3) of one joint: Rodrigues, I + s K + (1 - c) K^2 (Kinematics._joint_rotations)."""
+def joint_rotation(axis, angle, out) -> None:
+    """R(axis, angle) (3, 3) of one joint into `out`: Rodrigues, I + s K + (1 - c) K^2
+    (Kinematics._joint_rotations); the compiled hybrid linearisation's too."""
     c, s = math.cos(angle), math.sin(angle)
     t = 1.0 - c
     x, y, z = axis[0], axis[1], axis[2]
-    R = np.empty((3, 3))
-    R[0, 0], R[0, 1], R[0, 2] = c + x * x * t, x * y * t - z * s, x * z * t + y * s
-    R[1, 0], R[1, 1], R[1, 2] = y * x * t + z * s, c + y * y * t, y * z * t - x * s
-    R[2, 0], R[2, 1], R[2, 2] = z * x * t - y * s, z * y * t + x * s, c + z * z * t
-    return R
+    out[0, 0], out[0, 1], out[0, 2] = c + x * x * t, x * y * t - z * s, x * z * t + y * s
+    out[1, 0], out[1, 1], out[1, 2] = y * x * t + z * s, c + y * y * t, y * z * t - x * s
+    out[2, 0], out[2, 1], out[2, 2] = z * x * t - y * s, z * y * t + x * s, c + z * z * t
 
 
 @numba.njit(cache=True)
@@ -651,7 +650,9 @@ def arm_in_body(axes, shoulder, elbow, wrist, q) -> tuple[np.ndarray, np.ndarray
     at joint angles q (3,), from that arm's ArmKinematics rows (axes (3, 3); shoulder, elbow, wrist
     (3,)): Kinematics._arms and arm_jacobians for one arm of one state. In scalar loops: numba's
     matrix products call BLAS, whose call cost more than a 3 x 3 product."""
-    R0, R1, R2 = joint_rotation(axes[0], q[0]), joint_rotation(axes[1], q[1]), joint_rotation(axes[2], q[2])
+    R0, R1, R2 = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    for R, j in ((R0, 0), (R1, 1), (R2, 2)):
+        joint_rotation(axes[j], q[j], R)
     y2 = elbow + matrix_vector(R2, wrist)
     y1 = matrix_vector(R1, y2)
     R01 = np.empty((3, 3))
