@@ -45,7 +45,9 @@ class RunSummary:
     final_yaw_deg: float
     final_lean_deg: float
     max_lean_deg: float
-    max_contact_force: float  # the plant's largest contact force (impacts included), N
+    # The plant's largest contact force at the samples (every SAMPLE_PERIOD), N: an impact, a spike of
+    # one plant step, is caught or missed.
+    max_contact_force: float
     max_contact_force_pair: list[str]
     max_commanded_hand_force: float  # the largest hand force the controller asked of a wall, N
     min_wall_distance: dict[str, float]
