@@ -78,7 +78,7 @@ class PlanFollower(LeafSystem):
         self._plan = self.DeclareAbstractInputPort("plan", AbstractValue.Make(Plan.empty()))
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
         self._desired_values(_STILL_PLAN, 0.0)  # compiles it (or loads it from numba's cache) now, not mid-run
-        # One evaluation of the plan per time step, shared by the three outputs.
+        # One evaluation of the plan per time step, shared by the four outputs.
         self._values = declare_object_cache(self, "desired values", _Desired, self._calc_values,
                                             {self.all_input_ports_ticket(), self.time_ticket()})
         declare_cached_vector_output(self, "desired_state", DESIRED_SIZE, self._values, "state")
