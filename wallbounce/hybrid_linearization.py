@@ -92,10 +92,8 @@ def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndar
 
 # --- small linear algebra, into `out` -----------------------------------------------------------------
 
-@_jit
-def _cross(a, b, out):
-    """out = a x b (3,)."""
-    out[0], out[1], out[2] = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+_cross = srb.cross_into  # out = a x b (3,)
+_mv = srb.matrix_vector_into  # out = a v
 
 
 @_jit
@@ -109,16 +107,6 @@ def _add_cross(a, b, scale, out):
 @_jit
 def _dot(a, b):
     return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
-
-
-@_jit
-def _mv(a, v, out):
-    """out = a v."""
-    for i in range(a.shape[0]):
-        total = 0.0
-        for j in range(a.shape[1]):
-            total += a[i, j] * v[j]
-        out[i] = total
 
 
 @_jit
@@ -167,10 +155,8 @@ def _inverse(m, out):
 @_jit
 def _rotation(psi, theta, phi, R, W_T):
     """R_WB (srb.rotation_zyx) and the Euler-rate map's columns W_T[j] = W[:, j] (srb.euler_rate_map)."""
-    cz, sz, cy, sy, cx, sx = np.cos(psi), np.sin(psi), np.cos(theta), np.sin(theta), np.cos(phi), np.sin(phi)
-    R[0, 0], R[0, 1], R[0, 2] = cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx
-    R[1, 0], R[1, 1], R[1, 2] = sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx
-    R[2, 0], R[2, 1], R[2, 2] = -sy, cy * sx, cy * cx
+    srb.rotation_zyx_into(psi, theta, phi, R)
+    cz, sz, cy, sy = np.cos(psi), np.sin(psi), np.cos(theta), np.sin(theta)
     W_T[0, 0], W_T[0, 1], W_T[0, 2] = 0.0, 0.0, 1.0
     W_T[1, 0], W_T[1, 1], W_T[1, 2] = -sz, cz, 0.0
     W_T[2, 0], W_T[2, 1], W_T[2, 2] = cz * cy, sz * cy, -sy

@@ -24,8 +24,7 @@ from wallbounce.robot import NOMINAL_ARM_POSITIONS
 def com_lean(euler: np.ndarray, com_B: np.ndarray) -> tuple[float, float]:
     """The CoM's lean (forward, right) in the heading frame, rad, for ZYX angles (3,): BodyController's
     lean, from a body orientation instead of a plant state."""
-    R = srb.rotation_zyx_one(euler)
-    x, y, z = [R[i, 0] * com_B[0] + R[i, 1] * com_B[1] + R[i, 2] * com_B[2] for i in range(3)]
+    x, y, z = srb.matrix_vector(srb.rotation_zyx_one(euler), com_B)
     forward, left = to_heading(math.cos(euler[0]), math.sin(euler[0]), x, y)
     return heading_frame_lean(forward, left, z)
 

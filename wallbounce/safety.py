@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import logging
+
 import numba
 import numpy as np
 

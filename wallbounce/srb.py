@@ -577,14 +577,19 @@ def upright_states(params: SrbParameters, positions_xy, velocities_xy, yaw=0.0, 
 @numba.njit(cache=True)
 def rotation_zyx_one(euler) -> np.ndarray:
     """R_WB (3, 3) for one euler (3,) = [psi, theta, phi]: rotation_zyx of a single state."""
-    psi, theta, phi = euler[0], euler[1], euler[2]
+    R = np.empty((3, 3))
+    rotation_zyx_into(euler[0], euler[1], euler[2], R)
+    return R
+
+
+@numba.njit(cache=True)
+def rotation_zyx_into(psi, theta, phi, R) -> None:
+    """R_WB = Rz(psi) Ry(theta) Rx(phi) into R (3, 3); the compiled hybrid linearisation's too."""
     cz, sz, cy, sy = math.cos(psi), math.sin(psi), math.cos(theta), math.sin(theta)
     cx, sx = math.cos(phi), math.sin(phi)
-    R = np.empty((3, 3))
     R[0, 0], R[0, 1], R[0, 2] = cz * cy, cz * sy * sx - sz * cx, cz * sy * cx + sz * sx
     R[1, 0], R[1, 1], R[1, 2] = sz * cy, sz * sy * sx + cz * cx, sz * sy * cx - cz * sx
     R[2, 0], R[2, 1], R[2, 2] = -sy, cy * sx, cy * cx
-    return R
 
 
 def base_velocity_one(params: SrbParameters, x: np.ndarray) -> np.ndarray:
@@ -603,7 +608,7 @@ def base_velocity_compiled(com_B, inertia_B, effective_mass, upper_mass, x) -> n
     cofactors; the ZYX Euler rates follow from omega in closed form.
     """
     R = rotation_zyx_one(x[_EULER:_EULER + 3])
-    r0, r1, r2 = [R[i, 0] * com_B[0] + R[i, 1] * com_B[1] + R[i, 2] * com_B[2] for i in range(3)]
+    r0, r1, r2 = matrix_vector(R, com_B)
     I_P = np.zeros((3, 3))  # R I_B R^T
     for i in range(3):
         for j in range(3):
@@ -668,18 +673,34 @@ def arm_in_body(axes, shoulder, elbow, wrist, q) -> tuple[np.ndarray, np.ndarray
 
 @numba.njit(cache=True)
 def matrix_vector(A, x) -> np.ndarray:
-    """A x for A (3, 3) and x (3,), compiled callers' product."""
-    out = np.empty(3)
-    for i in range(3):
-        out[i] = A[i, 0] * x[0] + A[i, 1] * x[1] + A[i, 2] * x[2]
+    """A x, new."""
+    out = np.empty(A.shape[0])
+    matrix_vector_into(A, x, out)
     return out
 
 
 @numba.njit(cache=True)
+def matrix_vector_into(A, x, out) -> None:
+    """out = A x; the compiled hybrid linearisation's too."""
+    for i in range(A.shape[0]):
+        total = 0.0
+        for j in range(A.shape[1]):
+            total += A[i, j] * x[j]
+        out[i] = total
+
+
+@numba.njit(cache=True)
 def cross3(a, b) -> np.ndarray:
-    """a x b for two 3-vectors, compiled callers' product."""
+    """a x b for two 3-vectors, new."""
     out = np.empty(3)
-    out[0], out[1], out[2] = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+    cross_into(a, b, out)
     return out
+
+
+@numba.njit(cache=True)
+def cross_into(a, b, out) -> None:
+    """out = a x b (3,); the compiled hybrid linearisation's too."""
+    out[0], out[1], out[2] = a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0]
+
 
 _EULER = layout.EULER.start  # an int: numba compiles module-level ints in as constants
