@@ -17,6 +17,8 @@ from wallbounce.model.robot import NOMINAL_ARM_POSITIONS
 from wallbounce.sim.scenario import ScenarioError, parse_scenario
 
 BALANCE = parse_scenario("{controller: balance, visualization: {meshcat: false}}")
+WALL_SCENARIO = ("{controller: bilevel, visualization: {meshcat: false}, "
+                 "walls: [{start: [0.55, -1.5], end: [0.55, 1.5]}]}")
 
 
 def test_shipped_configuration_loads():
@@ -275,8 +277,7 @@ def test_run_stops_on_the_stop_flag_with_a_safe_command():
 
 
 def test_bilevel_loop_reports_its_mpcs_in_the_status():
-    scenario = parse_scenario("{controller: bilevel, visualization: {meshcat: false}, "
-                              "walls: [{start: [0.55, -1.5], end: [0.55, 1.5]}]}")
+    scenario = parse_scenario(WALL_SCENARIO)
     h = Harness(scenario, real_time=False)  # each tick solved when its plan is due (tests/test_realtime.py: not)
     for k in range(3):
         h.send(h.message(5000 * k))
@@ -287,6 +288,76 @@ def test_bilevel_loop_reports_its_mpcs_in_the_status():
     assert status.mode == command_t.MODE_BILEVEL
     assert status.contact_implicit_solve_ms > 0 and status.hybrid_solve_ms > 0
     assert status.num_contact_intervals == len(status.contact_arm)
+
+
+def _count_calls(monkeypatch, counts: dict, cls, name: str) -> None:
+    """Counts the calls of cls.name in counts[cls.__name__] (patched before the systems are built,
+    which bind their callbacks at construction)."""
+    method = getattr(cls, name)
+
+    def counted(self, *args):
+        counts[cls.__name__] += 1
+        return method(self, *args)
+
+    counts[cls.__name__] = 0
+    monkeypatch.setattr(cls, name, counted)
+
+
+def test_each_state_evaluates_the_state_to_command_chain_once(monkeypatch):
+    """Bi-level controller, states 5 ms apart (the robot's rate), the MPCs ticking in between at their
+    rates: per state one estimate, one plan evaluation, one body and one arm command."""
+    from wallbounce.control.arm_controller import ArmController
+    from wallbounce.control.body_controller import BodyController
+    from wallbounce.control.estimator import SrbStateEstimator
+    from wallbounce.control.plan_follower import PlanFollower
+
+    counts: dict[str, int] = {}
+    for cls, name in ((SrbStateEstimator, "_calc_estimate"), (PlanFollower, "_calc_values"),
+                      (BodyController, "_calc_command"), (ArmController, "_calc_torque")):
+        _count_calls(monkeypatch, counts, cls, name)
+    h = Harness(parse_scenario(WALL_SCENARIO), real_time=False)
+    idx = h.codec.indices
+    states = 8
+    for k in range(states):
+        h.state[idx.base_q[0]] = 0.01 * k  # a new state each time: nothing is cached across messages
+        h.send(h.message(5000 * k))
+    assert h.answered() == [5000 * k for k in range(states)]
+    assert counts == {name: states for name in counts}
+
+
+def test_the_mpcs_tick_at_a_states_time_solves_from_that_state():
+    """The hybrid MPC ticks at each state's time (200 Hz, as the states come): from the state just
+    received, as in simulation the updates at t see the plant's state at t."""
+    h = Harness(parse_scenario(WALL_SCENARIO), real_time=False)
+    idx = h.codec.indices
+    hybrid = h.loop.system.controller.stack["hybrid_mpc"]
+    estimator = h.loop.system.controller.estimator
+    for k in range(3):
+        h.state[idx.base_q[0]] = 0.01 * k
+        h.send(h.message(5000 * k))
+        root = h.loop.simulator.get_context()
+        x = estimator.get_x_output_port().Eval(estimator.GetMyContextFromRoot(root))
+        memory = hybrid.memory(hybrid.GetMyContextFromRoot(root))
+        assert memory.ticks == k + 1
+        np.testing.assert_array_equal(memory.last_x0, x)
+
+
+def test_contact_implicit_loop_reports_its_mpc_and_no_hybrid_one_in_the_status():
+    """A controller without the hybrid MPC (and so without a schedule extractor): its status has the
+    contact-implicit MPC's solve time and plan age, the hybrid MPC's fields at their defaults."""
+    scenario = parse_scenario("{controller: contact_implicit, visualization: {meshcat: false}, "
+                              "latency: {contact_implicit: 0.01}, walls: [{start: [0.55, -1.5], end: [0.55, 1.5]}]}")
+    h = Harness(scenario, real_time=False)
+    for k in range(4):  # past the draft's latency
+        h.send(h.message(5000 * k))
+    assert all(c.mode == command_t.MODE_CONTACT_IMPLICIT for c in h.commands)
+    h.loop.publish_status(0.0)
+    h.flush()
+    status = h.statuses[-1]
+    assert status.mode == command_t.MODE_CONTACT_IMPLICIT
+    assert status.contact_implicit_solve_ms > 0 and status.hybrid_solve_ms == -1.0
+    assert status.hybrid_failures == 0 and status.num_contact_intervals == 0
+    assert status.plan_age_ms >= 0 and status.draft_age_ms == -1.0
 
 
 def test_stop_flag_is_set_by_sigterm_and_sigint():

@@ -1,5 +1,6 @@
 """Unit tests of each LeafSystem: its ports, and its law on hand-solved cases."""
 
+import dataclasses
 import math
 from types import SimpleNamespace
 
@@ -301,6 +302,84 @@ def test_body_controller_integrators_and_limits(shmoobot):
     limited.GetInputPort("plant_state").FixValue(limited_context, _state(indices))
     limited.GetInputPort("desired_state").FixValue(limited_context, standing_still((0, 0), 3.0))
     assert limited.GetOutputPort("yaw_torque").Eval(limited_context)[0] == pytest.approx(1.5)
+
+
+def test_body_controller_per_command_ports_and_state(shmoobot):
+    plant, instance, indices = shmoobot
+    controller = BodyController(plant, instance, SIMPLE_GAINS, per_command=True)
+    assert _port_sizes(controller) == _port_sizes(_body_controller(shmoobot)[0])
+    context = controller.CreateDefaultContext()
+    assert [context.get_discrete_state(i).size() for i in range(context.num_discrete_state_groups())] == [3, 4]
+
+
+def _latch(system, context):
+    """What the hardware loop does after each publication: the forced discrete updates."""
+    values = system.AllocateDiscreteVariables()
+    system.CalcForcedDiscreteVariableUpdate(context, values)
+    context.SetDiscreteState(values)
+
+
+def test_body_controller_per_command_integrates_what_the_periodic_clock_does(shmoobot):
+    """States 5 ms apart, the desired state moving at each: latched once per command, the integrals
+    (and so the torques) are those of a controller integrating at a 5 ms period."""
+    plant, instance, indices = shmoobot
+    dt = 0.005
+    periodic = BodyController(plant, instance, dataclasses.replace(SIMPLE_GAINS, update_period=dt))
+    per_command = BodyController(plant, instance, SIMPLE_GAINS, per_command=True)
+    simulator = Simulator(periodic)
+    periodic_context, context = simulator.get_mutable_context(), per_command.CreateDefaultContext()
+    state = _state(indices, base_q=(0.01, 0, 0.05, 0.02, 0), arm_q=np.zeros(6))
+    for system, c in ((periodic, periodic_context), (per_command, context)):
+        system.get_plant_state_input_port().FixValue(c, state)
+    torques = []
+    simulator.Initialize()
+    for k in range(6):
+        desired = standing_still((0.1 + 0.02 * k, -0.2), 0.3 - 0.01 * k)
+        if k:
+            simulator.AdvanceTo(k * dt)  # the updates before k dt, each from the inputs held since the one before
+        context.SetTime(k * dt)
+        for system, c in ((periodic, periodic_context), (per_command, context)):
+            system.get_desired_state_input_port().FixValue(c, desired)
+        expected = periodic.get_ball_torque_output_port().Eval(periodic_context)
+        got = per_command.get_ball_torque_output_port().Eval(context)
+        np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(per_command.get_yaw_torque_output_port().Eval(context),
+                                   periodic.get_yaw_torque_output_port().Eval(periodic_context), rtol=0, atol=1e-12)
+        torques.append(got)
+        _latch(per_command, context)
+    assert np.abs(np.diff(torques, axis=0)).min() > 1e-3  # the integrals act at every step
+
+
+def test_body_controller_per_command_integrates_over_the_time_a_state_was_held(shmoobot):
+    """Irregular intervals (a state lost in between): each error integrates over the time until the
+    next command, bounded by max_integral; a non-finite input integrates nothing from then on."""
+    plant, instance, indices = shmoobot
+    params = dataclasses.replace(SIMPLE_GAINS, max_integral=0.004)
+    controller = BodyController(plant, instance, params, per_command=True)
+    context = controller.CreateDefaultContext()
+    controller.get_plant_state_input_port().FixValue(context, _state(indices, arm_q=np.zeros(6)))
+    controller.get_desired_state_input_port().FixValue(context, standing_still((0.1, -0.2), 0.3))
+    errors = np.array([0.1, -0.2, 0.3])  # heading frame at yaw 0: the world errors
+    # Latched at each time: the integrals of the errors held since the latch before.
+    for t in (0.0, 0.005, 0.015, 0.016):
+        context.SetTime(t)
+        controller.get_ball_torque_output_port().Eval(context)
+        _latch(controller, context)
+        np.testing.assert_allclose(context.get_discrete_state(0).get_value(), np.clip(t * errors, -0.004, 0.004),
+                                   rtol=0, atol=1e-15)
+    assert context.get_discrete_state(0).get_value()[2] == 0.004  # bounded
+    bad = standing_still((0.1, -0.2), 0.3)
+    bad[0] = np.nan
+    controller.get_desired_state_input_port().FixValue(context, bad)
+    context.SetTime(0.02)
+    np.testing.assert_array_equal(controller.get_ball_torque_output_port().Eval(context), [0, 0])
+    _latch(controller, context)
+    held = context.get_discrete_state(0).get_value().copy()
+    context.SetTime(0.1)
+    controller.get_desired_state_input_port().FixValue(context, standing_still((0.1, -0.2), 0.3))
+    controller.get_ball_torque_output_port().Eval(context)
+    _latch(controller, context)
+    np.testing.assert_array_equal(context.get_discrete_state(0).get_value(), held)
 
 
 def test_body_controller_nan_gives_zero_torque(shmoobot):

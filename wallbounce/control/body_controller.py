@@ -78,16 +78,25 @@ class BodyController(LeafSystem):
     Output ports:
       ball_torque (2): drive torque on the ball about world x, y, N m (feeds MouseBallDrive).
       yaw_torque (1): torque of the yaw actuator, N m.
-    Discrete state (3): integrals of the forward and lateral position error (heading frame, m s) and
-    of the yaw error (rad s), updated every `update_period` (a discrete update, from the errors of the
-    command output at that time).
+    Discrete state: integrals (3) of the forward and lateral position error (heading frame, m s) and
+    of the yaw error (rad s), each bounded by +-max_integral. Two clocks for them:
+      periodic (default, the simulation's): updated every `update_period` (a discrete update, from the
+        errors of the command output at that time).
+      `per_command` (the hardware loop's, which evaluates the controller once per state message and
+        then runs the forced discrete updates): no periodic event; a second group (4) holds the errors
+        of the command last latched and its time t_l (s). A command at time t reads the integrals
+        advanced by (t - t_l) times those errors (forward Euler over the interval the state was held,
+        whatever its length: the same physical time as the periodic clock integrates), and a forced
+        discrete update latches them with the errors and time of the command it evaluates (no new
+        evaluation: the cached one). Over a clock jump the held errors integrate over the skipped time.
     Non-finite inputs give zero torque (logged and counted in `guard.count`).
     `kinematics`: the plant context it computes kinematics in, shared with the other systems of the
     controller (cache.PlantKinematics); default: one of its own.
     """
 
     def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex,
-                 params: BodyControllerParams | None = None, kinematics: PlantKinematics | None = None):
+                 params: BodyControllerParams | None = None, kinematics: PlantKinematics | None = None,
+                 per_command: bool = False):
         super().__init__()
         self.params = params or BodyControllerParams()
         self._plant = plant
@@ -101,12 +110,17 @@ class BodyController(LeafSystem):
         self._base_q = self._indices.base_q
         self._base_v = self._indices.nq + self._indices.base_v  # in the plant state
         self._integral = self.DeclareDiscreteState(3)
-        # A discrete update, as the plant's own step is: both read the same pre-step context, and the
-        # integrators reuse the errors of the command that the step applies.
-        self.DeclarePeriodicDiscreteUpdateEvent(self.params.update_period, 0.0, self._integrate)
-        self._command = declare_object_cache(
-            self, "command", _Command, self._calc_command,
-            {self.all_input_ports_ticket(), self.xd_ticket()})
+        self.per_command = per_command
+        prerequisites = {self.all_input_ports_ticket(), self.xd_ticket()}
+        if per_command:
+            self._held = self.DeclareDiscreteState(4)  # errors of the latched command (3), its time (s)
+            self.DeclareForcedDiscreteUpdateEvent(self._latch)
+            prerequisites.add(self.time_ticket())
+        else:
+            # A discrete update, as the plant's own step is: both read the same pre-step context, and the
+            # integrators reuse the errors of the command that the step applies.
+            self.DeclarePeriodicDiscreteUpdateEvent(self.params.update_period, 0.0, self._integrate)
+        self._command = declare_object_cache(self, "command", _Command, self._calc_command, prerequisites)
         declare_cached_vector_output(self, "ball_torque", 2, self._command, "ball_torque")
         declare_cached_vector_output(self, "yaw_torque", 1, self._command, "yaw_torque")
 
@@ -167,10 +181,27 @@ class BodyController(LeafSystem):
         # dispatch cost more than the rest of the update.
         np.minimum(np.maximum(integral, -p.max_integral, out=integral), p.max_integral, out=integral)
 
+    def _latch(self, context, discrete_state):
+        """per_command: the integrals as the command at this time read them, and its errors, from now."""
+        command = self._command.Eval(context)
+        discrete_state.get_mutable_vector(self._integral).SetFromVector(command.integral)
+        errors = command.errors if command.errors is not None else (0.0, 0.0, 0.0)  # non-finite: they hold
+        discrete_state.get_mutable_vector(self._held).SetFromVector([*errors, context.get_time()])
+
+    def _integrals_now(self, context) -> list[float]:
+        """The integrals the command at this time uses (see the class: the two clocks)."""
+        integral = context.get_discrete_state(self._integral).get_value().tolist()
+        if not self.per_command:
+            return integral
+        *errors, latched = context.get_discrete_state(self._held).get_value().tolist()
+        dt, bound = max(0.0, context.get_time() - latched), self.params.max_integral
+        return [_clip(i + dt * e, bound) for i, e in zip(integral, errors)]
+
     def _calc_command(self, context, command):
         command.ball_torque = np.zeros(2)
         command.yaw_torque = np.zeros(1)
         command.errors = None
+        command.integral = integral = self._integrals_now(context)
         inputs = self._finite_inputs(context)
         if inputs is None:
             return
@@ -183,7 +214,6 @@ class BodyController(LeafSystem):
         forward_velocity_error, left_velocity_error = to_heading(
             c, s, desired[D_VELOCITY.start] - v_x, desired[D_VELOCITY.start + 1] - v_y)
         lean_forward, lean_right = self._lean(state, c, s, q_b[0], q_b[1])
-        integral = context.get_discrete_state(self._integral).get_value().tolist()
         # Outer PID: forward lean (pitch) drives the ball forward; leaning left (-roll) drives it left.
         correction_forward = (p.position_gain * forward_error + p.velocity_gain * forward_velocity_error
                               + p.position_integral_gain * integral[0])
@@ -236,3 +266,4 @@ class _Command:
         self.ball_torque = np.zeros(2)
         self.yaw_torque = np.zeros(1)
         self.errors: np.ndarray | None = None  # forward, left position error (m), yaw error (rad)
+        self.integral: list[float] = [0.0, 0.0, 0.0]  # the integrals it used (m s, m s, rad s)

@@ -13,8 +13,11 @@ timeout) for a state message, advance the diagram to the message's time, set the
 diagram's input, latch and publish the command. It receives and publishes through one
 `LcmConnection` (the `lcm` module, whose subscription queues can be made to keep every message;
 DrakeLcm's keep one, so a busy loop would step on a stale state). The controller sees each state
-held until the next one, as a zero-order hold would give it; its own clocks (the integrators, the MPCs at 15 and 200 Hz) tick at
-their rates in between. A watchdog publishes SAFE commands while no state arrives.
+held until the next one, as a zero-order hold would give it; the MPCs' clocks (15 and 200 Hz) and
+the plan age guard's tick at their rates in between, while the state-to-command chain (estimator,
+guard, follower, body and arm controllers, limiter, encoder) is evaluated once per state: the body
+controller's integrators advance with each published command (its `per_command` clock) by the
+robot time since the previous one. A watchdog publishes SAFE commands while no state arrives.
 
 A controller slower than real time (the bi-level MPC today) would fall further behind with each
 message if it ran every tick between the messages it steps on; when the newest state is more than
@@ -199,7 +202,10 @@ def build_hardware_diagram(config: HardwareConfig, scenario: Scenario) -> Hardwa
     builder = DiagramBuilder()
     decoder = builder.AddNamedSystem("state_decoder", RobotStateDecoder(plant, instance))
     # The robot's controller has no plant of the world: the scene is its only geometry.
-    controller = build_controller(plant, instance, scenario, scene_of(scenario))
+    # Evaluated once per state message (MessageDrivenLoop.step): the integrators advance with each
+    # published command, by the robot time since the last one, rather than at their own 1 kHz clock,
+    # which would re-evaluate the whole state-to-command chain at each of its ticks.
+    controller = build_controller(plant, instance, scenario, scene_of(scenario), per_command=True)
     builder.AddNamedSystem("controller", controller.diagram)
     max_torque = np.array(config.limits.max_torque) if config.limits.max_torque else model_torque_limits(plant, instance)
     limiter = builder.AddNamedSystem("command_limiter", CommandLimiter(max_torque, config.limits.max_torque_rate))

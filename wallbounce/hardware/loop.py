@@ -109,6 +109,7 @@ class MessageDrivenLoop:
         self._last_status = -math.inf
         self.simulator: Simulator | None = None
         self._message_input = None  # the diagram's fixed state_message input (FixedInputPortValue)
+        self._latched = None  # the discrete state the forced updates compute (allocated per session)
         self.lcm.subscribe(config.lcm.state_channel, self.receive)
         self.start_mpcs()
 
@@ -138,10 +139,15 @@ class MessageDrivenLoop:
         context.SetTime(0.0)
         self._message_input = self.diagram.get_input_port(0).FixValue(context, AbstractValue.Make(message))
         self.system.limiter.forget(self.system.limiter.GetMyMutableContextFromRoot(context))
+        self._latched = self.diagram.AllocateDiscreteVariables()
         self.simulator.Initialize()
 
     def step(self, message: robot_state_t) -> command_t:
-        """Advances the controller to the message's time, sets it as input, publishes; returns the command."""
+        """Advances the controller to the message's time (the events before it see the previous state),
+        sets the message as input, handles the events at its time (the MPCs' ticks solve from it, as
+        in simulation, where the updates at t see the plant's state at t), then evaluates the command
+        once, publishes it and latches it (the forced discrete updates: the limiter's last command,
+        the body controller's integrators); returns the command."""
         if self.simulator is None or self._session_utime0 is None:
             self._start_session(message)
         else:
@@ -162,12 +168,13 @@ class MessageDrivenLoop:
             # The new message in place of the last (FixValue would deep-copy it: a third of a
             # millisecond a state); messages are never changed once decoded.
             self._message_input.GetMutableData().set_value(message)
+        self.simulator.AdvancePendingEvents()  # the updates due at the message's time, from it
         context = self.simulator.get_mutable_context()
         command = self.diagram.get_output_port(0).Eval(context)
-        discrete = self.diagram.AllocateDiscreteVariables()
-        self.diagram.CalcForcedDiscreteVariableUpdate(context, discrete)
-        context.SetDiscreteState(discrete)
         self.lcm.publish(self.config.lcm.command_channel, command.encode())
+        # After the publication: its cached evaluation is what the forced updates latch.
+        self.diagram.CalcForcedDiscreteVariableUpdate(context, self._latched)
+        context.SetDiscreteState(self._latched)
         self.counters.states_stepped += 1
         self.counters.commands_published += 1
         self._last_state_utime = message.utime
@@ -241,7 +248,10 @@ class MessageDrivenLoop:
     # -- monitoring ----------------------------------------------------------------------------------
 
     def status(self):
-        """The controller_status_t of now."""
+        """The controller_status_t of now. The fields of a part the controller does not have keep
+        their defaults: solve time -1 ms and no failures for an MPC it lacks (the hybrid MPC of a
+        `contact_implicit` controller), no contact intervals without a schedule extractor, no plan
+        ages without MPCs (`balance`)."""
         stats = {"hybrid_solve_ms": -1.0, "contact_implicit_solve_ms": -1.0,
                  "hybrid_failures": 0, "contact_implicit_failures": 0, "contact_intervals": ()}
         stack = self.system.controller.stack
@@ -250,15 +260,18 @@ class MessageDrivenLoop:
 
             root = self.simulator.get_context()
             for key, name in (("hybrid", "hybrid_mpc"), ("contact_implicit", "contact_implicit_mpc")):
-                system = stack[name]
+                system = stack.get(name)
+                if system is None:
+                    continue
                 # The latest tick solved: a status report never waits for an MPC's worker.
                 values = system.solved_memory(system.GetMyContextFromRoot(root)).statistics
                 stats[f"{key}_solve_ms"] = 1e3 * float(values[STAT_SOLVE_TIME])
                 stats[f"{key}_failures"] = int(values[STAT_FAILURES])
-            extractor = stack["schedule_extractor"]
-            schedule = extractor.GetOutputPort("contact_schedule").Eval(extractor.GetMyContextFromRoot(root))
-            stats["contact_intervals"] = [(arm, s, e) for arm, spans in enumerate(schedule.intervals)
-                                          for s, e in spans]
+            extractor = stack.get("schedule_extractor")
+            if extractor is not None:
+                schedule = extractor.get_contact_schedule_output_port().Eval(extractor.GetMyContextFromRoot(root))
+                stats["contact_intervals"] = [(arm, s, e) for arm, spans in enumerate(schedule.intervals)
+                                              for s, e in spans]
             stats.update(plan_ages(stack["plan_age_guard"], root))
         return status_message(
             utime=time.time_ns() // 1000, last_state_utime=self._last_state_utime, mode=self._last_mode,

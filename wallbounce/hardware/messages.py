@@ -29,7 +29,8 @@ _log = logging.getLogger("wallbounce.lcm")
 # Loopback multicast with ttl=0: messages never leave this machine (FINDINGS: memq:// is one-process only).
 DEFAULT_LCM_URL = "udpm://239.255.76.67:7667?ttl=0"
 
-MODES = {"safe": command_t.MODE_SAFE, "balance": command_t.MODE_BALANCE, "bilevel": command_t.MODE_BILEVEL}
+MODES = {"safe": command_t.MODE_SAFE, "balance": command_t.MODE_BALANCE, "bilevel": command_t.MODE_BILEVEL,
+         "contact_implicit": command_t.MODE_CONTACT_IMPLICIT}
 
 # Why a received message was not used, in the order the status message lists them.
 # utime_jump: a lone state far ahead of the clock (MessageFilter); unknown_state_utime: a command

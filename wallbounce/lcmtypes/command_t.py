@@ -22,8 +22,12 @@ class command_t(object):
     and the robot must run its onboard balance-only controller with the arms retracted.
     """
     MODE_BALANCE = 1
-    """ BALANCE: low-level balance and arm controllers only; BILEVEL: the MPC stack of the paper's Fig. 4. """
+    """
+    BALANCE: low-level balance and arm controllers only; BILEVEL: the MPC stack of the paper's Fig. 4;
+    CONTACT_IMPLICIT: the contact-implicit MPC's plan followed alone (no hybrid MPC, paper VII-B).
+    """
     MODE_BILEVEL = 2
+    MODE_CONTACT_IMPLICIT = 3
 
     def __init__(self):
         self.utime = 0

@@ -169,7 +169,7 @@ class Controller:
 
 
 def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenario: Scenario,
-                     scene: Scene | None = None) -> Controller:
+                     scene: Scene | None = None, per_command: bool = False) -> Controller:
     """The shmoobot's whole controller as one Diagram, for this plant or any plant holding the model
     (the plant is the controller's model of the robot: it needs none of the world's geometry).
 
@@ -178,7 +178,10 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     plant takes it through a MouseBallDrive beside it, `sim.drive.add_drive`), x (16: the MPC state).
     `scenario.controller` picks the desired values: "balance" stands at the goal; "bilevel" adds the
     MPC stack (`add_bilevel_controller`; "contact_implicit": the same without the hybrid MPC),
-    planning against `scene` (default: the scenario's, `scene_of`). In a user's diagram:
+    planning against `scene` (default: the scenario's, `scene_of`). `per_command`: the body
+    controller's integrators advance at each forced discrete update by the time since the last one
+    (BodyController's `per_command` clock: a driver evaluating the command once per state, as the
+    hardware loop does) instead of every `update_period`. In a user's diagram:
 
         controller = builder.AddSystem(build_controller(plant, instance, scenario).diagram)
         builder.Connect(plant.get_state_output_port(), controller.GetInputPort("plant_state"))
@@ -189,7 +192,7 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     kinematics = PlantKinematics(plant)
     estimator = builder.AddNamedSystem("estimator", SrbStateEstimator(plant, instance, kinematics))
     body = builder.AddNamedSystem("body_controller", BodyController(plant, instance, scenario.body_controller,
-                                                                     kinematics))
+                                                                     kinematics, per_command))
     arms = builder.AddNamedSystem("arm_controller", ArmController(plant, instance, scenario.arm_controller,
                                                                   kinematics))
     sizes = [BALL_TORQUE.stop - BALL_TORQUE.start, YAW_TORQUE.stop - YAW_TORQUE.start,
