@@ -25,12 +25,14 @@ from wallbounce.hardware.messages import LcmConnection, command_torque
 from wallbounce.hardware.robot_sim import RobotSimulation
 from wallbounce.lcmtypes import command_t
 from wallbounce.model import srb
+from wallbounce.mpc.async_worker import without_deferred_cost
 from wallbounce.mpc.contact_implicit_mpc import ContactImplicitMpc
 from wallbounce.mpc.executors import AsyncExecutor, AsyncValue
 from wallbounce.mpc.plan import Plan
 from wallbounce.mpc.reference import hold_position
-from wallbounce.mpc.system import TickInputs
+from wallbounce.mpc.system import MpcMemory, TickInputs
 from wallbounce.mpc.tracking import MpcParams
+from wallbounce.optim.problem import StepInfo
 from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario, parse_scenario
 from wallbounce.sim.simulation import ScenarioRun
 
@@ -115,6 +117,27 @@ def test_async_executor_solves_from_the_newest_inputs_and_starts_a_chain_per_con
         assert second.memory.ticks == 1 and executor.plan(second).start_time == pytest.approx(5.0)
     finally:
         executor.close()
+
+
+def test_results_go_back_without_the_deferred_cost_evaluation():
+    """What a worker sends back: the plan and the counters as they are, the cost and defect NaN
+    instead of the function that evaluates them; its own memory keeps that function."""
+    evaluated = []
+
+    def evaluate():
+        evaluated.append(True)
+        return 3.0, 0.5
+
+    plan = still_plan(0.0)
+    info = StepInfo(True, "solved", 1, 4, None, None, 0.01, 0.002, evaluate)
+    memory = MpcMemory(plan=plan, ticks=7, failures=1, last_info=info)
+    sent = without_deferred_cost(memory)
+    assert sent.plan is plan and sent.ticks == 7 and sent.failures == 1
+    assert (sent.last_info.success, sent.last_info.status, sent.last_info.iterations, sent.last_info.qp_iterations,
+            sent.last_info.step, sent.last_info.solve_time) == (True, "solved", 1, 4, 0.01, 0.002)
+    assert math.isnan(sent.last_info.cost) and math.isnan(sent.last_info.defect) and not evaluated
+    assert memory.last_info.cost == 3.0 and evaluated  # the worker's own copy still evaluates them
+    assert without_deferred_cost(memory) is memory  # evaluated now: nothing left to drop
 
 
 def _step(loop, sim, k):

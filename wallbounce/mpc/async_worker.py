@@ -5,8 +5,9 @@ AsyncExecutor, wallbounce.mpc.executors) hands each tick's inputs to a worker pr
 at most one tick is in flight; a tick submitted while the worker is busy replaces the one waiting
 to be sent (the MPC solves from the newest state when free, older states are dropped). The worker
 continues from its own latest memory (its warm start), so nothing but the inputs goes out; each
-result comes back as the whole MpcMemory, its plan stamped with the time of the state it started
-from (the tick's `TickInputs.time`: robot time on the robot).
+result comes back as the MpcMemory, its plan stamped with the time of the state it started from (the
+tick's `TickInputs.time`: robot time on the robot), without the deferred cost evaluation of its
+statistics (`without_deferred_cost`).
 
 A chain is one run of ticks from one starting memory (a session of the hardware loop, a simulator's
 context): `submit(..., restart=memory)` starts a new one, and results of an older chain are dropped.
@@ -18,7 +19,9 @@ solved in this process instead, since that would stall the loop it protects.
 
 from __future__ import annotations
 
+import dataclasses
 import logging
+import math
 import time
 import traceback
 import weakref
@@ -32,6 +35,7 @@ from wallbounce.mpc.worker import (
     start_worker_process,
     type_names,
 )
+from wallbounce.optim.problem import StepInfo
 
 _log = logging.getLogger("wallbounce.mpc")
 
@@ -168,4 +172,18 @@ def serve_newest(connection: SharingChannel, system) -> None:
         except Exception:
             connection.send((job, False, traceback.format_exc()))
             continue
-        connection.send((job, True, memory))
+        connection.send((job, True, without_deferred_cost(memory)))
+
+
+def without_deferred_cost(memory):
+    """The memory as it goes back to the parent: its last StepInfo without the deferred cost and
+    defect (NaN instead), whose evaluation function (the problem's state at the solution) was most
+    of a result's bytes and of its unpickling in the loop; the plan, the counters, the solve time,
+    iterations and status are all there. The worker keeps its own memory whole."""
+    info = memory.last_info
+    if info is None or info.__dict__.get("evaluate") is None:
+        return memory
+    fields = info.__dict__
+    slim = StepInfo(fields["success"], fields["status"], fields["iterations"], fields["qp_iterations"],
+                    math.nan, math.nan, fields["step"], fields["solve_time"])
+    return dataclasses.replace(memory, last_info=slim)

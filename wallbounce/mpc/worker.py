@@ -22,6 +22,7 @@ import itertools
 import logging
 import os
 import pickle
+import select
 import socket
 import struct
 import subprocess
@@ -71,6 +72,10 @@ class SharingChannel:
         self._connection, self._key = connection, key
         _SHARED[key] = list(shared)
         self._index = {id(value): i for i, value in enumerate(_SHARED[key])}
+        # One poll object for the channel's life: Connection.poll builds a selector at every call,
+        # which cost more than the rest of a loop's check for a plan (tens of microseconds).
+        self._poller = select.poll()
+        self._poller.register(connection.fileno(), select.POLLIN)
 
     def send(self, message) -> None:
         buffer = io.BytesIO()
@@ -87,8 +92,10 @@ class SharingChannel:
     def recv(self):
         return pickle.loads(self._connection.recv_bytes())
 
-    def poll(self, timeout: float) -> bool:
-        return self._connection.poll(timeout)
+    def poll(self, timeout: float | None) -> bool:
+        """Whether a message (or the end of the connection) can be read, waiting up to `timeout` s
+        (None: until one can)."""
+        return bool(self._poller.poll(None if timeout is None else 1e3 * timeout))
 
     def close(self) -> None:
         _SHARED.pop(self._key, None)
