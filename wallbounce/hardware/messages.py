@@ -230,6 +230,10 @@ class StateCodec:
     def __init__(self, plant, instance):
         self.indices = RobotIndices.from_plant(plant, instance)
         self.size = plant.num_multibody_states()
+        idx, nq = self.indices, self.indices.nq
+        # The plant-state index of each number of a message, in the order `plant_state` reads them.
+        self._order = np.concatenate([idx.base_q[:2], idx.base_q[2:], idx.arm_q, nq + np.asarray(idx.base_v[:2]),
+                                      nq + np.asarray(idx.base_v[2:]), nq + np.asarray(idx.arm_v)])
 
     def message(self, plant_state: np.ndarray, utime: int, end_effector_force=None) -> robot_state_t:
         """The state message of `plant_state` measured at `utime` (µs); forces (6, N) are optional."""
@@ -249,15 +253,11 @@ class StateCodec:
         return msg
 
     def plant_state(self, msg: robot_state_t) -> np.ndarray:
-        idx = self.indices
+        """The plant state [q; v] (nq + nv) a message describes; entries it does not carry are 0."""
         x = np.zeros(self.size)
-        nq = idx.nq
-        x[idx.base_q[:2]] = msg.ball_position
-        x[idx.base_q[2:]] = msg.body_ypr
-        x[idx.arm_q] = msg.arm_position
-        x[nq + idx.base_v[:2]] = msg.ball_velocity
-        x[nq + idx.base_v[2:]] = msg.body_ypr_rate
-        x[nq + idx.arm_v] = msg.arm_velocity
+        # One conversion and one assignment (the message's sequences joined): this runs for every state.
+        x[self._order] = [*msg.ball_position, *msg.body_ypr, *msg.arm_position, *msg.ball_velocity,
+                          *msg.body_ypr_rate, *msg.arm_velocity]
         return x
 
 
