@@ -1,18 +1,24 @@
 """Issue 19's robustness checks of the bi-level MPC, measured in closed loop.
 
-For each case, one simulation, stepped by Drake's Simulator with a monitor that reads the plant every
-plant step (1 ms): the largest hand-wall contact force of any step (N), each hand's normal speed at
-touch-down (the speed towards the wall at the step before its first contact with it, m/s), the
-largest body (ball or column) contact force against a wall or an obstacle (N), the hybrid MPC's
-failed (infeasible) ticks and the largest relaxation of its plans' rows (Plan.relaxation), and where the robot ends.
+For each case, one simulation, read from its summary.json values: from the run's contact monitor
+(every plant step, 1 ms; sim.contact_monitor) the largest hand contact force of any step (N), the
+hands' fastest normal speed at touch-down (m/s), the largest body (ball or column) contact force
+against a wall or an obstacle (N); the hybrid MPC's failed ticks, the ticks it solved with relaxed
+rows (the elastic twin) and their largest relaxation; where the robot ends, how far a shove moved it,
+and how close the body's column and the hands came to an obstacle.
 
 Cases: every shipped scenario (the bi-level controller); the default scenario with a 10 % heavier body
 whose centre of mass is 2 cm off (its distance from the start 3 s after the shove); an obstacle that
 appears earlier and nearer than in obstacle_avoidance.yaml, driving a little faster, with arm contacts
 and with the ball drive alone (arm_contacts: false).
 
+`--soft-touch-downs`: the cases with the soft touch-downs on (off by default): the hybrid MPC's
+touch-down bound of 0.2 m/s (contact.touch_down_speed, with its postponed contacts) and the arm
+controller's force feed-forward within 1 cm of the wall only, hands faster than 0.1 m/s within 5 cm
+of it damped by 60 N s/m (arm_controller.engage_distance, approach_damping).
+
 Prints one JSON row a case and adds them, under --label, to docs/benchmarks/robust_mpc_checks.json.
-Usage: python3 scripts/robust_mpc_checks.py [--cases NAME ...] [--label NAME] [--output FILE]
+Usage: python3 scripts/robust_mpc_checks.py [--cases NAME ...] [--soft-touch-downs] [--label NAME] [--output FILE]
 """
 
 import argparse
@@ -23,15 +29,14 @@ import sys
 from pathlib import Path
 
 import numpy as np
-from pydrake.systems.framework import EventStatus
 
-from wallbounce.model.robot import END_EFFECTOR_BODIES
 from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario
 from wallbounce.sim.simulation import ScenarioRun
 
 ROOT = Path(__file__).resolve().parents[1]
-HAND_NAMES = tuple(f"{body}_collision" for body in END_EFFECTOR_BODIES)
 BODY_NAMES = ("ball_collision", "column_collision")
+# The column's collision cylinder (the widest part of the body) and the hands' spheres: radii, m.
+COLUMN_RADIUS, HAND_RADIUS = 0.12, 0.03
 
 
 def _shipped(name):
@@ -74,82 +79,39 @@ CASES = {
 }
 
 
-class StepMonitor:
-    """Reads the plant after every simulator step (see the module docstring)."""
-
-    def __init__(self, run: ScenarioRun):
-        self.run = run
-        plant, instance = run.plant, run.instance
-        self._hands = [plant.GetBodyByName(name, instance) for name in END_EFFECTOR_BODIES]
-        self._inspector = run.system.world.scene_graph.model_inspector()
-        self._environment = run.system.world.environment
-        self._approach = [0.0, 0.0]  # each hand's speed towards its nearest wall at the last step, m/s
-        self._touching = [False, False]
-        self.max_hand_force = 0.0
-        self.max_body_force = 0.0
-        self.touch_down_speeds = [[], []]
-
-    def __call__(self, root_context):
-        run = self.run
-        results = run.plant.get_contact_results_output_port().Eval(run.plant_context)
-        touching = [False, False]
-        for i in range(results.num_point_pair_contacts()):
-            info = results.point_pair_contact_info(i)
-            names = {self._inspector.GetName(g) for g in (info.point_pair().id_A, info.point_pair().id_B)}
-            force = float(np.linalg.norm(info.contact_force()))
-            for arm, hand in enumerate(HAND_NAMES):
-                if any(n.endswith(hand) for n in names):
-                    touching[arm] = True
-                    self.max_hand_force = max(self.max_hand_force, force)
-            if any(n.endswith(b) for n in names for b in BODY_NAMES) and not any(
-                    n.endswith("floor") or "ground" in n for n in names):
-                self.max_body_force = max(self.max_body_force, force)
-        for arm, body in enumerate(self._hands):
-            if touching[arm] and not self._touching[arm]:
-                self.touch_down_speeds[arm].append(self._approach[arm])
-            pose = run.plant.EvalBodyPoseInWorld(run.plant_context, body)
-            velocity = run.plant.EvalBodySpatialVelocityInWorld(run.plant_context, body).translational()
-            if self._environment.walls:
-                normal = self._environment.normal(pose.translation())
-                self._approach[arm] = float(max(-velocity @ normal, 0.0))
-        self._touching = touching
-        return EventStatus.Succeeded()
+def soften(scenario) -> None:
+    """The soft touch-downs on in `scenario` (see the module docstring)."""
+    scenario.contact.touch_down_speed = 0.2
+    scenario.arm_controller.engage_distance = 0.01
+    scenario.arm_controller.approach_damping = 60.0
 
 
 def measure(name, scenario) -> dict:
     scenario = copy.deepcopy(scenario)
     scenario.visualization.meshcat = False
     run = ScenarioRun(scenario)
-    monitor = StepMonitor(run)
-    run.simulator.set_monitor(monitor)
-    slack = {"max": 0.0}
-    hybrid = run.system.hybrid_mpc
-
-    def observe():
-        if hybrid is not None:
-            plan = hybrid.memory(hybrid.GetMyContextFromRoot(run.context)).plan
-            if plan is not None and plan.relaxation is not None:
-                slack["max"] = max(slack["max"], float(np.abs(plan.relaxation).max()))
-
-    run.observers.append(observe)
     summary = run.run()
-    times = np.array([t for t, _, _ in run.samples])
-    positions = np.array([base[:2] for _, base, _ in run.samples])
+    signals = run.signals()
+    times, positions = signals["time"], signals["base_position"][:, :2]
     start = np.asarray(scenario.initial.position, float)
+    body = {pair: f for pair, f in summary.max_step_contact_force.items()
+            if any(b in pair for b in BODY_NAMES) and "floor" not in pair}
+    hybrid = summary.mpc.get("hybrid_mpc", {})
     row = {
         "case": name,
         "fell": summary.fell,
         "final_position": summary.final_position,
         "max_lean_deg": summary.max_lean_deg,
         "final_lean_deg": summary.final_lean_deg,
-        "max_hand_force_per_step_N": monitor.max_hand_force,
-        "max_body_contact_force_N": monitor.max_body_force,
-        "max_touch_down_speed_m_s": max((v for arm in monitor.touch_down_speeds for v in arm), default=0.0),
-        "touch_downs": sum(len(arm) for arm in monitor.touch_down_speeds),
-        "hybrid_failures": summary.mpc.get("hybrid_mpc", {}).get("failures"),
-        "hybrid_ticks": summary.mpc.get("hybrid_mpc", {}).get("ticks"),
-        "hybrid_mean_solve_ms": 1e3 * summary.mpc.get("hybrid_mpc", {}).get("mean_solve_time", math.nan),
-        "max_relaxation": slack["max"],  # of the plans at the samples (m/s or m)
+        "max_hand_force_per_step_N": summary.max_step_hand_force,
+        "max_body_contact_force_N": max(body.values(), default=0.0),
+        "max_touch_down_speed_m_s": summary.max_touch_down_speed,
+        "touch_downs": len(summary.touch_downs),
+        "hybrid_failures": hybrid.get("failures"),
+        "hybrid_relaxed_ticks": hybrid.get("relaxed"),
+        "hybrid_ticks": hybrid.get("ticks"),
+        "hybrid_mean_solve_ms": 1e3 * hybrid.get("mean_solve_time", math.nan),
+        "max_relaxation": hybrid.get("max_relaxation"),  # of the relaxed ticks' plans (m/s or m)
         "min_wall_distance": summary.min_wall_distance,
     }
     if scenario.pushes:
@@ -157,9 +119,31 @@ def measure(name, scenario) -> dict:
         after = np.flatnonzero(times >= push.start + 3.0)
         if len(after):
             row["distance_from_start_3s_after_push_m"] = float(np.linalg.norm(positions[after[0]] - start))
+        row["max_distance_from_start_m"] = float(np.linalg.norm(positions - start, axis=1).max())
+        row["final_distance_from_start_m"] = float(np.linalg.norm(positions[-1] - start))
     if scenario.goal.position:
         row["distance_to_goal_m"] = float(np.linalg.norm(positions[-1] - np.asarray(scenario.goal.position)))
+    if scenario.obstacles:
+        row["min_obstacle_clearance_m"] = _obstacle_clearance(scenario, signals)
     return row
+
+
+def _obstacle_clearance(scenario, signals) -> float:
+    """The least horizontal distance, after the box appears, from its footprint to the column (a
+    cylinder of COLUMN_RADIUS about the ball centre: upright, leaning moves its top by up to 10 cm)
+    and to the hands' spheres, at the samples (m; negative: inside)."""
+    best = math.inf
+    for obstacle in scenario.obstacles:
+        late = signals["time"] >= obstacle.appear_time
+        half = np.asarray(obstacle.size[:2], float) / 2
+        centre = np.asarray(obstacle.center, float)
+        points = [(signals["base_position"][late, :2], COLUMN_RADIUS)]
+        points += [(signals["hand_position"][late, arm, :2], HAND_RADIUS) for arm in range(2)]
+        for xy, radius in points:
+            q = np.abs(xy - centre) - half
+            outside = np.linalg.norm(np.maximum(q, 0.0), axis=1) + np.minimum(q.max(axis=1), 0.0)
+            best = min(best, float(outside.min() - radius))
+    return best
 
 
 def main():
@@ -167,10 +151,14 @@ def main():
     parser.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks" / "robust_mpc_checks.json")
     parser.add_argument("--label", default="current", help="the key the rows go under (e.g. the commit measured)")
+    parser.add_argument("--soft-touch-downs", action="store_true", help="the soft touch-downs on (see above)")
     args = parser.parse_args()
     rows = []
     for name in args.cases:
-        row = measure(name, CASES[name]())
+        scenario = CASES[name]()
+        if args.soft_touch_downs:
+            soften(scenario)
+        row = measure(name, scenario)
         rows.append(row)
         print(json.dumps(row), flush=True)
     existing = json.loads(args.output.read_text()) if args.output.exists() else {}

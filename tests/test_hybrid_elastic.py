@@ -11,9 +11,17 @@ from wallbounce.contact.params import ContactParams
 from wallbounce.model import layout, srb
 from wallbounce.model.layout import HybridInput
 from wallbounce.mpc import hybrid_slack
-from wallbounce.mpc.hybrid_mpc import INPUT_SCALE, STATE_SCALE, HybridMpc, HybridProblem
+from wallbounce.mpc.hybrid_mpc import (
+    INPUT_SCALE,
+    STATE_SCALE,
+    HybridMpc,
+    HybridProblem,
+    arrival_time,
+    reachable_schedule,
+)
 from wallbounce.mpc.reference import hold_position
 from wallbounce.mpc.schedule import ContactSchedule
+from wallbounce.mpc.system import STAT_STATUS, STATUS_RELAXED, STATUS_SOLVED, TickInputs
 from wallbounce.mpc.tracking import hybrid_mpc_params, reference_states, warm_start
 from wallbounce.optim.sqp import RealTimeSqp
 
@@ -48,9 +56,9 @@ def test_touch_down_speed_bounds_by_hand():
     modes[:4, 1] = True
     params = ContactParams(touch_down_speed=0.2, touch_down_deceleration=4.0)
     speeds = hybrid.approach_speeds(modes, times, params)
-    # Stage k ends at 0.1 (k + 1); v = 0.2 + 4 (t_touch - t_end).
-    np.testing.assert_allclose(speeds[:3, 0], [1.0, 0.6, 0.2])
-    np.testing.assert_allclose(speeds[6:8, 0], [0.6, 0.2])
+    # Stage k's midpoint is 0.1 k + 0.05; v = 0.2 + 4 (t_touch - t_mid), the profile's mean over the stage.
+    np.testing.assert_allclose(speeds[:3, 0], [1.2, 0.8, 0.4])
+    np.testing.assert_allclose(speeds[6:8, 0], [0.8, 0.4])
     assert np.all(np.isinf(speeds[3:6, 0])) and np.all(np.isinf(speeds[8:, 0])) and np.all(np.isinf(speeds[:, 1]))
     lower, upper = hybrid.approach_bounds(np.array([-np.inf, 0.0]), np.array([np.inf, 0.0]), np.array([0.5, 0.5]))
     np.testing.assert_array_equal(lower, [-0.5, 0.0])  # tightens, never loosens (closed: = 0 stays)
@@ -62,7 +70,8 @@ def test_the_hybrid_problem_bounds_the_normal_speed_before_a_touch_down(model):
     lower, upper = hard.path_bounds()
     row = hybrid.VELOCITY.start
     touch_down = int(np.flatnonzero(hard.modes[:, 0])[0])
-    expected = CONTACT.touch_down_speed + CONTACT.touch_down_deceleration * (times[touch_down] - times[1:touch_down + 1])
+    midpoints = 0.5 * (times[:touch_down] + times[1:touch_down + 1])
+    expected = CONTACT.touch_down_speed + CONTACT.touch_down_deceleration * (times[touch_down] - midpoints)
     np.testing.assert_allclose(upper[1:touch_down, row], expected[1:])
     np.testing.assert_allclose(lower[1:touch_down, row], -expected[1:])
     assert lower[0, row] == -np.inf and upper[0, row] == np.inf  # knot 0 is the measurement: free
@@ -139,3 +148,43 @@ def test_a_touch_down_the_hand_cannot_reach_is_solved_elastically(model):
     reached = WALL.sphere_contact(plan.hand_positions[2, 0], model.arms.hand_radius)[0]
     assert relaxation[1] == pytest.approx(-reached, abs=1e-2) and reached > 0.05
     assert np.abs(np.delete(plan.relaxation, (1 * 8 + hybrid_slack.RELAXED_ROWS.index(hybrid.GAP)))).max() < 1e-4
+
+
+def test_a_tick_whose_hard_qp_has_no_solution_is_solved_and_reports_its_slack(model):
+    # The same unreachable touch-down as above, now as a tick (advance): not a failure (the previous
+    # plan kept) but a plan, its status RELAXED, its relaxation counted in the memory. Without the
+    # touch-down bound: with it, the tick would first postpone the contact until the hand can reach
+    # it (the test below), and the QP would have a solution.
+    mpc = HybridMpc(model, WALL, ContactParams(touch_down_speed=None))
+    x0 = srb.upright_states(model, [0.1, 0.0], [0.0, 0.0])[0]
+    inputs = TickInputs(0.0, x0, hold_position([0.1, 0.0]),
+                        {"schedule": ContactSchedule((((0.04, 1.0),), ())), "draft": None})
+    memory = mpc.advance(mpc.initial_memory(), inputs)
+    assert (memory.status, memory.failures, memory.relaxed) == (STATUS_RELAXED, 0, 1)
+    assert memory.statistics[STAT_STATUS] == STATUS_RELAXED
+    gap = memory.plan.relaxation[:, 0, hybrid_slack.RELAXED_ROWS.index(hybrid.GAP)]
+    assert memory.max_relaxation == pytest.approx(np.abs(memory.plan.relaxation).max())
+    # The gap it could not close (reported in m; one SQP step from the cold start, so not yet the
+    # converged 12 cm above), in the touch-down stage's gap row.
+    assert gap[1] < -0.01
+    # A feasible tick after it (no contact scheduled) is solved hard: no slack, status SOLVED.
+    inputs = TickInputs(0.005, x0, hold_position([0.1, 0.0]), {"schedule": ContactSchedule(), "draft": None})
+    memory = mpc.advance(memory, inputs)
+    assert (memory.status, memory.relaxed, memory.plan.relaxation) == (STATUS_SOLVED, 1, None)
+
+
+def test_a_contact_the_hand_cannot_reach_in_time_is_postponed_until_it_can():
+    params = ContactParams(touch_down_speed=0.2, touch_down_deceleration=4.0)
+    # 0.2 T + 2 T^2 = 0.075 m: T = 0.15 s (hand-solved), after ARRIVED_GAP (5 mm) of an 80 mm gap;
+    # without the deceleration term, 0.075 / 0.2.
+    assert arrival_time(0.075, params) == pytest.approx(0.15)
+    assert arrival_time(0.075, ContactParams(touch_down_speed=0.2, touch_down_deceleration=0.0)) == pytest.approx(0.375)
+    schedule = ContactSchedule((((0.95, 1.5), (2.0, 2.5)), ((1.02, 1.1), (1.4, 1.6))))
+    gaps = np.array([0.08, 0.08])
+    moved = reachable_schedule(schedule, 1.0, gaps, params)
+    # Left: begun (0.95) with the hand 80 mm off: from 1.15; its next contact, later, unchanged.
+    # Right: a contact ending by 1.15 is dropped; the one after it is reachable.
+    assert moved.intervals[0] == ((pytest.approx(1.15), 1.5), (2.0, 2.5))
+    assert moved.intervals[1] == ((1.4, 1.6),)
+    # A hand on the wall (within ARRIVED_GAP), or no wall at all (inf), keeps its schedule as it is.
+    assert reachable_schedule(schedule, 1.0, np.array([0.004, np.inf]), params) is schedule

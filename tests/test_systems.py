@@ -8,6 +8,7 @@ import pytest
 from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 
+from wallbounce.contact.geometry import BoxFootprint, Environment
 from wallbounce.control.arm_controller import ArmController, ArmControllerParams
 from wallbounce.control.body_controller import DESIRED_SIZE, BodyController, BodyControllerParams, standing_still
 from wallbounce.control.command import ARM_TORQUE, BALL_TORQUE, COMMAND_SIZE, YAW_TORQUE
@@ -403,6 +404,55 @@ def test_arm_controller_nan_gives_zero_torque(shmoobot):
     controller.GetInputPort("contact_force").FixValue(context, [np.nan, 0, 0, 0, 0, 0])
     np.testing.assert_array_equal(controller.GetOutputPort("arm_torque").Eval(context), np.zeros(6))
     assert controller.guard.count == 1
+
+
+# Soft touch-downs on (off by default): engaged within 1 cm, hands faster than 0.1 m/s within 5 cm damped.
+SOFT = ArmControllerParams(compensate_gravity=False, engage_distance=0.01, approach_damping=60.0)
+
+
+def _wall_ahead_of_left_hand(shmoobot, gap):
+    """An environment with a wall whose face is `gap` (m) ahead of the left hand's sphere, arms straight
+    down at the origin (the hand-solved case above)."""
+    plant, instance, indices = shmoobot
+    context = plant.CreateDefaultContext()
+    plant.SetPositionsAndVelocities(context, _state(indices, arm_q=np.zeros(6)))
+    hand = plant.EvalBodyPoseInWorld(context, plant.GetBodyByName("left_end_effector", instance)).translation()
+    face = hand[0] + 0.03 + gap  # the hand sphere's radius, 3 cm
+    return Environment([BoxFootprint.from_segment((face + 0.05, -2.0), (face + 0.05, 2.0), 0.1, 2.0)])
+
+
+@pytest.mark.parametrize("gap, engaged", [(0.02, 0.0), (0.005, 0.5), (-0.001, 1.0)])
+def test_arm_controller_feeds_the_force_forward_only_once_the_hand_arrives(shmoobot, gap, engaged):
+    """The hand-solved 20 N feed-forward above, scaled by the hand's engagement: none 2 cm off the
+    wall, half at 5 mm (engage_distance 1 cm), in full in contact; the hand at rest: no approach damping.
+    Without an environment (or by default, engage_distance None) it is always in full (the test above)."""
+    plant, instance, indices = shmoobot
+    controller = ArmController(plant, instance, SOFT, environment=_wall_ahead_of_left_hand(shmoobot, gap))
+    context = controller.CreateDefaultContext()
+    controller.GetInputPort("plant_state").FixValue(context, _state(indices, arm_q=np.zeros(6)))
+    controller.GetInputPort("desired_arm_positions").FixValue(context, np.zeros(6))
+    controller.GetInputPort("contact_force").FixValue(context, [-20.0, 0, 0, 0, 0, 0])
+    np.testing.assert_allclose(controller.GetOutputPort("arm_torque").Eval(context),
+                               engaged * np.array([-11.2, 0.0, -5.6, 0, 0, 0]), atol=1e-9)
+
+
+def test_arm_controller_holds_back_a_hand_approaching_a_wall_fast(shmoobot):
+    """The robot rolling at 0.3 m/s towards a wall 2 cm ahead of the left hand (within approach_distance):
+    the arm pulls the hand back with approach_damping (0.3 - approach_speed) = 60 * 0.2 = 12 N, the
+    hand-solved J^T (-12, 0, 0) = (6.72, 0, 3.36); the right hand, as far ahead of the body, the same.
+    At rest, the same hands are left alone (the test above)."""
+    plant, instance, indices = shmoobot
+    controller = ArmController(plant, instance, SOFT, environment=_wall_ahead_of_left_hand(shmoobot, 0.02))
+    context = controller.CreateDefaultContext()
+    state = _state(indices, arm_q=np.zeros(6), base_v=(0.3, 0, 0, 0, 0))
+    controller.GetInputPort("plant_state").FixValue(context, state)
+    controller.GetInputPort("desired_arm_positions").FixValue(context, np.zeros(6))
+    gap, e_n, v_n = controller.hand_gaps(state)
+    np.testing.assert_allclose(gap[0], 0.02, atol=1e-12)
+    np.testing.assert_allclose(e_n[0], [-1.0, 0.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose(v_n[0], -0.3, atol=1e-12)
+    np.testing.assert_allclose(controller.GetOutputPort("arm_torque").Eval(context),
+                               [0.56 * 12, 0.0, 0.28 * 12] * 2, atol=1e-9)
 
 
 # --- PushDisturbance ------------------------------------------------------------------------------

@@ -42,7 +42,7 @@ def _run(args) -> int:
               f"{1e3 * impossible['penetration']:.1f} mm deep)")
     for name, c in summary.mpc.items():
         print(f"  {name}: {c['ticks']} ticks, {c['failures']} failed, {c['rejected']} rejected, "
-              f"mean solve {1e3 * c['mean_solve_time']:.1f} ms")
+              f"{c['relaxed']} relaxed (by up to {c['max_relaxation']:.3g}), mean solve {1e3 * c['mean_solve_time']:.1f} ms")
     print(f"Wrote {output}/summary.json, signals.npz, diagram.dot"
           + (f", {Path(summary.html).name}" if summary.html else ""))
     return 1 if summary.failed else 0

@@ -165,8 +165,10 @@ def approach_bounds(lower: np.ndarray, upper: np.ndarray, speed: np.ndarray) -> 
 def approach_speeds(modes: np.ndarray, knot_times: np.ndarray, params: ContactParams) -> np.ndarray:
     """(N, arms): the bound on each stage's hand normal speed (m/s), inf where none. An open stage
     before a touch-down (a closed stage after an open one; a contact the schedule closes at the
-    horizon's start is no longer being approached), ending dt_touch (s) before it, gets
-    touch_down_speed + touch_down_deceleration dt_touch: the hand can still arrive from anywhere,
+    horizon's start is no longer being approached), whose midpoint is dt_touch (s) before it, gets
+    touch_down_speed + touch_down_deceleration dt_touch: the mean over the stage of the speed
+    profile v + a s (s: the time to touch-down), so that the stages together let the hand cover
+    exactly what the profile covers (mpc.hybrid_mpc.arrival_time); the hand can arrive from anywhere,
     and the bound of a stage changes continuously as the horizon slides, never stepping onto a plan
     that had the hand arrive fast (one SQP step a tick would not undo that). modes (N, arms) bool,
     knot_times (N + 1,) s."""
@@ -180,7 +182,7 @@ def approach_speeds(modes: np.ndarray, knot_times: np.ndarray, params: ContactPa
             before = np.arange(start, j)
             before = before[~closed[before]]
             speeds[before, arm] = params.touch_down_speed + params.touch_down_deceleration * (
-                knot_times[j] - knot_times[before + 1])
+                knot_times[j] - 0.5 * (knot_times[before] + knot_times[before + 1]))
             start = j
     return speeds
 

@@ -27,12 +27,12 @@ class ContactParams:
     def problems(self):
         if self.min_normal_force > self.max_normal_force:
             yield "min_normal_force", f"must not exceed max_normal_force ({self.max_normal_force})"
-    # A hand's speed along the wall normal over a stage that ends dt before it touches down, at most
-    # touch_down_speed + touch_down_deceleration dt (m/s, m/s^2): a soft touch-down. Off (None) by
-    # default: at 0.2 m/s it made one tick of contact_model.yaml infeasible, which only the elastic
-    # twin (HybridMpc.elastic_solve, not yet called by the tick) would absorb, and the plant's
-    # touch-downs stayed at 1.2 m/s (they happen after the scheduled contact has begun;
-    # docs/benchmarks/robust_mpc_checks.json).
+    # A hand's speed along the wall normal over a stage whose midpoint is s before it touches down, at
+    # most touch_down_speed + touch_down_deceleration s (m/s, m/s^2), and a contact the measured hand
+    # cannot reach so soon postponed until it can (mpc.hybrid_mpc.reachable_schedule): a soft
+    # touch-down. Off (None) by default: on, the shipped scenarios' touch-downs were slower and
+    # lighter but obstacle_avoidance.yaml's hand touched the box, whose swerve the hard impact's
+    # kick had helped (docs/benchmarks/robust_mpc_checks.json).
     touch_down_speed: float | None = bounded(None, low=0.0, note="m/s; null: no bound")
     touch_down_deceleration: float = non_negative(4.0)
     # Cost of relaxing a hybrid row that can conflict (hand velocity, gap) by one of its typical

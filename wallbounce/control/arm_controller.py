@@ -9,11 +9,12 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import BasicVector, InputPort, LeafSystem, OutputPort
 
+from wallbounce.contact.geometry import Environment
 from wallbounce.control.cache import PlantKinematics
 from wallbounce.control.safety import NonFiniteGuard
 from wallbounce.model import srb, srb_compiled
-from wallbounce.model.bounds import non_negative
-from wallbounce.model.robot import NOMINAL_ARM_POSITIONS, RobotIndices
+from wallbounce.model.bounds import bounded, non_negative, positive
+from wallbounce.model.robot import END_EFFECTOR_BODIES, NOMINAL_ARM_POSITIONS, RobotIndices
 from wallbounce.optim import compiled_algebra
 
 
@@ -26,6 +27,18 @@ class ArmControllerParams:
     # The paper's law has no gravity term; with 1.15 kg arms and these gains the hands would sag by
     # about 3 cm, so the arms' own weight is compensated (from the plant) on top of eq. 24.
     compensate_gravity: bool = True
+    # Soft touch-downs (with walls given): the planned contact force is fed forward in full only once
+    # the hand touches (its sphere's gap to the nearest wall at most 0), none while it is engage_distance
+    # or further off, linearly between, so that the arm does not push the hand into the wall before it
+    # has arrived. None (the default): always in full (the paper's eq. 24); on, the hands met the walls
+    # more slowly, but later, and obstacle_avoidance.yaml's swerve then took a hand into the box
+    # (docs/benchmarks/robust_mpc_checks.json).
+    engage_distance: float | None = bounded(None, low=0.0, note="m; null: force fed forward always")
+    # Within approach_distance of a wall (m), a hand moving towards it faster than approach_speed
+    # (m/s) is held back along the normal by approach_damping (N s/m) times the excess; 0: off.
+    approach_distance: float = non_negative(0.05)
+    approach_speed: float = positive(0.1)
+    approach_damping: float = non_negative(0.0)
 
 
 class ArmController(LeafSystem):
@@ -48,10 +61,15 @@ class ArmController(LeafSystem):
     Non-finite inputs (or a non-finite result) give zero torque (logged and counted in `guard.count`).
     `kinematics`: the plant context it computes the gravity torques in, shared with the other systems of
     the controller (cache.PlantKinematics); default: one of its own.
+    `environment`: the walls the hands touch. Given, with soft touch-downs on in `params`, the planned
+    force of a hand is fed forward by its gap (`touch_down_forces`: only once the hand has arrived) and
+    a hand approaching a wall fast is damped along the normal (engage_distance, approach_*); else
+    eq. 24 as written.
     """
 
     def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex,
-                 params: ArmControllerParams | None = None, kinematics: PlantKinematics | None = None):
+                 params: ArmControllerParams | None = None, kinematics: PlantKinematics | None = None,
+                 environment: Environment | None = None):
         super().__init__()
         self.params = params or ArmControllerParams()
         self._plant = plant
@@ -69,6 +87,9 @@ class ArmController(LeafSystem):
         self._damping = np.array(self.params.damping, float)
         # Plant-state indices of the arm joints' positions and velocities and of the body's ZYX angles.
         self._arm_q, self._arm_v, self._euler = idx.arm_q, idx.nq + idx.arm_v, idx.base_q[2:5]
+        soft = self.params.engage_distance is not None or self.params.approach_damping > 0.0
+        self._environment = environment if soft and environment is not None and environment.walls else None
+        self._hands = [plant.GetBodyByName(name, instance) for name in END_EFFECTOR_BODIES]
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._desired = self.DeclareVectorInputPort("desired_arm_positions", 6)
         self._force = self.DeclareVectorInputPort("contact_force", 6)
@@ -98,6 +119,33 @@ class ArmController(LeafSystem):
         return impedance_torques(state[self._arm_q], state[self._arm_v], desired, state[self._euler], force_W,
                                  self._stiffness, self._damping, k.axes, k.shoulder, k.elbow, k.wrist)
 
+    def hand_gaps(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(gap (2,), e_n (2, 3), normal velocity (2,)) of each hand's sphere against the environment at
+        plant state `state`: the gap to the nearest wall (m), its normal (world) and the hand centre's
+        velocity along it (m/s; negative: towards the wall)."""
+        context = self._kinematics.at(state)
+        centres = np.array([self._plant.EvalBodyPoseInWorld(context, b).translation() for b in self._hands])
+        velocity = np.array([self._plant.EvalBodySpatialVelocityInWorld(context, b).translational()
+                             for b in self._hands])
+        gap, e_n, _ = self._environment.sphere_contact(centres, self._arms.hand_radius)
+        return gap, e_n, np.sum(velocity * e_n, axis=1)
+
+    def touch_down_forces(self, state: np.ndarray, force_W: np.ndarray) -> np.ndarray:
+        """The wall forces (6, world, N) the arms act on at `state` in place of the planned `force_W`:
+        each hand's planned force times its engagement, clip((engage_distance - gap) / engage_distance,
+        0, 1) (1 with no engage_distance), less approach_damping (v_in - approach_speed) e_n for a hand
+        within approach_distance moving towards the wall at v_in > approach_speed (the arm then pulls
+        it back: it acts against the force it is given)."""
+        p = self.params
+        gap, e_n, v_n = self.hand_gaps(state)
+        forces = np.array(force_W, float).reshape(2, 3)
+        if p.engage_distance is not None:
+            engaged = 1.0 - gap / p.engage_distance if p.engage_distance > 0 else (gap <= 0.0).astype(float)
+            forces *= np.clip(engaged, 0.0, 1.0)[:, None]
+        excess = np.where(gap < p.approach_distance, np.maximum(-v_n - p.approach_speed, 0.0), 0.0)
+        forces -= (p.approach_damping * excess)[:, None] * e_n
+        return forces.ravel()
+
     def _calc_torque(self, context, output: BasicVector):
         state = self._state.Eval(context)
         desired = self._desired.Eval(context) if self._desired.HasValue(context) else NOMINAL_ARM_POSITIONS
@@ -105,6 +153,8 @@ class ArmController(LeafSystem):
         if not self.guard.check(plant_state=state, desired_arm_positions=desired, contact_force=force_W):
             output.SetFromVector(self._zeros)
             return
+        if self._environment is not None:
+            force_W = self.touch_down_forces(state, force_W)
         torque = self._impedance_torques(state, desired, force_W)
         if self.params.compensate_gravity:
             torque -= self._plant.CalcGravityGeneralizedForces(self._kinematics.at(state))[self._indices.arm_v]

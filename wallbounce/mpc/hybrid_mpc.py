@@ -12,9 +12,13 @@ horizon slides), dt_k = t_{k+1} - t_k:
            open (eq. 15): no force, not inside the wall;
          open before a touch-down: the hand's normal speed bounded (hybrid.approach_speeds);
          input limits, arm joint limits.
-The problem's elastic twin (hybrid_slack: the rows that can conflict relaxed with an exact penalty)
-can solve a tick whose QP has no solution (`HybridMpc.elastic_solve`; its plan carries its
-relaxation). The tick does not call it yet: a failed solve keeps the previous plan (docs/architecture.md).
+A tick whose QP has no solution is solved by the problem's elastic twin (hybrid_slack: the rows that
+can conflict relaxed with an exact penalty), so that no tick fails for infeasibility; its plan carries
+its relaxation (Plan.relaxation), and the tick is counted as relaxed (MpcMemory.relaxed, status 3).
+With the touch-down bound on, a tick first moves the start of each contact that the measured hand
+cannot reach in time under the bound to the earliest time it can (`reachable_schedule`): the
+schedule, drafted by the soft-contact MPC, may close a contact while the hand is still centimetres
+off the wall, and a plan that puts it there in one stage has it slam into the wall.
 Knot 0 is the measurement, so its hand-velocity rows are left free (a contact the schedule closes now
 cannot be asked to have begun already; the gap row of stage 0 is already that of knot 1). A schedule
 change only rewrites bounds: the program is never rebuilt.
@@ -283,6 +287,19 @@ class HybridMpc(MpcSystem):
         schedule = self._schedule.Eval(context) if self._schedule.HasValue(context) else ContactSchedule()
         return {"schedule": schedule, "draft": self._draft.Eval(context) if self._draft.HasValue(context) else None}
 
+    def advance(self, previous, inputs, converge=False):
+        """MpcSystem.advance, on the schedule made reachable from the measured state
+        (`reachable_schedule`); the extracted schedule stays in the ports as "extracted_schedule"."""
+        schedule = inputs.ports["schedule"]
+        if self.contact.touch_down_speed is not None and np.all(np.isfinite(inputs.x0)):
+            hands = srb.hand_positions(self.problem.model, inputs.x0[None])[0]
+            gaps, _, _ = self.problem.environment.sphere_contact(hands, self.problem.model.arms.hand_radius)
+            reachable = reachable_schedule(schedule, inputs.time, gaps, self.contact)
+            if reachable != schedule:
+                inputs = dataclasses.replace(inputs, ports={**inputs.ports, "schedule": reachable,
+                                                            "extracted_schedule": schedule})
+        return super().advance(previous, inputs, converge)
+
     def knot_times(self, inputs):
         return knots_with_events(super().knot_times(inputs), inputs.ports["schedule"].event_times())
 
@@ -291,7 +308,8 @@ class HybridMpc(MpcSystem):
 
     def warm_start(self, inputs, memory: HybridMemory, times):
         """The draft plan when the schedule changed (or at the first solve), else the previous plan."""
-        schedule, draft = inputs.ports["schedule"], inputs.ports["draft"]
+        # Changed: the extracted schedule (a postponed touch-down moves on every tick until the hand arrives).
+        schedule, draft = inputs.ports.get("extracted_schedule", inputs.ports["schedule"]), inputs.ports["draft"]
         changed = memory.schedule is None or schedule != memory.schedule
         memory.schedule = schedule
         fallback = super().warm_start(inputs, memory, times)
@@ -303,7 +321,8 @@ class HybridMpc(MpcSystem):
     def solve(self, x0, states, inputs, memory: HybridMemory, converge=False, iterations=None):
         """One SQP step per tick; one more on a tick where a contact begins or ends within the first
         TOUCH_DOWN_STAGES stages, where a single step left the hand millimetres off the wall. A failed
-        solve from the draft is retried from the fallback guess."""
+        solve from the draft is retried from the fallback guess, and a failed solve from that by the
+        elastic twin (`elastic_solve`), whose QPs always have a solution."""
         leading = self.problem.modes[:TOUCH_DOWN_STAGES]
         changed = memory.leading_modes is not None and not np.array_equal(memory.leading_modes, leading)
         memory.leading_modes = leading.copy()
@@ -316,6 +335,8 @@ class HybridMpc(MpcSystem):
             # linearisation; the shifted previous plan (or the cold start) then serves.
             states, inputs = fallback
             x, u, info = super().solve(x0, states, inputs, memory, converge, iterations)
+        if not info.success and self._sqp is not None:
+            x, u, info = self.elastic_solve(x0, states, inputs, converge, iterations)
         return x, u, info
 
     def elastic_solve(self, x0, states, inputs, converge=False, iterations=None):
@@ -342,6 +363,46 @@ class HybridMpc(MpcSystem):
 
     def make_plan(self, times, states, inputs) -> Plan:
         return make_hybrid_plan(self.problem, times, states, inputs)
+
+
+# A hand whose sphere is at most this far off a wall (m) has arrived: its contact is not postponed.
+ARRIVED_GAP = 0.005
+
+
+def arrival_time(gap: float, contact: ContactParams) -> float:
+    """The least time (s) in which a hand `gap` (m) off the wall reaches it under the touch-down bound:
+    its normal speed s before touch-down at most v + a s (touch_down_speed, touch_down_deceleration),
+    so it covers v T + a T^2 / 2 in T."""
+    v, a = contact.touch_down_speed, contact.touch_down_deceleration
+    gap = max(gap, 0.0)
+    if a <= 0.0:
+        return gap / v if v > 0.0 else np.inf
+    return (np.sqrt(v * v + 2.0 * a * gap) - v) / a
+
+
+def reachable_schedule(schedule: ContactSchedule, t: float, gaps, contact: ContactParams) -> ContactSchedule:
+    """`schedule` with each arm's contacts that have not ended by time t (s) starting no earlier than
+    its hand can arrive: a hand more than ARRIVED_GAP off the wall (its sphere's gap, m, `gaps` (2,))
+    reaches it `arrival_time(gap - ARRIVED_GAP)` after t at the soonest; a contact starting before
+    then starts then, and one that would end by then is dropped. A hand with no wall (gap inf) keeps
+    its contacts. The schedule itself when no start moves."""
+    intervals, moved = [], False
+    for arm, spans in enumerate(schedule.intervals):
+        gap = float(gaps[arm])
+        if not ARRIVED_GAP < gap < np.inf:  # arrived, or no wall to arrive at (its rows say so)
+            intervals.append(spans)
+            continue
+        earliest = t + arrival_time(gap - ARRIVED_GAP, contact)
+        kept = []
+        for start, end in spans:
+            if end >= t and start < earliest:
+                moved = True
+                if end <= earliest:
+                    continue
+                start = earliest
+            kept.append((start, end))
+        intervals.append(tuple(kept))
+    return ContactSchedule(tuple(intervals)) if moved else schedule
 
 
 # A contact beginning or ending within this many stages of the horizon's start gets a second SQP step.

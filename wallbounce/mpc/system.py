@@ -30,7 +30,8 @@ STAT_TICK, STAT_SOLVE_TIME, STAT_ITERATIONS, STAT_QP_ITERATIONS, STAT_STATUS, ST
     STAT_REJECTED = range(STATISTICS_SIZE)
 
 
-STATUS_SOLVED, STATUS_FAILED, STATUS_REJECTED = 0, 1, 2
+# STATUS_RELAXED: solved with rows relaxed (an elastic solve, whose plan carries Plan.relaxation).
+STATUS_SOLVED, STATUS_FAILED, STATUS_REJECTED, STATUS_RELAXED = 0, 1, 2, 3
 
 
 @dataclasses.dataclass
@@ -45,6 +46,8 @@ class MpcMemory:
     total_solve_time: float = 0.0  # wall time of all solves so far, s
     failures: int = 0
     rejected: int = 0
+    relaxed: int = 0  # ticks whose plan relaxed its rows (Plan.relaxation), solved nonetheless
+    max_relaxation: float = 0.0  # the largest |relaxation| of any such plan so far (the rows' units)
     last_info: StepInfo | None = None
     last_x0: np.ndarray | None = None  # the state the last solve started from
 
@@ -81,8 +84,8 @@ class MpcSystem(LeafSystem):
 
     Input ports: x (16, layout.STATE_SIZE); reference (abstract Reference); subclasses add more.
     Output ports: `plan_port_name` (abstract Plan); statistics (8): [tick index, solve time (s),
-    SQP iterations, QP iterations, status (0 solved, 1 failed: previous plan kept, 2 input rejected),
-    cost, failures so far, rejected inputs so far].
+    SQP iterations, QP iterations, status (0 solved, 1 failed: previous plan kept, 2 input rejected,
+    3 solved with relaxed rows), cost, failures so far, rejected inputs so far].
     A failed solve keeps the previous plan (plans are in absolute time, so it is shifted by being read
     later) and is counted; a non-finite state is rejected the same way and never solved from.
 
@@ -250,6 +253,11 @@ class MpcSystem(LeafSystem):
             x, u, info = self.solve(x0, guess_x, guess_u, memory, converge)
             if info.success and np.all(np.isfinite(x)) and np.all(np.isfinite(u)):
                 memory.plan = self.make_plan(times, x, u)
+                relaxation = memory.plan.relaxation
+                if relaxation is not None and np.any(relaxation):
+                    memory.relaxed += 1
+                    memory.max_relaxation = max(memory.max_relaxation, float(np.abs(relaxation).max()))
+                    status = STATUS_RELAXED
             else:
                 memory.failures += 1
                 status = STATUS_FAILED

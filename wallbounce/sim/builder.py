@@ -190,8 +190,10 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     estimator = builder.AddNamedSystem("estimator", SrbStateEstimator(plant, instance, kinematics))
     body = builder.AddNamedSystem("body_controller", BodyController(plant, instance, scenario.body_controller,
                                                                      kinematics))
-    arms = builder.AddNamedSystem("arm_controller", ArmController(plant, instance, scenario.arm_controller,
-                                                                  kinematics))
+    scene = scene_of(scenario) if scene is None else scene
+    arms = builder.AddNamedSystem("arm_controller", ArmController(
+        plant, instance, scenario.arm_controller, kinematics,
+        scene.environment if scenario.arm_contacts and scenario.controller != "balance" else None))
     sizes = [BALL_TORQUE.stop - BALL_TORQUE.start, YAW_TORQUE.stop - YAW_TORQUE.start,
              ARM_TORQUE.stop - ARM_TORQUE.start]
     command = builder.AddNamedSystem("command", Multiplexer(sizes))  # the control.command layout
@@ -209,7 +211,6 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
             standing_still(scenario.goal_position(), math.radians(scenario.goal.yaw_deg))))
         builder.Connect(desired.get_output_port(), body.GetInputPort("desired_state"))
     else:
-        scene = scene_of(scenario) if scene is None else scene
         stack = add_bilevel_controller(builder, plant, instance, scenario, estimator, body, arms, scene)
     diagram = builder.Build()
     diagram.set_name("shmoobot_controller")

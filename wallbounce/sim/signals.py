@@ -27,6 +27,8 @@ A run samples every SAMPLE_PERIOD (5 ms) of simulated time and at t = 0; n sampl
                                     process counts once solved; the last sample holds them all)
   mpc_failures          (n, m)      int: failed solves so far (the previous plan kept)
   mpc_rejected          (n, m)      int: ticks whose inputs were rejected so far
+  mpc_relaxed           (n, m)      int: ticks solved with relaxed rows so far (an elastic solve)
+  mpc_max_relaxation    (n, m)      the largest relaxation of those ticks' rows so far (m/s or m)
   mpc_solve_time        (n, m)      the newest tick's solve time, s (0 before the first tick)
   mpc_total_solve_time  (n, m)      all ticks' solve time so far, s
 
@@ -48,8 +50,9 @@ SAMPLE_PERIOD = 0.005
 SAMPLED = ("time", "base_position", "base_velocity", "lean", "push_force", "hand_position",
            "commanded_hand_force", "hand_contact_force", "contact_mode", "wall_distance",
            "max_contact_force", "max_force_pair", "max_penetration", "deepest_pair",
-           "mpc_ticks", "mpc_failures", "mpc_rejected", "mpc_solve_time", "mpc_total_solve_time")
-_INTEGER = {"max_force_pair", "deepest_pair", "mpc_ticks", "mpc_failures", "mpc_rejected"}
+           "mpc_ticks", "mpc_failures", "mpc_rejected", "mpc_relaxed", "mpc_max_relaxation",
+           "mpc_solve_time", "mpc_total_solve_time")
+_INTEGER = {"max_force_pair", "deepest_pair", "mpc_ticks", "mpc_failures", "mpc_rejected", "mpc_relaxed"}
 
 
 def lean_angle(pitch: float, roll: float) -> float:

@@ -30,6 +30,7 @@ from wallbounce.sim.builder import (
     reveal_obstacle,
     set_initial_state,
 )
+from wallbounce.sim.contact_monitor import ContactMonitor
 from wallbounce.sim.scenario import Scenario
 from wallbounce.sim.signals import SAMPLE_PERIOD, SIGNALS_FILE, SignalRecorder, lean_angle, save_signals
 from wallbounce.sim.summary import RunSummary, summarize, write_summary
@@ -71,6 +72,10 @@ class ScenarioRun:
         self._hand_of = {g: arm for arm, body in enumerate(self._probes[1:])
                          for g in self.plant.GetCollisionGeometriesForBody(body)}
         self._pair_index: dict = {}  # (GeometryId, GeometryId) -> index in the recorder's contact_pairs
+        # Every plant step's contacts (the largest force of each pair, the hands' touch-downs), for the summary.
+        self.contact_monitor = ContactMonitor(
+            self.plant, {g: (END_EFFECTOR_BODIES[arm], self._probes[1 + arm]) for g, arm in self._hand_of.items()},
+            self._inspector.GetName)
         self._mpcs = [(name, getattr(self.system, name)) for name in ("contact_implicit_mpc", "hybrid_mpc")
                       if getattr(self.system, name) is not None]
         self.recorder = SignalRecorder(name for name, _ in self._mpcs)
@@ -137,7 +142,8 @@ class ScenarioRun:
             wall_distance=distance, max_contact_force=max_force, max_force_pair=max_pair,
             max_penetration=max_depth, deepest_pair=deepest,
             mpc_ticks=[m.ticks for m in memories], mpc_failures=[m.failures for m in memories],
-            mpc_rejected=[m.rejected for m in memories],
+            mpc_rejected=[m.rejected for m in memories], mpc_relaxed=[m.relaxed for m in memories],
+            mpc_max_relaxation=[m.max_relaxation for m in memories],
             mpc_solve_time=[m.statistics[STAT_SOLVE_TIME] for m in memories],
             mpc_total_solve_time=[m.total_solve_time for m in memories])
         for observer in self.observers:
@@ -163,8 +169,22 @@ class ScenarioRun:
             for executor in executors:
                 executor.close()
 
+    def _install_contact_monitor(self) -> None:
+        """The contact monitor as the simulator's monitor, calling first any monitor a caller set."""
+        other, contacts = self.simulator.get_monitor(), self.contact_monitor
+        if other is None:
+            self.simulator.set_monitor(contacts)
+            return
+
+        def both(root_context):
+            status = other(root_context)
+            contacts(root_context)
+            return status
+        self.simulator.set_monitor(both)
+
     def _run(self, progress: bool) -> RunSummary:
         s = self.scenario
+        self._install_contact_monitor()
         self.simulator.Initialize()
         start = time.perf_counter()
         last_report = start
@@ -190,7 +210,8 @@ class ScenarioRun:
                 last_report = now
                 print(f"  t = {t:5.2f} / {s.duration:.2f} s  ({t / (now - start):.2f}x real time)",
                       file=sys.stderr, flush=True)
-        return summarize(s, self.signals(), time.perf_counter() - start, self.stopped_at, self.probe_names)
+        return summarize(s, self.signals(), time.perf_counter() - start, self.stopped_at, self.probe_names,
+                         self.contact_monitor)
 
 
 def run_scenario(scenario: Scenario, output_dir: Path, meshcat: Meshcat | None = None,

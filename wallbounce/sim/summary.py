@@ -59,8 +59,15 @@ class RunSummary:
     failed: bool = False  # fell, or an impossible contact
     stopped_at: float | None = None  # simulated time at which a fallen robot's run was stopped, s
     # Per MPC of a bi-level controller: ticks, failed solves (previous plan kept), rejected inputs,
-    # mean solve time (s).
+    # ticks solved with relaxed rows and their largest relaxation (m/s or m), mean solve time (s).
     mpc: dict[str, dict] = dataclasses.field(default_factory=dict)
+    # Every plant step's contacts (sim.contact_monitor; empty without one): the largest force of any
+    # step per geometry pair ("A|B"), N; of those on a hand; each hand touch-down (time s, hand,
+    # pair, normal_speed m/s: the speed at which it met the wall) and the fastest of them.
+    max_step_contact_force: dict[str, float] = dataclasses.field(default_factory=dict)
+    max_step_hand_force: float = 0.0
+    touch_downs: list[dict] = dataclasses.field(default_factory=list)
+    max_touch_down_speed: float = 0.0
     html: str = ""
 
 
@@ -81,8 +88,9 @@ def first_impossible_contact(signals: dict[str, np.ndarray]) -> dict | None:
 
 
 def summarize(scenario, signals: dict[str, np.ndarray], wall_time: float, stopped_at: float | None,
-              probe_names) -> RunSummary:
-    """The summary of a run of `scenario` from its signal arrays; `probe_names` name wall_distance's columns."""
+              probe_names, contacts=None) -> RunSummary:
+    """The summary of a run of `scenario` from its signal arrays; `probe_names` name wall_distance's
+    columns; `contacts`, the run's sim.contact_monitor.ContactMonitor (None: no per-step values)."""
     base = signals["base_position"][-1]
     k = int(np.argmax(signals["max_contact_force"]))
     distances = signals["wall_distance"].min(axis=0)
@@ -93,6 +101,8 @@ def summarize(scenario, signals: dict[str, np.ndarray], wall_time: float, stoppe
         ticks = int(signals["mpc_ticks"][-1, j])
         mpc[str(name)] = {"ticks": ticks, "failures": int(signals["mpc_failures"][-1, j]),
                           "rejected": int(signals["mpc_rejected"][-1, j]),
+                          "relaxed": int(signals["mpc_relaxed"][-1, j]),
+                          "max_relaxation": float(signals["mpc_max_relaxation"][-1, j]),
                           "mean_solve_time": float(signals["mpc_total_solve_time"][-1, j]) / max(ticks, 1)}
     return RunSummary(
         scenario=scenario.name, duration=scenario.duration,
@@ -106,7 +116,11 @@ def summarize(scenario, signals: dict[str, np.ndarray], wall_time: float, stoppe
         min_wall_distance={name: _finite(d) for name, d in zip(probe_names, distances)},
         wall_time=wall_time, realtime_factor=(stopped_at or scenario.duration) / wall_time,
         fell=fell, impossible_contact=impossible, failed=fell or impossible is not None,
-        stopped_at=stopped_at, mpc=mpc)
+        stopped_at=stopped_at, mpc=mpc,
+        **({} if contacts is None else dict(
+            max_step_contact_force=dict(sorted(contacts.max_forces.items())),
+            max_step_hand_force=contacts.max_hand_force(), touch_downs=list(contacts.touch_downs),
+            max_touch_down_speed=contacts.max_touch_down_speed())))
 
 
 def write_summary(path: Path, summary: RunSummary) -> None:
