@@ -17,7 +17,8 @@ from pydrake.systems.primitives import ConstantValueSource
 from wallbounce.mpc.plan import Plan
 from wallbounce.mpc.schedule import ContactSchedule, ContactScheduleExtractor, ScheduleParams, extract_schedule
 
-DEFAULT = ScheduleParams()
+# The paper's (VI-C): 5 N, 0.5 s; the tests below are written for its 0.5 s.
+DEFAULT = ScheduleParams(min_duration=0.5)
 
 
 def make_plan(times, left=None, right=None, *, states=None, inputs=None, contact_forces=None,
@@ -43,9 +44,11 @@ def quarter_times(n, t0=0.0):
 # ---------------------------------------------------------------- extraction
 
 
-def test_defaults_are_the_papers():
-    assert DEFAULT.force_threshold == 5.0
-    assert DEFAULT.min_duration == 0.5
+def test_defaults_are_the_papers_but_a_shorter_contact():
+    # The paper's threshold; its 0.5 s minimum dropped obstacle_avoidance.yaml's 0.15 s push (one
+    # parameter set for every shipped scenario: 0.1 s).
+    assert ScheduleParams().force_threshold == 5.0
+    assert ScheduleParams().min_duration == 0.1
 
 
 def test_crossings_are_linearly_interpolated():
@@ -276,7 +279,7 @@ def test_extractor_ports():
     assert system.get_input_port(0).get_data_type() == PortDataType.kAbstractValued
     assert system.get_output_port(0).get_name() == "contact_schedule"
     assert system.get_output_port(0).get_data_type() == PortDataType.kAbstractValued
-    assert system.params == DEFAULT
+    assert system.params == ScheduleParams()
 
 
 def test_extractor_unconnected_gives_empty_schedule():

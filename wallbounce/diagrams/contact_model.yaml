@@ -17,5 +17,5 @@ initial:
 goal:
   position: [0.2, 0.0]
 latency:
-  contact_implicit: 0.02
+  contact_implicit: 0.06
   hybrid: 0.02

@@ -18,9 +18,9 @@ pushes:
     magnitude: 60.0
     direction_deg: 0.0
     height: 0.7
-# Each plan takes effect 20 ms after its tick: about the solve times measured on a 2-core machine
-# (scripts/bench_ci_mpc.py, bench_hybrid_mpc.py), fixed so that the run does not depend on how busy
+# Each plan takes effect after about its solve time measured on a 2-core machine (scripts/bench_ci_mpc.py:
+# three SQP steps, about 55 ms; bench_hybrid_mpc.py), fixed so that the run does not depend on how busy
 # the machine is. Negative values use the solve time measured on each tick instead.
 latency:
-  contact_implicit: 0.02
+  contact_implicit: 0.06
   hybrid: 0.02

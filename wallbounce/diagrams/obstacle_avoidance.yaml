@@ -23,30 +23,9 @@ initial:
   position: [0.0, 0.0]
 goal:
   position: [3.0, 0.0]
-# Obstacles' clearance covers the hands (0.37 m ahead of the ball centre, 0.29 m to the sides) plus
-# about 8 cm: with 0.3 m the hands met the box's corner. The wall's covers only the body.
-planner:
-  speed: 0.5
-  acceleration: 0.5
-  clearance: 0.45
-  wall_clearance: 0.2
-# A swerve's push is short: the draft asks for it over about 0.15 s (a 0.5 s minimum dropped it), and
-# the contact-implicit MPC needs three SQP steps a tick to find the wall within that time (with one
-# its draft never pushed harder than 2 N).
-schedule:
-  min_duration: 0.1
-contact_implicit_mpc:
-  sqp:
-    iterations: 3
-  weights:
-    arm: 0.3
-# Arms held closer to their nominal pose (0.3 rad, not 0.6): the pushing arm, left stretched out,
-# came within 7 mm of the box's corner; 2 cm with these.
-hybrid_mpc:
-  weights:
-    arm: 0.3
 # Each plan takes effect after about its solve time on a 2-core machine, fixed for reproducibility:
-# three SQP steps of the contact-implicit MPC take about 55 ms.
+# three SQP steps of the contact-implicit MPC take about 55 ms. The controller's parameters are the
+# defaults, as in every shipped scenario.
 latency:
   contact_implicit: 0.06
   hybrid: 0.02

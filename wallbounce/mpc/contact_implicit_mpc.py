@@ -19,7 +19,7 @@ from wallbounce.model.layout import ContactImplicitInput
 from wallbounce.mpc.executors import MpcExecutor
 from wallbounce.mpc.plan import Plan
 from wallbounce.mpc.system import MpcSystem
-from wallbounce.mpc.tracking import MpcParams, TrackingProblem
+from wallbounce.mpc.tracking import MpcParams, TrackingProblem, contact_implicit_mpc_params
 
 STATE_SCALE = np.array([10, 10, 3, 3, 3, 0.5, 0.5, 0.5, 0.1, 0.1, *[0.5] * 6], float)
 INPUT_SCALE = np.array([50, 50, 3, *[2.0] * 6, *[0.5] * 4], float)
@@ -114,7 +114,7 @@ class ContactImplicitMpc(MpcSystem):
 
     def __init__(self, model: srb.SrbParameters, environment: Environment, contact: ContactParams | None = None,
                  params: MpcParams | None = None, executor: MpcExecutor | None = None):
-        params = params or MpcParams()
+        params = params or contact_implicit_mpc_params()
         self.contact = contact or ContactParams()
         super().__init__(ContactImplicitProblem(model, environment, self.contact, params), params, "draft_plan",
                          executor)

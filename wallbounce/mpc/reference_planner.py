@@ -31,9 +31,11 @@ class PlannerParams:
     """
 
     speed: float = positive(0.5)
-    acceleration: float = positive(1.0)
-    clearance: float = non_negative(0.3)
-    wall_clearance: float = non_negative(0.3)
+    acceleration: float = positive(0.5)
+    # The hands plus about 8 cm: with 0.3 the hands met obstacle_avoidance.yaml's box's corner.
+    clearance: float = non_negative(0.45)
+    # Within arm's reach: obstacle_avoidance.yaml drives its left hand 4 cm off the wall's face.
+    wall_clearance: float = non_negative(0.2)
     sample_period: float = bounded(0.05, low=1e-3, high=1.0, note="a resource limit: reference samples")
     rate: float = positive(15.0, high=1000.0, note="a resource limit")
 

@@ -69,7 +69,9 @@ class ScheduleParams:
     least `min_duration` (s)."""
 
     force_threshold: float = non_negative(5.0)
-    min_duration: float = non_negative(0.5)
+    # Not the paper's 0.5 s: a swerve's push off a wall is short, obstacle_avoidance.yaml's draft asks
+    # for it over about 0.15 s, which 0.5 s dropped.
+    min_duration: float = non_negative(0.1)
 
 
 def extract_schedule(plan: Plan, params: ScheduleParams) -> ContactSchedule:

@@ -28,7 +28,7 @@ class TrackingWeights:
     position: float = positive(0.1)
     yaw: float = positive(0.3)
     lean: float = positive(0.05)  # tight: with 0.1 the bi-level plans leaned the robot off balance after a push-off
-    arm: float = positive(0.6)
+    arm: float = positive(0.6)  # the MPCs' controller defaults hold the arms closer (CONTROLLER_ARM_WEIGHT)
     imbd_force: float = positive(60.0)
     yaw_torque: float = positive(5.0)
     joint_velocity: float = positive(3.0)
@@ -68,12 +68,28 @@ class MpcParams:
         return self.horizon / self.num_intervals
 
 
+# Both MPCs' arm weight in the controller (rad): with TrackingWeights' 0.6 the hands of
+# obstacle_avoidance.yaml passed the box 4.5 mm clear, 2.0 cm with 0.3 (scripts/robust_mpc_checks.py's
+# clearance at the samples).
+CONTROLLER_ARM_WEIGHT = 0.3
+
+
+def contact_implicit_mpc_params() -> MpcParams:
+    """The contact-implicit MPC's defaults in the controller: `MpcParams()` with three SQP steps a tick
+    and the arms weighted by CONTROLLER_ARM_WEIGHT. With one step, the draft of obstacle_avoidance.yaml's
+    swerve never pushed on the wall harder than 2 N (the push is short, about 0.15 s, and one step a
+    tick did not find the wall within it); three take about 55 ms on a 2-core machine, within the
+    66 ms of a 15 Hz tick."""
+    return MpcParams(sqp=SqpOptions(iterations=3), weights=TrackingWeights(arm=CONTROLLER_ARM_WEIGHT))
+
+
 def hybrid_mpc_params() -> MpcParams:
-    """The hybrid MPC's defaults (the contact-implicit MPC's are `MpcParams()`): 200 Hz, the active-set
+    """The hybrid MPC's defaults (the contact-implicit MPC's: `contact_implicit_mpc_params`): 200 Hz, the active-set
     solver (PIQP behind it). Not OSQP: on the hybrid QP's equality-heavy contact rows it needed hundreds
     of iterations or hit its limit; the active-set solver, started from the previous QP's active set,
-    needs one or two factorisations (scripts/bench_hybrid_instructions.py --solver)."""
-    return MpcParams(rate=200.0, solver="active_set")
+    needs one or two factorisations (scripts/bench_hybrid_instructions.py --solver). The arms weighted
+    by CONTROLLER_ARM_WEIGHT."""
+    return MpcParams(rate=200.0, solver="active_set", weights=TrackingWeights(arm=CONTROLLER_ARM_WEIGHT))
 
 
 class TrackingProblem(TrajectoryProblem):

@@ -24,7 +24,7 @@ from wallbounce.control.body_controller import BodyControllerParams
 from wallbounce.model.bounds import POSITIVE, Bound, bounded, non_negative, positive
 from wallbounce.mpc.reference_planner import PlannerParams
 from wallbounce.mpc.schedule import ScheduleParams
-from wallbounce.mpc.tracking import MpcParams, hybrid_mpc_params
+from wallbounce.mpc.tracking import MpcParams, contact_implicit_mpc_params, hybrid_mpc_params
 from wallbounce.sim.schema import InputError, parse_typed, read_input
 
 CONTROLLERS = ("balance", "bilevel", "contact_implicit")
@@ -224,7 +224,7 @@ class Scenario:
     # False: the bi-level controller plans without walls (ball drive only): the paper's comparison.
     arm_contacts: bool = True
     planner: PlannerParams = dataclasses.field(default_factory=PlannerParams)
-    contact_implicit_mpc: MpcParams = dataclasses.field(default_factory=MpcParams)
+    contact_implicit_mpc: MpcParams = dataclasses.field(default_factory=contact_implicit_mpc_params)
     hybrid_mpc: MpcParams = dataclasses.field(default_factory=hybrid_mpc_params)
     latency: Latency = dataclasses.field(default_factory=Latency)
     plant_error: PlantError = dataclasses.field(default_factory=PlantError)
