@@ -7,9 +7,10 @@ from derivative_checks import (
     central_differences,
     random_states,
 )
+from pydrake.math import RigidTransform, RollPitchYaw
 
 from wallbounce.contact import hybrid, soft
-from wallbounce.contact.geometry import BoxFootprint, Environment
+from wallbounce.contact.geometry import BoxFootprint, ContactShape, Environment
 from wallbounce.contact.params import ContactParams
 from wallbounce.model import layout, srb
 from wallbounce.model.derivatives import complex_step_jacobian
@@ -76,12 +77,12 @@ def test_soft_forces_lie_in_the_friction_pyramid(model):
     environment = _wall_at(0.3)
     alpha = rng.uniform(-PARAMS.mu, PARAMS.mu, (50, 4))
     forces, normal = soft.contact_forces(model, PARAMS, environment, x, alpha)
-    gap, e_n, e_t, _ = soft.hand_gaps(model, environment, x)
+    gap, e_n, e_t, e_b, _ = soft.hand_gaps(model, environment, x)
     f_n = np.sum(forces * e_n, -1)
     np.testing.assert_allclose(f_n, normal, atol=1e-9)
     assert np.all(normal >= 0)
     assert np.all(np.abs(np.sum(forces * e_t, -1)) <= PARAMS.mu * f_n + 1e-9)
-    assert np.all(np.abs(forces[..., 2]) <= PARAMS.mu * f_n + 1e-9)
+    assert np.all(np.abs(np.sum(forces * e_b, -1)) <= PARAMS.mu * f_n + 1e-9)
     assert normal.max() > 1.0  # some hands did touch
 
 
@@ -250,7 +251,7 @@ def test_hybrid_derivatives_match_finite_differences(model):
 
 def test_hybrid_row_jacobians_match_the_complex_step_beside_faces_edges_and_far_away(model):
     # Hands beside a rotated box's face, past its vertical edge (where the contact frame turns with
-    # the hand) and above it (no frame), and with no walls at all.
+    # the hand) and above it (a horizontal surface), round a tilted pillar, and with no walls at all.
     rng = np.random.default_rng(18)
     box = BoxFootprint(center_xy=(1.0, 0.5), yaw=0.4, half_extents=(0.3, 0.2, 0.5))
     corner = np.array(box.corners(0.0)[0])
@@ -261,7 +262,8 @@ def test_hybrid_row_jacobians_match_the_complex_step_beside_faces_edges_and_far_
     hands_next = hands + rng.uniform(-0.02, 0.02, hands.shape)
     forces = rng.uniform(-20, 20, (len(hands), 6))
     dt = rng.uniform(0.02, 0.06, (len(hands), 1))
-    for environment in (Environment([box]), Environment([])):
+    pillar = ContactShape.at("cylinder", (0.1, 1.0), RigidTransform(RollPitchYaw(0.2, 0.1, 0.0), [*corner, 0.5]))
+    for environment in (Environment([box]), Environment([pillar]), Environment([])):
         values, R_p, R_next, R_f = hybrid.rows_and_jacobians(model, PARAMS, environment, hands, hands_next,
                                                                    forces, dt)
 

@@ -15,8 +15,7 @@ import pytest
 from pydrake.multibody.plant import AddMultibodyPlantSceneGraph
 from pydrake.systems.framework import DiagramBuilder
 
-from wallbounce.contact import compiled_geometry
-from wallbounce.contact.geometry import BoxFootprint, Environment
+from wallbounce.contact.geometry import BoxFootprint, Environment, frame_derivatives
 from wallbounce.contact.scene import Scene, SceneBox
 
 # Walls of three different yaws (0.245 rad, 90 deg, 135 deg); the first two meet at an L junction
@@ -166,23 +165,25 @@ def test_gradient_matches_central_differences():
     np.testing.assert_allclose(env.normal(points), fd, rtol=0.0, atol=1e-6)
 
 
-def test_contact_frame_derivative_matches_central_differences():
-    """Beside faces (zero), beside edges and corners (the normal turns), above tops (no frame)."""
+def test_contact_frame_derivatives_match_central_differences():
+    """Beside faces (zero), beside edges and corners (the frame turns), above tops (a tilted frame)."""
     env, points = points_off_the_medial_surfaces(11)
-
-    def normal(p):
-        _, e_n, _ = env.contact_frame(p)
-        return np.nan_to_num(e_n)
-
-    e_n, derivative = env.contact_frame_derivative(points)
-    np.testing.assert_allclose(e_n, normal(points), rtol=0.0, atol=1e-15)
+    _, gradient, derivative = env.distance_derivatives(points)
+    frames = frame_derivatives(gradient, derivative)
     h = 1e-7
-    fd = np.stack([(normal(points + h * axis) - normal(points - h * axis)) / (2 * h) for axis in np.eye(3)], -1)
-    kept = np.all(np.isfinite(env.contact_frame(points + h)[1]) == np.isfinite(env.contact_frame(points - h)[1]), 1)
-    np.testing.assert_allclose(derivative[kept], fd[kept], rtol=0.0, atol=1e-5)
-    turning = np.abs(derivative).max(axis=(1, 2)) > 0.1
+    for value, turn in zip(frames[0::2], frames[1::2]):
+        np.testing.assert_allclose(np.sum(value * value, axis=1), 1.0, rtol=0, atol=1e-12)
+    for i, (value, turn) in enumerate(zip(frames[0::2], frames[1::2])):
+        np.testing.assert_allclose(value, env.contact_frames(points)[1 + i], rtol=0.0, atol=1e-15)
+        fd = np.stack([(env.contact_frames(points + h * axis)[1 + i] - env.contact_frames(points - h * axis)[1 + i])
+                       / (2 * h) for axis in np.eye(3)], -1)
+        # The horizontal surfaces' tangent switches where the normal turns vertical: off those points.
+        kept = np.abs(gradient[:, 2]) < 0.999
+        np.testing.assert_allclose(turn[kept], fd[kept], rtol=0.0, atol=1e-5)
+    turning = np.abs(frames[1]).max(axis=(1, 2)) > 0.1
     assert 20 < turning.sum() < len(points) - 20  # both kinds of points were tried
-    np.testing.assert_array_equal(Environment([]).contact_frame_derivative(points[:4])[1], np.zeros((4, 3, 3)))
+    none = frame_derivatives(np.zeros((4, 3)), np.zeros((4, 3, 3)))
+    assert not any(np.any(f) for f in none)
 
 
 def test_distance_derivatives_match_the_sdf_and_central_differences_of_its_gradient():
@@ -245,25 +246,24 @@ def test_hand_solved_beside_face(single_wall):
 
 
 def test_hand_solved_above_wall(single_wall):
-    # Directly above the top face (z = 2): D is the height above it, gradient +z. The horizontal part
-    # of the gradient is zero, so the contact frame is undefined: documented as NaN (no valid frame).
+    # Directly above the top face (z = 2): D is the height above it, gradient +z. A horizontal surface:
+    # e_n = e_z, e_t = e_z x e_x = e_y, e_b = e_t x e_n = e_x.
     p = np.array([1.01, 0.2, 2.3])
     assert single_wall.signed_distance(p) == pytest.approx(0.3, abs=1e-12)
     np.testing.assert_allclose(single_wall.normal(p), [0.0, 0.0, 1.0], atol=1e-12)
-    d, e_n, e_t = single_wall.contact_frame(p)
+    d, e_n, e_t, e_b = single_wall.contact_frames(p)
     assert d == pytest.approx(0.3, abs=1e-12)
-    assert np.all(np.isnan(e_n)) and np.all(np.isnan(e_t))
+    np.testing.assert_allclose([e_n, e_t, e_b], [[0, 0, 1], [0, 1, 0], [1, 0, 0]], atol=1e-12)
 
     # Above and beside the top edge (x < 0.95, z > 2): nearest point is the edge (0.95, y, 2).
-    # D = hypot(0.3, 0.4) = 0.5; gradient (-0.3, 0, 0.4)/0.5; its horizontal part re-normalised is
-    # (-1, 0, 0), a horizontal unit vector, and the tangent is (0, 1, 0).
+    # D = hypot(0.3, 0.4) = 0.5; gradient (-0.3, 0, 0.4)/0.5 is the normal; the tangent along the edge
+    # is g x e_z normalised = (0, 1, 0); e_b = e_t x e_n = (0.8, 0, 0.6), e_z's part across the edge.
     p = np.array([0.65, 0.2, 2.4])
     assert single_wall.signed_distance(p) == pytest.approx(0.5, abs=1e-12)
     np.testing.assert_allclose(single_wall.normal(p), [-0.6, 0.0, 0.8], atol=1e-12)
-    d, e_n, e_t = single_wall.contact_frame(p)
+    d, e_n, e_t, e_b = single_wall.contact_frames(p)
     assert d == pytest.approx(0.5, abs=1e-12)
-    np.testing.assert_allclose(e_n, [-1.0, 0.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(e_t, [0.0, 1.0, 0.0], atol=1e-12)
+    np.testing.assert_allclose([e_n, e_t, e_b], [[-0.6, 0, 0.8], [0, 1, 0], [0.8, 0, 0.6]], atol=1e-12)
 
 
 def test_contact_frame_properties():
@@ -374,23 +374,3 @@ def test_scene_gives_each_consumer_its_view_of_the_same_boxes():
         assert inspector.GetPoseInFrame(collision).IsExactlyEqualTo(element.footprint.pose())
         assert inspector.GetName(visual).endswith(element.name + "_visual")
         np.testing.assert_array_equal(inspector.GetShape(collision).size(), 2.0 * np.asarray(element.footprint.half_extents))
-
-
-@pytest.mark.parametrize("walls", [make_walls(), []], ids=["three walls", "no walls"])
-def test_compiled_box_array_gives_the_environments_distance_and_derivatives(walls):
-    """The compiled linearisation's only view of the walls, Environment.box_array, read by the compiled
-    distance kernel (contact.compiled_geometry), agrees with the Environment on random points around and inside the walls."""
-    environment = Environment(walls)
-    array = environment.box_array()
-    assert array.shape == (len(walls), 8) and array.flags.c_contiguous
-    points = random_points(np.random.default_rng(7), make_walls(), n_per_kind=5)
-    distance, gradient, derivative = environment.distance_derivatives(points)
-    g, dg, work = np.empty(3), np.empty((3, 3)), compiled_geometry.distance_work()
-    for p, d_expected, g_expected, dg_expected in zip(points, distance, gradient, derivative):
-        d = compiled_geometry.distance_derivatives(p, array, g, dg, work)
-        if np.isinf(d_expected):
-            assert d == d_expected
-        else:
-            assert d == pytest.approx(d_expected, rel=0, abs=1e-12)
-        np.testing.assert_allclose(g, g_expected, rtol=0, atol=1e-12)
-        np.testing.assert_allclose(dg, dg_expected, rtol=0, atol=1e-9)

@@ -123,8 +123,37 @@ def test_equals_numpy_with_uneven_stages_and_another_friction(model):
 
 def test_compiled_model_carries_the_walls_and_parameters(model):
     wall = BoxFootprint.from_segment((1.0, 0.0), (1.0, 2.0), 0.2, 1.5)
-    compiled = hybrid_linearization.CompiledModel.build(model, Environment([wall]), ContactParams(mu=0.7))
-    np.testing.assert_allclose(compiled.walls, [[1.0, 1.0, 0.75, 0.0, 1.0, 1.0, 0.1, 0.75]], atol=1e-15)
+    environment = Environment([wall])
+    compiled = hybrid_linearization.CompiledModel.build(model, environment, ContactParams(mu=0.7))
+    assert compiled.environment is environment
+    # The wall's box: at (1, 1, 0.75), turned 90 degrees; its six face planes x = 0.9, 1.1, y = 0, 2, z = 0, 1.5.
+    np.testing.assert_allclose(compiled.shape_table[0, 10:13], [1.0, 1.0, 0.75], atol=1e-15)
+    np.testing.assert_allclose(sorted(map(tuple, np.round(compiled.planes, 12))), sorted([
+        (1.0, 0.0, 0.0, 1.1), (-1.0, 0.0, 0.0, -0.9), (0.0, 1.0, 0.0, 2.0), (0.0, -1.0, 0.0, 0.0),
+        (0.0, 0.0, 1.0, 1.5), (0.0, 0.0, -1.0, 0.0)]), atol=1e-12)
     assert compiled.constants.tolist() == [model.effective_mass, model.upper_mass, model.ball_radius,
                                            model.gravity, model.arms.hand_radius, 0.7]
-    assert hybrid_linearization.CompiledModel.build(model, Environment([]), ContactParams()).walls.shape == (0, 8)
+    empty = hybrid_linearization.CompiledModel.build(model, Environment([]), ContactParams())
+    assert empty.shape_table.shape == (0, 17) and empty.planes.shape == (0, 4)
+
+
+def test_equals_numpy_beside_round_and_tilted_shapes(model):
+    """A pillar, a ball, a capsule and a leaning box: the frame turns with the hand round them (the
+    shapes' curvature, tests/test_shapes.py) and the compiled rows follow the numpy ones."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+
+    from wallbounce.contact.geometry import ContactShape
+
+    rng = np.random.default_rng(5)
+    shapes = [ContactShape.at("cylinder", (0.15, 2.0), RigidTransform([0.6, 0.0, 1.0])),
+              ContactShape.at("sphere", (0.2,), RigidTransform([-0.2, 0.7, 1.0])),
+              ContactShape.at("capsule", (0.1, 0.8), RigidTransform(RollPitchYaw(1.2, 0.0, 0.3), [-0.6, -0.5, 0.9])),
+              ContactShape.at("box", (0.1, 2.0, 2.0), RigidTransform(RollPitchYaw(0.0, 0.35, 0.0), [0.1, -0.9, 1.0]))]
+    problem = _problem(model, Environment(shapes))
+    n = problem.num_intervals
+    turns = []
+    for target in [(0.42, 0.05), (-0.2, 0.48), (-0.6, -0.3), (0.1, -0.8)]:
+        x = _hands_at(model, rng, n, [target])
+        (_, _, _), (g, G_x, _) = _assert_same(problem, x, _inputs(rng, n))
+        turns.append(np.abs(G_x[:, 4]).max())  # the normal-force row moves with the hand only as the frame turns
+    assert min(turns[:3]) > 1.0

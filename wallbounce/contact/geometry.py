@@ -1,23 +1,44 @@
-"""The geometry of the world the robot pushes against: vertical walls as boxes standing on the floor.
+"""The geometry of the world the robot pushes against, as Drake shapes, and its distance field from SceneGraph.
 
-`Environment` is the controllers' exact signed distance `D(p)` to a set of boxes, its gradient (the
-outward surface normal, paper eq. 8), the contact frame of eq. 9, and the gap and frame of a sphere
-(a hand) with their derivatives: the geometry both the soft (contact-implicit) and the hard (hybrid)
-contact models use. `contact.scene.Scene` builds it, with the plant's geometry of the same boxes.
+`ContactShape` is one convex Drake shape at any pose in world: a box (a wall standing on the floor, a
+tilted wall, a table top), a sphere, a cylinder (a pillar), a capsule or a convex mesh. `Environment`
+is the controllers' model of the world made of such shapes: a standalone SceneGraph it owns (on the
+robot the controller has no plant), whose signed-distance queries
+(`QueryObject.ComputeSignedDistanceToPoint`) give `D(p)`, its gradient (the outward surface normal,
+paper eq. 8) and the nearest shape; with the shape's kind and size, `compiled_geometry` gives the
+gradient's turn, and `frame_from_gradient` the contact frame at any angle (eq. 9 generalised). Both
+the soft (contact-implicit) and the hard (hybrid) contact models read it; `contact.scene.Scene`
+builds it, with the plant's geometry of the same shapes.
 
-Every wall is a box standing on the floor: its centre line runs from `start` to `end` in the plane
-(any orientation), it has a `thickness` across that line and a `height` above the floor. All units are
-metres, all coordinates world frame (z up, floor at z = 0).
+A wall standing on the floor is a `BoxFootprint`: its centre line runs from `start` to `end` in the
+plane (any orientation), it has a `thickness` across that line and a `height` above the floor. All
+units are metres, all coordinates world frame (z up, floor at z = 0).
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
+from pydrake.geometry import (
+    Box,
+    Capsule,
+    Convex,
+    Cylinder,
+    GeometryInstance,
+    ProximityProperties,
+    SceneGraph,
+    Shape,
+    Sphere,
+)
 from pydrake.math import RigidTransform, RotationMatrix
 
+from wallbounce.contact import compiled_geometry
+
 E_Z = np.array([0.0, 0.0, 1.0])
+E_X = np.array([1.0, 0.0, 0.0])
+SHAPE_KINDS = ("box", "sphere", "cylinder", "capsule", "convex")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -62,189 +83,262 @@ class BoxFootprint:
         )
 
 
-def _in_box_frame(footprint: BoxFootprint, points_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(R_WB (3, 3), the points (n, 3) in the box frame, rows R_BW (p - p_WBo)); complex safe."""
-    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
-    R_WB = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    p_WBo = np.array([footprint.center_xy[0], footprint.center_xy[1], footprint.half_extents[2]])
-    return R_WB, (np.atleast_2d(points_W) - p_WBo) @ R_WB
 
 
-def box_signed_distance(footprint: BoxFootprint, points_W: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Exact signed distance from points (n, 3) to a box, and its gradient (n, 3), both in world.
+@dataclasses.dataclass(frozen=True)
+class ContactShape:
+    """One convex shape at a pose in world, as a Drake shape.
 
-    Negative inside. The gradient is the unit outward normal of the nearest face outside and inside
-    the box (on an edge or corner region outside, the direction from the nearest surface point).
-    Complex-step safe: every branch (abs, max, the nearest face) is chosen on the real part, so a
-    complex point gives the exact derivative along its imaginary part (see wallbounce.derivatives).
+    kind: one of SHAPE_KINDS. size (m): a box's full extents (x, y, z); a sphere's (radius,); a
+    cylinder's or capsule's (radius, length), its axis the shape frame's z; a convex mesh's (scale,).
+    translation (3,) m and rotation (9,) row-major: X_WG, the shape's frame in world. mesh: a convex
+    mesh's file (OBJ; Drake takes its convex hull).
     """
-    R_WB, p_B = _in_box_frame(footprint, points_W)
-    half = np.asarray(footprint.half_extents)
-    sign = np.where(p_B.real >= 0.0, 1.0, -1.0)
-    q = sign * p_B - half
-    outside = np.where(q.real > 0.0, q, 0.0)
-    outside_norm = np.sqrt(np.sum(outside * outside, axis=1))
-    nearest_face = np.argmax(q.real, axis=1)
-    inside_max = np.take_along_axis(q, nearest_face[:, None], axis=1)[:, 0]
-    distance = outside_norm + np.where(inside_max.real < 0.0, inside_max, 0.0)
 
-    grad_B = np.zeros_like(q)
-    is_out = outside_norm.real > 0.0
-    grad_B[is_out] = outside[is_out] / outside_norm[is_out, None]
-    inside_rows = np.nonzero(~is_out)[0]
-    grad_B[inside_rows, nearest_face[inside_rows]] = 1.0
-    grad_B *= sign
-    return distance, grad_B @ R_WB.T
+    kind: str
+    size: tuple[float, ...]
+    translation: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    rotation: tuple[float, ...] = (1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0)
+    mesh: str = ""
+
+    def __post_init__(self):
+        # Drake aborts the whole process (not a Python exception) on a zero, negative or non-finite
+        # size, so reject such shapes here, where it is catchable.
+        sizes = {"box": 3, "sphere": 1, "cylinder": 2, "capsule": 2, "convex": 1}
+        if self.kind not in sizes:
+            raise ValueError(f"a shape's kind is one of {', '.join(SHAPE_KINDS)}, got '{self.kind}'")
+        if len(self.size) != sizes[self.kind] or not all(math.isfinite(s) and s > 0.0 for s in self.size):
+            raise ValueError(f"a {self.kind} needs {sizes[self.kind]} finite positive sizes, got {list(self.size)}")
+        if self.kind == "convex" and not self.mesh:
+            raise ValueError("a convex shape needs its mesh file")
+
+    @staticmethod
+    def at(kind: str, size, X_WG: RigidTransform, mesh: str = "") -> "ContactShape":
+        """The shape of `kind` and `size` at the pose X_WG."""
+        return ContactShape(kind, tuple(float(s) for s in size), tuple(float(t) for t in X_WG.translation()),
+                            tuple(float(r) for r in X_WG.rotation().matrix().ravel()), mesh)
+
+    @staticmethod
+    def from_footprint(footprint: BoxFootprint) -> "ContactShape":
+        """The box of a footprint (a wall standing on the floor) at its pose."""
+        return ContactShape.at("box", 2.0 * np.asarray(footprint.half_extents), footprint.pose())
+
+    def pose(self) -> RigidTransform:
+        """X_WG: the shape's frame in world."""
+        return RigidTransform(RotationMatrix(np.reshape(self.rotation, (3, 3))), np.asarray(self.translation))
+
+    def shape(self) -> Shape:
+        """The Drake shape (in its own frame G)."""
+        s = self.size
+        if self.kind == "box":
+            return Box(*s)
+        if self.kind == "sphere":
+            return Sphere(s[0])
+        if self.kind == "cylinder":
+            return Cylinder(s[0], s[1])
+        if self.kind == "capsule":
+            return Capsule(s[0], s[1])
+        return Convex(self.mesh, s[0])
 
 
-def box_distance_derivatives(footprint: BoxFootprint, points_W: np.ndarray):
-    """(distance (n,), gradient (n, 3), d gradient / d point (n, 3, 3)) of `box_signed_distance` at
-    real points (n, 3), analytically. Outside the box the gradient is u = S q+ / |q+| in the box frame
-    (S the octant's signs, q+ the positive part of |p_B| - half), whose derivative is
-    S (diag(q > 0) - u u^T) S / |q+|: zero beside a face (one axis outside); inside it is constant."""
-    R_WB, p_B = _in_box_frame(footprint, points_W)
-    sign = np.where(p_B >= 0.0, 1.0, -1.0)
-    q = sign * p_B - np.asarray(footprint.half_extents)
-    outside = np.maximum(q, 0.0)
-    norm = np.sqrt(np.sum(outside * outside, axis=1))
-    inside_max = q.max(axis=1)
-    distance = norm + np.minimum(inside_max, 0.0)
-    out = norm > 0.0
-    inverse = np.where(out, 1.0 / np.where(out, norm, 1.0), 0.0)
-    u = outside * inverse[:, None]
-    face = np.zeros_like(q)
-    face[np.arange(len(q)), np.argmax(q, axis=1)] = 1.0
-    gradient_B = sign * np.where(out[:, None], u, face)
-    local = ((q > 0.0)[:, :, None] * np.eye(3) - u[:, :, None] * u[:, None, :]) * inverse[:, None, None]
-    local *= sign[:, :, None] * sign[:, None, :]
-    return distance, gradient_B @ R_WB.T, R_WB @ local @ R_WB.T
+def as_shape(wall: "BoxFootprint | ContactShape") -> ContactShape:
+    """A wall given as a footprint or a shape, as a ContactShape."""
+    return wall if isinstance(wall, ContactShape) else ContactShape.from_footprint(wall)
 
 
 class Environment:
-    """Signed distance `D(p)`, normal `∇D(p)` and contact frame (paper eq. 8-9) of a set of walls.
+    """Signed distance `D(p)`, normal `∇D(p)` and contact frame (paper eq. 8-9) of a set of convex
+    shapes, from signed-distance queries on a SceneGraph of them that this object owns.
 
-    `D` is the minimum over walls of the exact box distance; its gradient is that of the nearest wall.
-    With no walls, `D` is +inf and the normal is undefined (NaN), which every caller must treat as
-    "no contact possible". All functions accept one point (3,) or many (n, 3) and return matching
-    shapes, real or complex (complex-step safe, as box_signed_distance).
+    `walls`: the shapes as given (BoxFootprint or ContactShape); `shapes`: as ContactShapes. `D` is the
+    minimum over shapes of SceneGraph's signed distance (negative inside); its gradient is that shape's
+    `grad_W`; the gradient's derivative comes from the shape's kind and size (`compiled_geometry`).
+    With no shapes `D` is +inf and the normal undefined (NaN), which every caller must treat as "no
+    contact possible". The functions accept one point (3,) or many (n, 3) and return matching shapes;
+    those that say so accept complex points (the complex step): the query is made at the real part
+    and extended to first order, D(p + i h) = D(p) + i ∇D h and ∇D(p + i h) = ∇D(p) + i (d∇D/dp) h,
+    which is what a complex step of an analytic field gives.
+    Pickled as its walls (the SceneGraph is built again).
     """
 
-    def __init__(self, walls: list[BoxFootprint]):
+    def __init__(self, walls):
         self.walls = list(walls)
+        self.shapes = [as_shape(w) for w in self.walls]
+        self._scene_graph = SceneGraph()
+        source = self._scene_graph.RegisterSource("environment")
+        self._index = {}
+        for i, shape in enumerate(self.shapes):
+            instance = GeometryInstance(shape.pose(), shape.shape(), f"shape_{i}")
+            instance.set_proximity_properties(ProximityProperties())
+            self._index[self._scene_graph.RegisterAnchoredGeometry(source, instance)] = i
+        self._context = self._scene_graph.CreateDefaultContext()
+        # Anchored geometry never moves: one QueryObject serves every query (it reads _context).
+        self._query = self._scene_graph.get_query_output_port().Eval(self._context)
+        self.shape_table, self.planes = shape_tables(self.shapes)
 
-    def _nearest(self, points_W):
+    def __getstate__(self):
+        return {"walls": self.walls}
+
+    def __setstate__(self, state):
+        self.__init__(state["walls"])
+
+    def query(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(D (n,) m, ∇D (n, 3), nearest shape's index (n,) int) at real points (n, 3): the nearest of
+        SceneGraph's `ComputeSignedDistanceToPoint` results; inf, zero and -1 with no shapes."""
+        points = np.asarray(points_W, float).reshape(-1, 3)
+        n = len(points)
+        distance, gradient, index = np.full(n, np.inf), np.zeros((n, 3)), np.full(n, -1, np.int64)
+        if self.shapes:
+            query, ids = self._query, self._index
+            for k in range(n):
+                best = None
+                for result in query.ComputeSignedDistanceToPoint(points[k]):
+                    if best is None or result.distance < best.distance:
+                        best = result
+                distance[k], gradient[k], index[k] = best.distance, best.grad_W, ids[best.id_G]
+        return distance, gradient, index
+
+    def distance_derivatives(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(D (n,), ∇D (n, 3), d∇D / d point (n, 3, 3)) at real points (n, 3): `query` and
+        compiled_geometry.gradient_derivatives; with no shapes D is inf and both derivatives zero."""
+        points = np.ascontiguousarray(np.atleast_2d(np.asarray(points_W, float)))
+        distance, gradient, index = self.query(points)
+        derivative = np.empty((len(points), 3, 3))
+        compiled_geometry.gradient_derivatives(points, distance, gradient, index, self.shape_table, self.planes,
+                                               derivative)
+        return distance, gradient, derivative
+
+    def _field(self, points_W):
+        """(D (n,), ∇D (n, 3)) at points (n, 3), real or complex (the first-order extension above)."""
         points = np.atleast_2d(np.asarray(points_W))
         if not np.iscomplexobj(points):
-            points = points.astype(float)
-        distance = np.full(len(points), np.inf, dtype=points.dtype)
-        normal = np.full((len(points), 3), np.nan, dtype=points.dtype)
-        for wall in self.walls:
-            d, g = box_signed_distance(wall, points)
-            closer = d.real < distance.real
-            distance[closer] = d[closer]
-            normal[closer] = g[closer]
-        return distance, normal
+            distance, gradient, _ = self.query(points)
+            return distance, gradient
+        distance, gradient, derivative = self.distance_derivatives(points.real)
+        step = points.imag
+        return (distance + 1j * np.sum(gradient * step, axis=1),
+                gradient + 1j * (derivative @ step[..., None])[..., 0])
 
     def signed_distance_and_normal(self, points_W) -> tuple[np.ndarray, np.ndarray]:
-        """(D (n,), ∇D (n, 3)) for points (n, 3): `signed_distance` and `normal` in one pass."""
-        return self._nearest(points_W)
+        """(D (n,), ∇D (n, 3)) for points (n, 3), the normal NaN where D is inf; complex safe."""
+        distance, gradient = self._field(points_W)
+        return distance, np.where(np.isinf(distance.real)[:, None], np.nan, gradient)
 
     def signed_distance(self, points_W) -> np.ndarray | float:
-        """D(p) in metres; shape () for one point, (n,) for many."""
-        distance, _ = self._nearest(points_W)
+        """D(p) in metres; shape () for one point, (n,) for many; complex safe."""
+        distance, _ = self._field(points_W)
         return distance[0] if np.ndim(points_W) == 1 else distance
 
     def normal(self, points_W) -> np.ndarray:
-        """∇D(p) (eq. 8), the unit outward normal of the nearest wall; (3,) or (n, 3)."""
-        _, normal = self._nearest(points_W)
+        """∇D(p) (eq. 8), the unit outward normal of the nearest shape; (3,) or (n, 3); complex safe."""
+        _, normal = self.signed_distance_and_normal(points_W)
         return normal[0] if np.ndim(points_W) == 1 else normal
 
     def contact_frame(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(D, e_normal, e_tangent) with e_tangent = e_normal × e_z (eq. 9).
+        """(D, e_normal, e_tangent): `contact_frames` without e_b; complex safe."""
+        distance, e_n, e_t, _ = self.contact_frames(points_W)
+        return distance, e_n, e_t
 
-        Walls are vertical, so the frame uses the horizontal part of ∇D (re-normalised); that is ∇D
-        itself everywhere beside a wall face, and keeps e_z a tangent above an edge too. Where ∇D has
-        no horizontal part (straight above a wall's top face, or no walls at all) the frame is NaN:
-        no vertical wall face is near, so no contact frame exists.
-        """
-        distance, normal = self._nearest(points_W)
-        horizontal = normal.copy()
-        horizontal[:, 2] = 0.0
-        norm = np.sqrt(np.sum(horizontal * horizontal, axis=1, keepdims=True))
-        with np.errstate(invalid="ignore", divide="ignore"):
-            e_normal = np.where(norm.real > 1e-12, horizontal / norm, np.nan)
-        # e_n x e_z for a horizontal e_n: (e_n,y, -e_n,x, 0).
-        e_tangent = np.stack([e_normal[:, 1], -e_normal[:, 0], 0.0 * e_normal[:, 0]], -1)  # NaN stays NaN
+    def contact_frames(self, points_W):
+        """(D, e_n, e_t, e_b) at points (3,) or (n, 3): `frame_from_gradient` of ∇D, NaN with no
+        shapes; complex safe."""
+        distance, gradient = self.signed_distance_and_normal(points_W)
+        e_n, e_t, e_b = frame_from_gradient(gradient)
         if np.ndim(points_W) == 1:
-            return distance[0], e_normal[0], e_tangent[0]
-        return distance, e_normal, e_tangent
+            return distance[0], e_n[0], e_t[0], e_b[0]
+        return distance, e_n, e_t, e_b
 
-    def distance_derivatives(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(D (n,), ∇D (n, 3), d∇D / d point (n, 3, 3)) at real points (n, 3), analytically: those of
-        the nearest wall's `box_distance_derivatives`; with no walls D is inf and both derivatives zero."""
-        points = np.atleast_2d(np.asarray(points_W, float))
-        nearest = np.full(len(points), np.inf)
-        gradient = np.zeros((len(points), 3))
-        gradient_derivative = np.zeros((len(points), 3, 3))
-        for wall in self.walls:
-            d, g, dg = box_distance_derivatives(wall, points)
-            closer = d < nearest
-            nearest[closer], gradient[closer], gradient_derivative[closer] = d[closer], g[closer], dg[closer]
-        return nearest, gradient, gradient_derivative
+    def sphere_frames(self, centres_W: np.ndarray, radius: float):
+        """(gap (...,) m, e_n, e_t, e_b (..., 3)) of spheres of `radius` (m) centred at `centres_W`
+        (..., 3), world: the distance from each sphere to the nearest shape (inf with none) and
+        `contact_frames` at its centre, zero with no shapes, so that no force can arise. Complex safe."""
+        centres_W = np.asarray(centres_W)
+        shape = centres_W.shape[:-1]
+        distance, *frame = self.contact_frames(centres_W.reshape(-1, 3))
+        missing = np.isnan(frame[0].real)
+        return (distance.reshape(shape) - radius,
+                *(np.where(missing, 0.0, e).reshape(*shape, 3) for e in frame))
 
     def sphere_contact(self, centres_W: np.ndarray, radius: float):
-        """(gap (...,) m, e_normal (..., 3), e_tangent (..., 3)) of spheres of `radius` (m) centred at
-        `centres_W` (..., 3), world: the distance from each sphere to the nearest wall (inf with no
-        walls) and `contact_frame` at its centre, zero where there is no frame (no walls, or straight
-        above a wall), so that no force can arise there. Complex-step safe."""
-        centres_W = np.asarray(centres_W)
+        """(gap, e_n, e_t) of `sphere_frames`."""
+        gap, e_n, e_t, _ = self.sphere_frames(centres_W, radius)
+        return gap, e_n, e_t
+
+    def sphere_frames_derivatives(self, centres_W: np.ndarray, radius: float):
+        """(gap (...,) m, d gap / d centre (..., 3), e_n, de_n/dp, e_t, de_t/dp, e_b, de_b/dp) of
+        `sphere_frames` at real centres (..., 3), the derivatives (..., 3, 3) [..., xyz, p], from one
+        query a centre: all derivatives zero with no shapes (where the gap is inf); the frame turns
+        with the centre where the surface curves (edges, cylinders, spheres)."""
+        centres_W = np.asarray(centres_W, float)
         shape = centres_W.shape[:-1]
-        distance, e_n, e_t = self.contact_frame(centres_W.reshape(-1, 3))
-        missing = np.isnan(e_n.real)
-        e_n, e_t = np.where(missing, 0.0, e_n), np.where(missing, 0.0, e_t)
-        return distance.reshape(shape) - radius, e_n.reshape(*shape, 3), e_t.reshape(*shape, 3)
-
-    def sphere_contact_derivatives(self, centres_W: np.ndarray, radius: float):
-        """(gap (...,) m, d gap / d centre (..., 3), e_n (..., 3), de_n/dp (..., 3, 3) [..., xyz, p], e_t,
-        de_t/dp) of `sphere_contact` at real centres (..., 3), from one pass over the walls
-        (`distance_derivatives`): the gap's gradient is zero with no walls (where the gap is inf), and
-        the frame turns with the centre only beside a wall's vertical edge."""
-        centres_W = np.asarray(centres_W)
-        shape = centres_W.shape[:-1]
-        distance, gradient, gradient_derivative = self.distance_derivatives(centres_W.reshape(-1, 3))
-        e_n, de_n = frame_derivative(gradient, gradient_derivative)
-        e_n, de_n = e_n.reshape(*shape, 3), de_n.reshape(*shape, 3, 3)
-        e_t = np.stack([e_n[..., 1], -e_n[..., 0], np.zeros_like(e_n[..., 0])], -1)  # e_n x e_z
-        de_t = np.zeros_like(de_n)
-        de_t[..., 0, :], de_t[..., 1, :] = de_n[..., 1, :], -de_n[..., 0, :]
-        return distance.reshape(shape) - radius, gradient.reshape(*shape, 3), e_n, de_n, e_t, de_t
-
-    def box_array(self) -> np.ndarray:
-        """The walls as one array (m, 8), for compiled code: per box [centre x, y, z (m), cos yaw,
-        sin yaw, half extents x, y, z (m)], box frame at the box centre with x along the wall
-        (BoxFootprint.pose). Compiled code reading it computes `distance_derivatives` from it alone."""
-        rows = [[*w.center_xy, w.half_extents[2], np.cos(w.yaw), np.sin(w.yaw), *w.half_extents]
-                for w in self.walls]
-        return np.array(rows, float).reshape(-1, 8)
-
-    def contact_frame_derivative(self, points_W) -> tuple[np.ndarray, np.ndarray]:
-        """(e_normal (n, 3), d e_normal / d point (n, 3, 3)) of `contact_frame` at real points (n, 3),
-        analytically; both zero where the frame does not exist (NaN in `contact_frame`). e_tangent's
-        derivative follows: e_t = (e_n,y, -e_n,x, 0)."""
-        _, gradient, gradient_derivative = self.distance_derivatives(points_W)
-        return frame_derivative(gradient, gradient_derivative)
+        distance, gradient, derivative = self.distance_derivatives(centres_W.reshape(-1, 3))
+        frames = frame_derivatives(gradient, derivative)
+        return (distance.reshape(shape) - radius, gradient.reshape(*shape, 3),
+                *(f.reshape(*shape, *f.shape[1:]) for f in frames))
 
 
-def frame_derivative(gradient: np.ndarray, gradient_derivative: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """(e_normal (n, 3), its derivative (n, 3, 3)) from the SDF's gradient (n, 3) and the gradient's
-    derivative (n, 3, 3) (`Environment.distance_derivatives`): the contact frame's normal is the
-    horizontal part of the gradient, normalised; both zero where it has none."""
-    horizontal = gradient * [1.0, 1.0, 0.0]
-    norm = np.sqrt(np.sum(horizontal * horizontal, axis=1))
-    exists = norm > 1e-12
-    inverse = np.where(exists, 1.0 / np.where(exists, norm, 1.0), 0.0)
-    e_normal = horizontal * inverse[:, None]
-    # e = h / |h| with h = P g: de/dp = (I - e e^T) P dg/dp / |h|.
-    projected = gradient_derivative * np.array([1.0, 1.0, 0.0])[:, None]
-    projector = np.eye(3) - e_normal[:, :, None] * e_normal[:, None, :]
-    return e_normal, (projector @ projected) * inverse[:, None, None]
+def shape_tables(shapes: list[ContactShape]) -> tuple[np.ndarray, np.ndarray]:
+    """(table (m, compiled_geometry.TABLE_COLUMNS), planes (k, 4)): what compiled_geometry reads of each
+    shape: kind, X_WG, radius and half length; a polytope's (box, convex mesh) face planes in world,
+    rows [unit outward normal (3), offset (m)], n . x <= offset inside."""
+    cg = compiled_geometry
+    table = np.zeros((len(shapes), cg.TABLE_COLUMNS))
+    planes = []
+    for i, shape in enumerate(shapes):
+        X = shape.pose()
+        R, p = X.rotation().matrix(), X.translation()
+        row = table[i]
+        row[cg.ROTATION:cg.ROTATION + 9], row[cg.TRANSLATION:cg.TRANSLATION + 3] = R.ravel(), p
+        if shape.kind in ("box", "convex"):
+            row[cg.KIND] = cg.POLYTOPE
+            row[cg.FIRST_PLANE] = len(planes)
+            if shape.kind == "box":
+                local = [(sign * np.eye(3)[a], 0.5 * shape.size[a]) for a in range(3) for sign in (1.0, -1.0)]
+            else:
+                local = _hull_planes(shape.shape())
+            for n_G, offset_G in local:
+                n_W = R @ n_G
+                planes.append([*n_W, n_W @ p + offset_G])
+            row[cg.PLANE_COUNT] = len(planes) - row[cg.FIRST_PLANE]
+        else:
+            row[cg.KIND] = {"sphere": cg.SPHERE, "cylinder": cg.CYLINDER, "capsule": cg.CAPSULE}[shape.kind]
+            row[cg.RADIUS] = shape.size[0]
+            row[cg.HALF_LENGTH] = 0.5 * shape.size[1] if len(shape.size) > 1 else 0.0
+    return table, np.ascontiguousarray(np.array(planes, float).reshape(-1, 4))
+
+
+def _hull_planes(convex: Convex) -> list[tuple[np.ndarray, float]]:
+    """The face planes (unit normal, offset) of a convex shape's hull in its own frame, coplanar faces once."""
+    hull = convex.GetConvexHull()
+    planes = []
+    for f in range(hull.num_faces()):
+        n = np.asarray(hull.face_normal(f))
+        offset = float(n @ hull.vertex(hull.element(f).vertex(0)))
+        if not any(np.allclose(n, m, atol=1e-9) and abs(offset - o) < 1e-9 for m, o in planes):
+            planes.append((n, offset))
+    return planes
+
+
+def frame_from_gradient(gradient: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The contact frame (e_n, e_t, e_b), each (n, 3), of a surface at any angle from the field's unit
+    gradient (n, 3): e_n = ∇D; e_t = ∇D x e_z normalised, horizontal (for a vertical wall the paper's
+    eq. 9 tangent), or ∇D x e_x on a horizontal surface (a table top seen from above); e_b = e_t x e_n,
+    e_z on a vertical wall and e_z's part in the surface's plane otherwise. NaN stays NaN; complex safe."""
+    g = gradient
+    horizontal = np.sqrt(g[:, 0].real ** 2 + g[:, 1].real ** 2)
+    zero = 0.0 * g[:, 0]
+    h = np.where((horizontal > compiled_geometry.HORIZONTAL)[:, None],
+                 np.stack([g[:, 1], -g[:, 0], zero], -1), np.stack([zero, g[:, 2], -g[:, 1]], -1))
+    e_t = h / np.sqrt(np.sum(h * h, axis=1, keepdims=True))
+    return g, e_t, np.cross(e_t, g)
+
+
+def frame_derivatives(gradient: np.ndarray, derivative: np.ndarray):
+    """(e_n, de_n, e_t, de_t, e_b, de_b) at real points from the field's gradient (n, 3) and its
+    derivative (n, 3, 3): `frame_from_gradient` and its derivatives d/dp (n, 3, 3), by the compiled
+    compiled_geometry.frame; all zero where the gradient is (no shapes)."""
+    n = len(gradient)
+    out = [np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3)), np.empty((n, 3, 3)), np.empty((n, 3)),
+           np.empty((n, 3, 3))]
+    compiled_geometry.frames(np.ascontiguousarray(gradient, float), np.ascontiguousarray(derivative, float), *out)
+    return tuple(out)

@@ -4,14 +4,16 @@ Every knot and arm carries the same CONSTRAINT_ROWS rows; the mode only changes 
 (`bounds(closed)`), so a program built once switches an arm between open and closed by updating
 bounds, never by adding or removing constraints (OCS2 gates its mode constraints the same way).
 
-Rows, for hand i with contact frame (e_n, e_t, e_z) at its centre and force f = f_c,i:
-  0-2  v_i in (e_n, e_t, e_z) (m/s) closed: = 0 (eq. 14)           open: free; |v_i . e_n| bounded
+Rows, for hand i with contact frame (e_n, e_t, e_b) at its centre (geometry.frame_from_gradient: the
+surface's normal, a horizontal tangent and the tangent across it, e_z on a vertical wall) and force
+f = f_c,i:
+  0-2  v_i in (e_n, e_t, e_b) (m/s) closed: = 0 (eq. 14)           open: free; |v_i . e_n| bounded
                                                                       before a touch-down
                                                                       (`approach_bounds`)
   3    gap_i at the next knot (m)  closed: = 0 (eq. 14)            open: >= 0 (eq. 15)
   4    f . e_n (N)                 closed: [min_normal, max_normal] open: free (f = 0 below)
   5-6  +-f . e_t - mu f . e_n      closed: <= 0 (friction pyramid)  open: free
-  7-8  +-f . e_z - mu f . e_n      closed: <= 0                     open: free
+  7-8  +-f . e_b - mu f . e_n      closed: <= 0                     open: free
   9-11 f (N, world)                closed: free                     open: = 0 (eq. 15)
 Both are taken where the transcription moves the hand, p+ = FK(x_k + dt f(x_k, u_k)):
 v_i = (p+ - FK(x_k)) / dt, and the gap of p+. Rows of one stage then depend on that stage alone, so
@@ -25,7 +27,7 @@ import functools
 
 import numpy as np
 
-from wallbounce.contact.geometry import E_Z, Environment
+from wallbounce.contact.geometry import Environment
 from wallbounce.contact.params import ContactParams
 from wallbounce.model import layout, srb
 from wallbounce.model.layout import HybridInput
@@ -56,9 +58,9 @@ def rows_from_hands(model: srb.SrbParameters, params: ContactParams, environment
     """The rows from the hand centres at both ends of the stage (n, 2, 3; world, m) and the contact
     forces (n, 6; world, N): all that they depend on, so that a caller can chain their Jacobians
     through the forward kinematics' and the dynamics'."""
-    _, e_n, e_t = environment.sphere_contact(hands, model.arms.hand_radius)
-    gap, _, _ = environment.sphere_contact(hands_next, model.arms.hand_radius)
-    return _rows(params, e_n, e_t, gap, (hands_next - hands) * _per_stage(1.0 / np.asarray(dt), 3),
+    _, e_n, e_t, e_b = environment.sphere_frames(hands, model.arms.hand_radius)
+    gap = environment.sphere_frames(hands_next, model.arms.hand_radius)[0]
+    return _rows(params, e_n, e_t, e_b, gap, (hands_next - hands) * _per_stage(1.0 / np.asarray(dt), 3),
                  forces.reshape(-1, layout.NUM_ARMS, 3))
 
 
@@ -67,13 +69,14 @@ def _per_stage(a, ndim):
     return np.reshape(a, (-1,) + (1,) * (ndim - 1)) if np.ndim(a) else a
 
 
-def _rows(params: ContactParams, e_n, e_t, gap, velocity, force):
-    """The CONSTRAINT_ROWS rows (n, 2, 12) from the contact frame (n, 2, 3) at the hands, the gap at the
-    next knot (n, 2), the hands' velocity over the stage and their forces (n, 2, 3)."""
-    velocity_frame = np.stack([np.sum(velocity * e_n, -1), np.sum(velocity * e_t, -1), velocity @ E_Z], -1)
+def _rows(params: ContactParams, e_n, e_t, e_b, gap, velocity, force):
+    """The CONSTRAINT_ROWS rows (n, 2, 12) from the contact frame (n, 2, 3 each) at the hands, the gap at
+    the next knot (n, 2), the hands' velocity over the stage and their forces (n, 2, 3)."""
+    velocity_frame = np.stack([np.sum(velocity * e_n, -1), np.sum(velocity * e_t, -1),
+                               np.sum(velocity * e_b, -1)], -1)
     normal = np.sum(force * e_n, axis=-1)
     tangent = np.sum(force * e_t, axis=-1)
-    vertical = force @ E_Z
+    vertical = np.sum(force * e_b, axis=-1)
     mu_normal = params.mu * normal
     # Far from any wall the gap is inf: it only ever meets ">= 0", so a large finite value is exact.
     finite_gap = np.where(np.isinf(gap.real), 1e3, gap)
@@ -92,49 +95,49 @@ def rows_and_jacobians(model: srb.SrbParameters, params: ContactParams, environm
     """`rows_from_hands` (n, 2, 12) and its Jacobians, each (n, 2, 12, 3): with respect to the arm's own
     hand centre, its hand centre at the next knot and its force (an arm's rows depend on nothing of
     the other arm's). The rows are bilinear in the contact frame and the velocity or force; the
-    frame's own derivative (nonzero only beside a wall's edge) and the gap's (the walls' SDF gradient)
-    are analytic (Environment.sphere_contact_derivatives)."""
+    frame's own derivative (nonzero where the surface curves: edges, cylinders, spheres) and the gap's
+    (the field's gradient) come from the field's query (Environment.sphere_frames_derivatives)."""
     n = hands.shape[0]
-    # One pass over the walls for both ends of the stage: the frame at this knot, the gap at the next.
-    both = environment.sphere_contact_derivatives(np.concatenate([hands, hands_next]), model.arms.hand_radius)
+    # One query for both ends of the stage: the frame at this knot, the gap at the next.
+    both = environment.sphere_frames_derivatives(np.concatenate([hands, hands_next]), model.arms.hand_radius)
     gap, gradient = both[0][n:], both[1][n:]
-    e_n, de_n, e_t, de_t = (value[:n] for value in both[2:])
+    e_n, de_n, e_t, de_t, e_b, de_b = (value[:n] for value in both[2:])
     inverse = 1.0 / np.asarray(dt, float)
     inverse_dt = _per_stage(inverse, 4)
     velocity = (hands_next - hands) * _per_stage(inverse, 3)
     force = forces.reshape(n, layout.NUM_ARMS, 3)
-    values = _rows(params, e_n, e_t, gap, velocity, force)
+    values = _rows(params, e_n, e_t, e_b, gap, velocity, force)
 
-    frame_dt = np.stack([e_n, e_t, np.broadcast_to(E_Z, e_n.shape)], -2) * inverse_dt  # rows e_n, e_t, e_z
-    # d/dp of the rows through the frame's turn: (v, f) . d(e_n, e_t)/dp.
+    frame_dt = np.stack([e_n, e_t, e_b], -2) * inverse_dt  # rows e_n, e_t, e_b
+    # d/dp of the rows through the frame's turn: (v, f) . d(e_n, e_t, e_b)/dp.
     motion = np.stack([velocity, force], -2)  # (n, 2, 2, 3)
-    turns = np.concatenate([motion @ de_n, motion @ de_t], -2)  # rows v de_n, f de_n, v de_t, f de_t
+    turns = np.concatenate([motion @ de_n, motion @ de_t, motion @ de_b], -2)  # v de_n, f de_n, v de_t, ...
     by_position, by_force = _coefficients(params.mu)
     R_p = by_position @ np.concatenate([-frame_dt, turns], -2)
     R_next = np.zeros_like(R_p)
     R_next[..., VELOCITY, :] = frame_dt
-    R_next[..., GAP, :] = gradient  # zero where no wall is near (gap inf, no normal)
-    R_f = by_force @ np.stack([e_n, e_t], -2)
-    R_f[..., VERTICAL_PYRAMID, 2] += (1.0, -1.0)  # +-e_z
+    R_next[..., GAP, :] = gradient  # zero with no shapes (gap inf, no normal)
+    R_f = by_force @ np.stack([e_n, e_t, e_b], -2)
     R_f[..., FORCE, :] += np.eye(3)
     return values, R_p, R_next, R_f
 
 
 @functools.lru_cache(maxsize=8)
 def _coefficients(mu: float):
-    """(read-only; made once per friction coefficient) The rows' Jacobians as combinations: with respect to the hand centre (12, 7) of [-e_n / dt,
-    -e_t / dt, -e_z / dt, v de_n, f de_n, v de_t, f de_t], and with respect to the force (12, 2) of
-    [e_n, e_t] (the e_z and identity parts added apart)."""
-    by_position = np.zeros((CONSTRAINT_ROWS, 7))
+    """(read-only; made once per friction coefficient) The rows' Jacobians as combinations: with respect
+    to the hand centre (12, 9) of [-e_n / dt, -e_t / dt, -e_b / dt, v de_n, f de_n, v de_t, f de_t,
+    v de_b, f de_b], and with respect to the force (12, 3) of [e_n, e_t, e_b] (the identity part added
+    apart)."""
+    by_position = np.zeros((CONSTRAINT_ROWS, 9))
     by_position[VELOCITY, 0:3] = np.eye(3)
-    by_position[0, 3] = by_position[1, 5] = 1.0  # v . e_n, v . e_t turn with the frame
+    by_position[0, 3] = by_position[1, 5] = by_position[2, 7] = 1.0  # v . e_n, v . e_t, v . e_b turn
     by_position[NORMAL, 4] = 1.0
     by_position[5, 4:7:2], by_position[6, 4:7:2] = (-mu, 1.0), (-mu, -1.0)
-    by_position[7, 4] = by_position[8, 4] = -mu
-    by_force = np.zeros((CONSTRAINT_ROWS, 2))
-    by_force[NORMAL] = (1.0, 0.0)
-    by_force[5], by_force[6] = (-mu, 1.0), (-mu, -1.0)
-    by_force[7], by_force[8] = (-mu, 0.0), (-mu, 0.0)
+    by_position[7, 4:9:4], by_position[8, 4:9:4] = (-mu, 1.0), (-mu, -1.0)
+    by_force = np.zeros((CONSTRAINT_ROWS, 3))
+    by_force[NORMAL] = (1.0, 0.0, 0.0)
+    by_force[5], by_force[6] = (-mu, 1.0, 0.0), (-mu, -1.0, 0.0)
+    by_force[7], by_force[8] = (-mu, 0.0, 1.0), (-mu, 0.0, -1.0)
     by_position.setflags(write=False)
     by_force.setflags(write=False)
     return by_position, by_force

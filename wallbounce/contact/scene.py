@@ -1,18 +1,19 @@
-"""The world's geometry, built once per diagram: every box the robot may push on or must go round.
+"""The world's geometry, built once per diagram: every shape the robot may push on or must go round.
 
 A `Scene` is the one description of the world that all consumers derive theirs from, so that they
 cannot disagree:
  - the MultibodyPlant's collision and visual geometry (`Scene.register`: walls, obstacles, the floor),
  - the controllers' signed distance field `D(p)` (`Scene.environment`: the walls only, since the
-   hands push on walls and never on obstacles), and through it the compiled linearisation's array
-   (`Environment.box_array`),
+   hands push on walls and never on obstacles; a SceneGraph of their shapes that the environment
+   owns, queried by both MPCs and the compiled linearisation),
  - the reference planner's footprints (`Scene.wall_footprints`, `Scene.timed_obstacles`).
 It depends on no plant: on the robot the controllers take it without a MultibodyPlant of the world.
 
-Each element is a `SceneBox`: a name, a box standing on the floor (`BoxFootprint`) and the time it
-appears. Consumers of the plant's geometry read only its Drake `shape()` and `pose()`, so a later
-element holding any Drake shape at any pose can take its place there; the box SDF (`Environment`)
-and the planner's footprints are what remain box-specific.
+Each element is a `SceneBox` (a name, a box standing on the floor (`BoxFootprint`) and the time it
+appears) or a `SceneShape` (a name, any convex Drake shape at any pose (`ContactShape`) and its
+appear time). Every consumer reads an element's Drake `shape()` and `pose()`, or its `wall()` (what
+the Environment is built from); the planner reads its `footprint` (for a SceneShape, the box of
+its horizontal extent).
 """
 
 from __future__ import annotations
@@ -25,7 +26,7 @@ from pydrake.geometry import Box, GeometryId, Rgba, Shape
 from pydrake.math import RigidTransform
 from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
 
-from wallbounce.contact.geometry import BoxFootprint, Environment
+from wallbounce.contact.geometry import BoxFootprint, ContactShape, Environment
 
 WALL_COLOR = Rgba(0.75, 0.72, 0.68, 1.0)
 OBSTACLE_COLOR = Rgba(0.85, 0.25, 0.2, 1.0)
@@ -49,6 +50,60 @@ class SceneBox:
         """X_WG: the shape's frame in world (BoxFootprint.pose)."""
         return self.footprint.pose()
 
+    def wall(self) -> BoxFootprint:
+        """What the Environment is built from: the footprint."""
+        return self.footprint
+
+
+@dataclasses.dataclass(frozen=True)
+class SceneShape:
+    """A named convex shape at any pose (a tilted wall, a table top, a pillar, a ball, a convex mesh),
+    present from `appear_time` (s)."""
+
+    name: str
+    contact_shape: ContactShape
+    appear_time: float = 0.0
+
+    def shape(self) -> Shape:
+        """The Drake shape (ContactShape.shape)."""
+        return self.contact_shape.shape()
+
+    def pose(self) -> RigidTransform:
+        """X_WG: the shape's frame in world."""
+        return self.contact_shape.pose()
+
+    def wall(self) -> ContactShape:
+        """What the Environment is built from: the shape."""
+        return self.contact_shape
+
+    @functools.cached_property
+    def footprint(self) -> BoxFootprint:
+        """For the planner: the box, yaw 0, standing on the floor, that holds the shape's horizontal
+        extent (its axis-aligned bounding box in world, from the shape's corners or its radius)."""
+        low, high = horizontal_extent(self.contact_shape)
+        centre, half = 0.5 * (low + high), 0.5 * (high - low)
+        top = max(float(high[2]), 1e-3)
+        return BoxFootprint((float(centre[0]), float(centre[1])), 0.0, (float(half[0]), float(half[1]), 0.5 * top))
+
+
+def horizontal_extent(shape: ContactShape) -> tuple[np.ndarray, np.ndarray]:
+    """(low, high) (3,) of a ContactShape's axis-aligned bounding box in world, m (a convex mesh's from
+    its hull's vertices; the others from their own corners, the round ones grown by the radius)."""
+    X = shape.pose()
+    if shape.kind == "convex":
+        hull = shape.shape().GetConvexHull()
+        points = np.array([X.multiply(hull.vertex(v)) for v in range(hull.num_vertices())])
+        return points.min(axis=0), points.max(axis=0)
+    if shape.kind == "box":
+        corners = np.array([[sx, sy, sz] for sx in (-1, 1) for sy in (-1, 1) for sz in (-1, 1)]) * 0.5 * np.asarray(
+            shape.size)
+        points = np.array([X.multiply(c) for c in corners])
+        return points.min(axis=0), points.max(axis=0)
+    radius = shape.size[0]
+    half = 0.5 * shape.size[1] if shape.kind in ("cylinder", "capsule") else 0.0
+    ends = np.array([X.multiply([0.0, 0.0, -half]), X.multiply([0.0, 0.0, half])])
+    return ends.min(axis=0) - radius, ends.max(axis=0) + radius
+
 
 @dataclasses.dataclass(frozen=True)
 class SceneGeometry:
@@ -61,16 +116,17 @@ class SceneGeometry:
 
 @dataclasses.dataclass(frozen=True)
 class Scene:
-    """The walls (always present; the hands may push on them) and the obstacles (boxes that may appear
+    """The walls (always present; the hands may push on them) and the obstacles (shapes that may appear
     later; the robot goes round them), world frame, metres."""
 
-    walls: tuple[SceneBox, ...] = ()
-    obstacles: tuple[SceneBox, ...] = ()
+    walls: tuple[SceneBox | SceneShape, ...] = ()
+    obstacles: tuple[SceneBox | SceneShape, ...] = ()
 
     @functools.cached_property
     def environment(self) -> Environment:
-        """The controllers' SDF of the walls (one object per scene: every MPC of a diagram shares it)."""
-        return Environment([w.footprint for w in self.walls])
+        """The controllers' distance field of the walls (one object per scene: every MPC of a diagram
+        shares it)."""
+        return Environment([w.wall() for w in self.walls])
 
     def wall_footprints(self) -> list[BoxFootprint]:
         """The walls' footprints, for the planner (always avoided)."""

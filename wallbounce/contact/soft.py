@@ -2,11 +2,12 @@
 
 lambda_n = f(D(FK_i(q)) - r_hand)                                      (eq. 10, 18)
 f(d)     = 0.5 f_max tanh(-alpha (d + beta)) + 0.5 f_max              (eq. 11)
-f_c,i    = lambda_n (e_normal + alpha_t e_tangent + alpha_z e_z)      (eq. 19-21)
+f_c,i    = lambda_n (e_normal + alpha_t e_tangent + alpha_z e_b)      (eq. 19-21)
 
 `d` is the gap between the hand sphere and the nearest wall (the SDF at the hand centre minus the
-hand radius). The constraints of VI-B.2 become penalty residuals r, costed as 0.5 |r|^2 (so a
-Gauss-Newton step can use their Jacobians): penetration min(d, 0), slip lambda_n * pdot (eq. 13) and
+hand radius). The frame (e_n, e_t, e_b) follows the surface at any angle (geometry.frame_from_gradient):
+on a vertical wall e_b = e_z, the paper's eq. 21. The constraints of VI-B.2 become penalty residuals
+r, costed as 0.5 |r|^2 (so a Gauss-Newton step can use their Jacobians): penetration min(d, 0), slip lambda_n * pdot (eq. 13) and
 the friction pyramid max(|alpha| - mu, 0). All functions are batched over knots and complex-step
 safe; `dynamics_and_penalty_jacobians` differentiates them analytically (tests/test_contact_implicit_mpc.py
 checks it against the complex step).
@@ -14,7 +15,7 @@ checks it against the complex step).
 
 import numpy as np
 
-from wallbounce.contact.geometry import E_Z, Environment
+from wallbounce.contact.geometry import Environment
 from wallbounce.contact.params import ContactParams
 from wallbounce.model import layout, srb
 from wallbounce.model.layout import ContactImplicitInput, HybridInput
@@ -35,14 +36,14 @@ def activation_derivatives(d, params: ContactParams):
 
 def hand_gaps(model: srb.SrbParameters, environment: Environment, x: np.ndarray,
               kinematics: srb.Kinematics | None = None):
-    """(gap (n, 2), e_normal (n, 2, 3), e_tangent (n, 2, 3), hands (n, 2, 3)) for states x (n, 16):
-    `Environment.sphere_contact` of the hand spheres.
+    """(gap (n, 2), e_normal, e_tangent, e_b (n, 2, 3), hands (n, 2, 3)) for states x (n, 16):
+    `Environment.sphere_frames` of the hand spheres.
 
     gap: distance from each hand sphere to the nearest wall, m (inf with no walls). Where there is no
     contact frame (no walls, or straight above a wall) the frame is zero, so no force can arise.
     """
     hands = srb.hand_positions(model, x, kinematics)
-    return (*environment.sphere_contact(hands, model.arms.hand_radius), hands)
+    return (*environment.sphere_frames(hands, model.arms.hand_radius), hands)
 
 
 def contact_forces(model, params: ContactParams, environment, x, alpha, kinematics=None):
@@ -55,16 +56,16 @@ def _finite(gap):
     return np.where(np.isinf(gap.real), 1e3, gap)
 
 
-def _direction(e_n, e_t, alpha):
-    """e_n + alpha_t e_t + alpha_z e_z (n, 2, 3) of eq. 21, per newton of normal force."""
+def _direction(e_n, e_t, e_b, alpha):
+    """e_n + alpha_t e_t + alpha_z e_b (n, 2, 3) of eq. 21, per newton of normal force."""
     a = alpha.reshape(-1, layout.NUM_ARMS, 2)
-    return e_n + a[..., 0:1] * e_t + a[..., 1:2] * E_Z
+    return e_n + a[..., 0:1] * e_t + a[..., 1:2] * e_b
 
 
 def _forces(params, gaps, alpha):
-    gap, e_n, e_t, _ = gaps
+    gap, e_n, e_t, e_b, _ = gaps
     normal = activation(_finite(gap), params)
-    return normal[..., None] * _direction(e_n, e_t, alpha), normal
+    return normal[..., None] * _direction(e_n, e_t, e_b, alpha), normal
 
 
 def to_hybrid_input(model, params, environment, x, u_ci, kinematics=None):
@@ -120,7 +121,7 @@ def dynamics_and_penalty_jacobians(model: srb.SrbParameters, params: ContactPara
     The chain rule through the hybrid input: xdot = f(x, u(x, u~)) with f's own Jacobians
     (srb.dynamics_jacobians), where the forces lambda_n (e_n + alpha_t e_t + alpha_z e_z) move with x
     through lambda_n = f(gap) (f'(gap) times the SDF's gradient times dFK/dx) and through the frame's
-    turn beside a wall's edge (`Environment.sphere_contact_derivatives`). The penalties' branches are taken as in the values:
+    turn where the surface curves (`Environment.sphere_frames_derivatives`). The penalties' branches are taken as in the values:
     penetration where the gap is negative, friction where |alpha| > mu; with no walls the gap is inf and
     force and gradients are zero.
     """
@@ -128,19 +129,20 @@ def dynamics_and_penalty_jacobians(model: srb.SrbParameters, params: ContactPara
     k = srb.Kinematics(model, x)
     alpha, v_j = u_ci[:, ContactImplicitInput.ALPHA], u_ci[:, ContactImplicitInput.JOINT_VELOCITY]
     hands, hands_x = srb.hand_jacobians(model, x, k)
-    gap, gradient, e_n, de_n, e_t, de_t = environment.sphere_contact_derivatives(hands, model.arms.hand_radius)
-    forces, normal = _forces(params, (gap, e_n, e_t, hands), alpha)
+    gap, gradient, e_n, de_n, e_t, de_t, e_b, de_b = environment.sphere_frames_derivatives(
+        hands, model.arms.hand_radius)
+    forces, normal = _forces(params, (gap, e_n, e_t, e_b, hands), alpha)
     slope, _ = activation_derivatives(_finite(gap), params)
     gap_x = (gradient[..., None, :] @ hands_x)[..., 0, :]  # (n, 2, 16)
     normal_x = slope[..., None] * gap_x
     a = alpha.reshape(n, layout.NUM_ARMS, 2)
-    turn = de_n + a[..., 0:1, None] * de_t  # d direction / d hand centre
-    forces_x = (_direction(e_n, e_t, alpha)[..., None] * normal_x[:, :, None]
+    turn = de_n + a[..., 0:1, None] * de_t + a[..., 1:2, None] * de_b  # d direction / d hand centre
+    forces_x = (_direction(e_n, e_t, e_b, alpha)[..., None] * normal_x[:, :, None]
                 + normal[..., None, None] * (turn @ hands_x))
     forces_alpha = np.zeros((n, layout.NUM_ARMS, 3, 4))
     for arm in range(layout.NUM_ARMS):
         forces_alpha[:, arm, :, 2 * arm] = normal[:, arm, None] * e_t[:, arm]
-        forces_alpha[:, arm, :, 2 * arm + 1] = normal[:, arm, None] * E_Z
+        forces_alpha[:, arm, :, 2 * arm + 1] = normal[:, arm, None] * e_b[:, arm]
 
     f, A, B = srb.dynamics_jacobians(model, x, _hybrid_input(u_ci, forces), k)
     B_f = B[:, :, HybridInput.CONTACT_FORCE]

@@ -48,9 +48,9 @@ _floats = functools.partial(np.ascontiguousarray, dtype=float)
 # arrays as a record of typed fields. Every field is a 3-vector or a 3 x 3 matrix unless noted.
 HandsWork = collections.namedtuple("HandsWork", ["y1", "y2", "a", "t", "t2", "joint_rotations", "R01"])
 HandsWork.__doc__ = "`_hands`' scratch: joint_rotations (3, 3, 3), one per joint of the arm."
-RowsWork = collections.namedtuple("RowsWork", ["gradient", "e_n", "e_t", "velocity", "derivative", "de_n", "de_t",
-                                               "distance"])
-RowsWork.__doc__ = "`_arm_rows`' scratch: distance, a DistanceWork."
+RowsWork = collections.namedtuple("RowsWork", ["e_n", "e_t", "e_b", "velocity", "hand_next", "derivative", "de_n",
+                                               "de_t", "de_b"])
+RowsWork.__doc__ = "`_arm_rows`' scratch (hand_next: the hand at the stage's end, set by the caller)."
 DynamicsWork = collections.namedtuple("DynamicsWork", [
     "r", "omega", "v_ball", "t", "t2", "s", "gravity", "N", "axis", "I_omega", "omega_j", "r_j", "dN",
     "W", "I_P", "temp", "R_T", "explicit", "dW_T", "qd", "dA_v", "A_b", "A_inv", "dv", "D_v"])
@@ -60,13 +60,14 @@ DynamicsWork.__doc__ = ("`_dynamics`' scratch: dW_T (3, 3, 3); qd, dA_v (5,); A_
 
 @dataclasses.dataclass(frozen=True)
 class CompiledModel:
-    """What the compiled code reads, as arrays: the SRB parameters, the walls, the friction coefficient.
+    """What the compiled code reads, as arrays: the SRB parameters, the friction coefficient, and the
+    environment whose SceneGraph is queried at the hands (the one object outside the compiled code).
 
     constants: [effective_mass (kg), upper_mass (kg), ball_radius (m), gravity (m/s^2), hand_radius (m), mu].
     com_B (3,), inertia_B (3, 3), shoulder (2, 3), axes (2, 3, 3), elbow (2, 3), wrist (2, 3): as in
     srb.SrbParameters and srb.ArmKinematics.
-    walls (m, 8): `Environment.box_array` (per box [centre x, y, z (m), cos yaw, sin yaw, half extents
-    x, y, z (m)]).
+    shape_table, planes: `Environment.shape_table` and `Environment.planes` (compiled_geometry's view
+    of the shapes, for the gradient's turn).
     """
 
     constants: np.ndarray
@@ -76,7 +77,9 @@ class CompiledModel:
     axes: np.ndarray
     elbow: np.ndarray
     wrist: np.ndarray
-    walls: np.ndarray
+    environment: Environment
+    shape_table: np.ndarray
+    planes: np.ndarray
 
     @staticmethod
     def build(model: srb.SrbParameters, environment: Environment, contact: ContactParams) -> "CompiledModel":
@@ -86,7 +89,7 @@ class CompiledModel:
                                 arms.hand_radius, contact.mu], float),
             com_B=_floats(model.com_B), inertia_B=_floats(model.inertia_B), shoulder=_floats(arms.shoulder),
             axes=_floats(arms.axes), elbow=_floats(arms.elbow), wrist=_floats(arms.wrist),
-            walls=environment.box_array())
+            environment=environment, shape_table=_floats(environment.shape_table), planes=_floats(environment.planes))
         # Compiled (or loaded from numba's cache) here, where the MPC is built, not at its first tick.
         linearize(compiled, np.zeros((1, NX)), np.zeros((1, NU)), np.ones(1))
         return compiled
@@ -96,13 +99,21 @@ def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndar
     """((F, dF/dx, dF/du), (g, dg/dx, dg/du)) of the stages from states x (n, 16), inputs u (n, 15)
     and durations dt (n,) s: F = x + dt f(x, u) (n, 16) with its Jacobians (n, 16, 16), (n, 16, 15),
     and both arms' contact rows g (n, 24) with theirs (n, 24, 16), (n, 24, 15): what
-    `HybridProblem.dynamics` and `HybridProblem._chained_rows` give."""
+    `HybridProblem.dynamics` and `HybridProblem._chained_rows` give.
+
+    Three passes: the compiled stages (dynamics, and the hands at x_k and at F with FK's Jacobians),
+    one SceneGraph query of the environment at those 4 n hand centres (distance, gradient, nearest
+    shape), and the compiled rows."""
     n = x.shape[0]
     dynamics = np.empty((n, NX)), np.empty((n, NX, NX)), np.empty((n, NX, NU))
     rows = np.empty((n, 2 * ROWS)), np.empty((n, 2 * ROWS, NX)), np.empty((n, 2 * ROWS, NU))
+    hands, P_x = np.empty((2, n, 2, 3)), np.zeros((2, n, 2, 3, NX))  # [0]: at x_k, [1]: at F(x_k, u_k)
     c = compiled
-    _linearize(_floats(x), _floats(u), _floats(dt).reshape(-1), c.constants, c.com_B, c.inertia_B, c.shoulder,
-               c.axes, c.elbow, c.wrist, c.walls, *dynamics, *rows)
+    x, u, dt = _floats(x), _floats(u), _floats(dt).reshape(-1)
+    _stages(x, u, dt, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow, c.wrist, *dynamics, hands, P_x)
+    distance, gradient, index = c.environment.query(hands.reshape(-1, 3))
+    _all_rows(u, dt, c.constants, c.shape_table, c.planes, hands, P_x, distance.reshape(2, n, 2),
+              gradient.reshape(2, n, 2, 3), index.reshape(2, n, 2), dynamics[1], dynamics[2], *rows)
     return dynamics, rows
 
 
@@ -318,78 +329,79 @@ def _dynamics_work():
 # --- contact rows (hybrid.rows_and_jacobians) -----------------------------------------------------
 
 @_jit
-def _arm_rows(hand, hand_next, force, dt, walls, hand_radius, mu, rows, R_p, R_next, R_f, work):
+def _arm_rows(hand, gradient_here, distance_here, index_here, gap, gradient, force, dt, table, planes, mu,
+              rows, R_p, R_next, R_f, work):
     """One arm's rows (12,) over a stage and their Jacobians (12, 3) with respect to its hand at both
     ends and its force, into the arrays given (R_p and R_next zero outside the rows written, R_f
-    zero outside rows 4-8 and the identity of rows 9-11): hybrid.rows_and_jacobians.
-    `work`: a RowsWork."""
-    gradient, e_n, e_t, velocity = work.gradient, work.e_n, work.e_t, work.velocity
-    derivative, de_n, de_t = work.derivative, work.de_n, work.de_t
-    compiled_geometry.distance_derivatives(hand, walls, gradient, derivative, work.distance)
-    compiled_geometry.contact_frame(gradient, derivative, e_n, de_n)
-    e_t[0], e_t[1], e_t[2] = e_n[1], -e_n[0], 0.0  # e_n x e_z
-    for k in range(3):
-        de_t[0, k], de_t[1, k], de_t[2, k] = de_n[1, k], -de_n[0, k], 0.0
-    gap = compiled_geometry.distance_derivatives(hand_next, walls, gradient, derivative, work.distance) - hand_radius
+    zero outside rows 4-8 and the identity of rows 9-11): hybrid.rows_and_jacobians. The hand's
+    query (gradient (3,), distance, nearest shape's index) at this knot gives the frame; the gap (m)
+    and gradient (3,) at the next knot's hand, the gap row. `work`: a RowsWork."""
+    e_n, e_t, e_b, velocity = work.e_n, work.e_t, work.e_b, work.velocity
+    derivative, de_n, de_t, de_b = work.derivative, work.de_n, work.de_t, work.de_b
+    if index_here < 0:
+        derivative[:] = 0.0
+    else:
+        compiled_geometry.gradient_derivative(hand, distance_here, gradient_here, table[index_here], planes,
+                                              derivative)
+    compiled_geometry.frame(gradient_here, derivative, e_n, de_n, e_t, de_t, e_b, de_b)
+    hand_next = work.hand_next
     for i in range(3):
         velocity[i] = (hand_next[i] - hand[i]) / dt
     normal, tangent = compiled_algebra.dot3(force, e_n), compiled_algebra.dot3(force, e_t)
+    across = compiled_algebra.dot3(force, e_b)
     mu_normal = mu * normal
-    rows[0], rows[1], rows[2] = compiled_algebra.dot3(velocity, e_n), compiled_algebra.dot3(velocity, e_t), velocity[2]
+    rows[0], rows[1] = compiled_algebra.dot3(velocity, e_n), compiled_algebra.dot3(velocity, e_t)
+    rows[2] = compiled_algebra.dot3(velocity, e_b)
     rows[3] = 1e3 if np.isinf(gap) else gap  # far from any wall: it only ever meets ">= 0"
     rows[4] = normal
     rows[5], rows[6] = tangent - mu_normal, -tangent - mu_normal
-    rows[7], rows[8] = force[2] - mu_normal, -force[2] - mu_normal
+    rows[7], rows[8] = across - mu_normal, -across - mu_normal
     rows[9], rows[10], rows[11] = force[0], force[1], force[2]
     for k in range(3):
-        # (v, f) . d(e_n, e_t)/dp: the frame turns with the hand beside a wall's edge.
+        # (v, f) . d(e_n, e_t, e_b)/dp: the frame turns with the hand where the surface curves.
         v_de_n = velocity[0] * de_n[0, k] + velocity[1] * de_n[1, k] + velocity[2] * de_n[2, k]
         v_de_t = velocity[0] * de_t[0, k] + velocity[1] * de_t[1, k] + velocity[2] * de_t[2, k]
+        v_de_b = velocity[0] * de_b[0, k] + velocity[1] * de_b[1, k] + velocity[2] * de_b[2, k]
         f_de_n = force[0] * de_n[0, k] + force[1] * de_n[1, k] + force[2] * de_n[2, k]
         f_de_t = force[0] * de_t[0, k] + force[1] * de_t[1, k] + force[2] * de_t[2, k]
+        f_de_b = force[0] * de_b[0, k] + force[1] * de_b[1, k] + force[2] * de_b[2, k]
         R_p[0, k] = -e_n[k] / dt + v_de_n
         R_p[1, k] = -e_t[k] / dt + v_de_t
+        R_p[2, k] = -e_b[k] / dt + v_de_b
         R_p[4, k] = f_de_n
         R_p[5, k], R_p[6, k] = -mu * f_de_n + f_de_t, -mu * f_de_n - f_de_t
-        R_p[7, k] = R_p[8, k] = -mu * f_de_n
-        R_next[0, k], R_next[1, k] = e_n[k] / dt, e_t[k] / dt
+        R_p[7, k], R_p[8, k] = -mu * f_de_n + f_de_b, -mu * f_de_n - f_de_b
+        R_next[0, k], R_next[1, k], R_next[2, k] = e_n[k] / dt, e_t[k] / dt, e_b[k] / dt
         R_next[3, k] = gradient[k]
         R_f[4, k] = e_n[k]
         R_f[5, k], R_f[6, k] = -mu * e_n[k] + e_t[k], -mu * e_n[k] - e_t[k]
-        R_f[7, k] = R_f[8, k] = -mu * e_n[k]
-    R_p[2, 2], R_next[2, 2] = -1.0 / dt, 1.0 / dt
-    R_f[7, 2] += 1.0
-    R_f[8, 2] -= 1.0
+        R_f[7, k], R_f[8, k] = -mu * e_n[k] + e_b[k], -mu * e_n[k] - e_b[k]
 
 
 @_jit
 def _arm_rows_work():
     v = np.empty
-    return RowsWork(v(3), v(3), v(3), v(3), v((3, 3)), v((3, 3)), v((3, 3)), compiled_geometry.distance_work())
+    return RowsWork(v(3), v(3), v(3), v(3), v(3), v((3, 3)), v((3, 3)), v((3, 3)), v((3, 3)))
 
 
 # --- the stages ------------------------------------------------------------------------------------------
 
 @_jit
-def _linearize(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wrist, walls,
-               F, F_x, F_u, g, G_x, G_u):
-    """`linearize`, into its output arrays."""
-    ball_radius, hand_radius, mu = constants[2], constants[4], constants[5]
+def _stages(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wrist, F, F_x, F_u, hands, P_x):
+    """The dynamics of `linearize` into F, F_x, F_u, and the hand centres hands[0, k] = FK(x_k),
+    hands[1, k] = FK(F_k) (2, n, 2, 3) with their Jacobians P_x (2, n, 2, 3, 16) (zero where FK does
+    not depend on the state)."""
+    ball_radius = constants[2]
     R, W_T = np.empty((3, 3)), np.empty((3, 3))
-    hands, offsets, J_world = np.empty((2, 3)), np.empty((2, 3)), np.empty((2, 3, 3))
-    hands_next, offsets_next, J_world_next = np.empty((2, 3)), np.empty((2, 3)), np.empty((2, 3, 3))
-    P_x, P_next_x = np.zeros((2, 3, NX)), np.zeros((2, 3, NX))
+    offsets, J_world = np.empty((2, 3)), np.empty((2, 3, 3))
     f, A, B = np.zeros(NX), np.zeros((NX, NX)), np.zeros((NX, NU))
     _input_matrix_template(B)
-    rows, R_p, R_next, R_f = np.empty(ROWS), np.zeros((ROWS, 3)), np.zeros((ROWS, 3)), np.zeros((ROWS, 3))
-    for i in range(3):
-        R_f[9 + i, i] = 1.0
-    through_next = np.empty((ROWS, NX))
-    hands_work, dynamics_work, rows_work = _hands_work(), _dynamics_work(), _arm_rows_work()
+    hands_work, dynamics_work = _hands_work(), _dynamics_work()
     for k in range(x.shape[0]):
         xk, uk, h = x[k], u[k], dt[k]
         _rotation(xk[_EULER], xk[_EULER + 1], xk[_EULER + 2], R, W_T)
-        _hands(xk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands, offsets, J_world, P_x, hands_work)
+        _hands(xk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands[0, k], offsets, J_world, P_x[0, k],
+               hands_work)
         _dynamics(xk, uk, R, W_T, offsets, J_world, constants, com_B, inertia_B, f, A, B, dynamics_work)
         for i in range(NX):
             F[k, i] = xk[i] + h * f[i]
@@ -397,21 +409,36 @@ def _linearize(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wri
                 F_x[k, i, j] = h * A[i, j] + (1.0 if i == j else 0.0)
             for j in range(NU):
                 F_u[k, i, j] = h * B[i, j]
-        # The rows at FK(x_k) and FK(F), chained through FK's and the step's Jacobians:
-        # HybridProblem._chained_rows.
         Fk = F[k]
         _rotation(Fk[_EULER], Fk[_EULER + 1], Fk[_EULER + 2], R, W_T)
-        _hands(Fk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands_next, offsets_next, J_world_next,
-               P_next_x, hands_work)
+        _hands(Fk, R, W_T, ball_radius, shoulder, axes, elbow, wrist, hands[1, k], offsets, J_world, P_x[1, k],
+               hands_work)
+
+
+@_jit
+def _all_rows(u, dt, constants, table, planes, hands, P_x, distance, gradient, index, F_x, F_u, g, G_x, G_u):
+    """The rows of `linearize` at the hands of `_stages` (hands, P_x) and the query there (distance
+    (2, n, 2), gradient (2, n, 2, 3), index (2, n, 2)), chained through FK's and the step's Jacobians
+    (HybridProblem._chained_rows), into g, G_x, G_u."""
+    hand_radius, mu = constants[4], constants[5]
+    rows, R_p, R_next, R_f = np.empty(ROWS), np.zeros((ROWS, 3)), np.zeros((ROWS, 3)), np.zeros((ROWS, 3))
+    for i in range(3):
+        R_f[9 + i, i] = 1.0
+    through_next = np.empty((ROWS, NX))
+    work = _arm_rows_work()
+    for k in range(u.shape[0]):
+        uk, h = u[k], dt[k]
         for arm in range(2):
             force = uk[_FORCE + 3 * arm:_FORCE + 3 * arm + 3]
-            _arm_rows(hands[arm], hands_next[arm], force, h, walls, hand_radius, mu, rows, R_p, R_next, R_f,
-                      rows_work)
+            work.hand_next[:] = hands[1, k, arm]
+            _arm_rows(hands[0, k, arm], gradient[0, k, arm], distance[0, k, arm], index[0, k, arm],
+                      distance[1, k, arm] - hand_radius, gradient[1, k, arm], force, h, table, planes, mu,
+                      rows, R_p, R_next, R_f, work)
             first = arm * ROWS
             g[k, first:first + ROWS] = rows
-            compiled_algebra.matrix_matrix_into(R_next, P_next_x[arm], through_next, False)  # d rows / d x_{k+1}
+            compiled_algebra.matrix_matrix_into(R_next, P_x[1, k, arm], through_next, False)  # d rows / d x_{k+1}
             G_x_arm, G_u_arm = G_x[k, first:first + ROWS], G_u[k, first:first + ROWS]
-            compiled_algebra.matrix_matrix_into(R_p, P_x[arm], G_x_arm, False)
+            compiled_algebra.matrix_matrix_into(R_p, P_x[0, k, arm], G_x_arm, False)
             compiled_algebra.matrix_matrix_into(through_next, F_x[k], G_x_arm, True)
             compiled_algebra.matrix_matrix_into(through_next, F_u[k], G_u_arm, False)
             for i in range(ROWS):
