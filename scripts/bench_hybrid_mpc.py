@@ -6,7 +6,10 @@ robot heads for a wall 0.7 m ahead at 1 m/s, asked to hold 0.2 m from its start,
 per tick the wall time, SQP and QP iterations, success and the plan's worst contact-row violation, over
 at least 200 ticks at 200 Hz. On a few recorded states it then solves the same problem with SNOPT and
 Ipopt (warm-started from the real-time plan). Prints medians, writes docs/benchmarks/bench_hybrid_mpc.json.
-Usage: python3 scripts/bench_hybrid_mpc.py [--ticks 200] [--exact-states 3] [--solver piqp|clarabel|osqp] [--output FILE]
+With --scenario FILE the environment is that scenario's walls and surfaces instead (the loop, its
+start and its schedule stay: the shipped pillar_turn.yaml's pillar stands where the left hand meets it).
+Usage: python3 scripts/bench_hybrid_mpc.py [--ticks 200] [--exact-states 3] [--solver piqp|clarabel|osqp]
+       [--scenario FILE] [--output FILE]
 """
 
 import argparse
@@ -54,9 +57,15 @@ def main():
     parser.add_argument("--exact-states", type=int, default=3)
     parser.add_argument("--solver", default=hybrid_mpc_params().solver, choices=["piqp", "active_set", "clarabel", "osqp"],
                         help="the real-time path's QP solver (default: the hybrid MPC's own)")
+    parser.add_argument("--scenario", type=Path, help="take the environment from this scenario file")
     parser.add_argument("--output", type=Path)
     args = parser.parse_args()
     model, environment, contact = wall_ahead_world()
+    if args.scenario is not None:
+        from wallbounce.sim.builder import scene_of
+        from wallbounce.sim.scenario import load_scenario
+
+        environment = scene_of(load_scenario(args.scenario)).environment
     results = {}
     for n in (10, 20, 50):
         params = MpcParams(num_intervals=n, rate=200.0, solver=args.solver)
@@ -77,6 +86,7 @@ def main():
             row["exact"] = exact_on_states(records, make_problem, args.exact_states, max_iterations=200)
         results[f"N{n}"] = row
     path = write_results("bench_hybrid_mpc", {"budget_ms": 5.0, "paper_ms": 1.98, "qp_solver": args.solver,
+                                              "scenario": str(args.scenario or "wall ahead"),
                                               "results": results}, args.output)
     print(f"wrote {path}")
 

@@ -39,13 +39,15 @@ HOSTILE = {
     "bools": [[1], True],
 }
 # Rules that link fields, or that no one field states (each checked in tests/test_scenario.py).
-CROSS_FIELD_KEYS = ("initial.position", "initial.lean_deg", "walls/obstacles", "walls[0].end",
+CROSS_FIELD_KEYS = ("initial.position", "initial.lean_deg", "walls/obstacles", "walls[0].end", "surfaces[0].size",
+                    "surfaces[0].mesh",
                     "contact.min_normal_force", "plant", "overrides.latency", "vary.")
 # Values that load as something else, as documented: a wall or obstacle without a name is named by its index.
-LOADS_AS = {(("walls", 0, "name"), ""): "wall_0", (("obstacles", 0, "name"), ""): "obstacle_0"}
+LOADS_AS = {(("walls", 0, "name"), ""): "wall_0", (("obstacles", 0, "name"), ""): "obstacle_0",
+            (("surfaces", 0, "name"), ""): "surface_0"}
 # Items of lists of records start from one that is valid and far from the robot.
 LIST_ITEMS = {"walls": {"start": [5.0, -1.0], "end": [5.0, 1.0]}, "obstacles": {"center": [5.0, 5.0]},
-              "pushes": {}}
+              "surfaces": {"position": [5.0, 5.0, 1.0]}, "pushes": {}}
 
 
 def _fields(schema) -> list[tuple[str, typing.Any, object]]:

@@ -11,9 +11,11 @@ from __future__ import annotations
 import textwrap
 from pathlib import Path
 
+import numpy as np
 import pytest
 from pydrake.multibody.plant import MultibodyPlantConfig
 
+from wallbounce.sim.builder import scene_of
 from wallbounce.sim.scenario import DIAGRAMS_DIR, Obstacle, Scenario, ScenarioError, Wall, load_scenario
 
 # wallbounce/diagrams/hardware.yaml is the hardware configuration, not a scenario (tests/test_lcm_hardware.py loads it).
@@ -183,6 +185,17 @@ FAILURES = [
      " {name: a, start: [2, -1], end: [2, 1]}]\n", "walls/obstacles", "unique"),
     ("duplicate_wall_obstacle_names", FAR_WALL.replace("start:", "name: box, start:")
      + "obstacles: [{name: box, center: [2, 2]}]\n", "walls/obstacles", "unique"),
+    ("surface_unknown_kind", "surfaces: [{kind: cone}]\n", "surfaces[0].kind", "one of"),
+    ("surface_sizes_of_another_kind", "surfaces: [{kind: cylinder, size: [0.1, 1.0, 2.0]}]\n",
+     "surfaces[0].size", "2 sizes"),
+    ("surface_zero_radius", "surfaces: [{kind: sphere, size: [0.0]}]\n", "surfaces[0].size", "positive"),
+    ("convex_surface_without_mesh", "surfaces: [{kind: convex, size: [1.0]}]\n", "surfaces[0].mesh", "mesh"),
+    ("convex_surface_mesh_missing", "surfaces: [{kind: convex, size: [1.0], mesh: none.obj}]\n",
+     "surfaces[0].mesh", "no such file"),
+    ("surface_wall_names", FAR_WALL.replace("start:", "name: a, start:")
+     + "surfaces: [{name: a, position: [3, 3, 1]}]\n", "walls/obstacles", "unique"),
+    ("pillar_through_origin", "surfaces: [{kind: cylinder, size: [0.2, 2.0], position: [0.1, 0.0, 1.0]}]\n",
+     "initial.position", "ball_collision"),
     ("mass_offset_minus_one", "plant_error: {body_mass_offset: -1.0}\n", "plant_error.body_mass_offset",
      "above -1"),
     ("com_offset_wrong_length", "plant_error: {body_com_offset: [0.01, 0.0]}\n", "plant_error.body_com_offset",
@@ -249,3 +262,27 @@ def test_the_scene_of_a_scenario_holds_its_walls_and_obstacles(tmp_path):
         ("north", s.walls[0].footprint(), 0.0), ("wall_1", s.walls[1].footprint(), 0.0)]
     assert scene.timed_obstacles() == [("obstacle_0", s.obstacles[0].footprint(), 1.25)]
     assert scene.environment.walls == [s.walls[0].footprint(), s.walls[1].footprint()]
+
+
+def test_surfaces_of_every_kind_reach_the_scene(tmp_path):
+    (tmp_path / "cube.obj").write_text("v -1 -1 -1\nv 1 -1 -1\nv 1 1 -1\nv -1 1 -1\nv -1 -1 1\nv 1 -1 1\n"
+                                       "v 1 1 1\nv -1 1 1\nf 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n")
+    path = write(tmp_path, "surfaces.yaml", """
+surfaces:
+  - {name: leaning, kind: box, size: [0.1, 3.0, 2.5], position: [1.5, 0.0, 1.2], rpy_deg: [0.0, 20.0, 0.0]}
+  - {kind: cylinder, size: [0.12, 2.0], position: [0.0, 1.5, 1.0]}
+  - {kind: sphere, size: [0.2], position: [-1.5, 0.0, 1.0]}
+  - {kind: capsule, size: [0.1, 1.0], position: [0.0, -1.5, 1.0], rpy_deg: [90.0, 0.0, 0.0]}
+  - {kind: convex, size: [0.2], mesh: cube.obj, position: [-1.5, -1.5, 0.2]}
+""")
+    s = load_scenario(path)
+    assert [x.name for x in s.surfaces] == ["leaning", "surface_1", "surface_2", "surface_3", "surface_4"]
+    assert s.surfaces[4].mesh == str(tmp_path / "cube.obj")
+    scene = scene_of(s)
+    assert [w.name for w in scene.walls] == [x.name for x in s.surfaces]
+    # The leaning face's normal, from the environment the controllers query: 20 degrees from the horizontal.
+    _, normal = scene.environment.signed_distance_and_normal(np.array([[1.0, 0.0, 1.2]]))
+    np.testing.assert_allclose(normal[0], [-np.cos(np.radians(20.0)), 0.0, np.sin(np.radians(20.0))], atol=1e-12)
+    # The pillar's planner footprint: its horizontal extent.
+    pillar = scene.walls[1].footprint
+    assert pillar.center_xy == pytest.approx((0.0, 1.5)) and pillar.half_extents == pytest.approx((0.12, 0.12, 1.0))

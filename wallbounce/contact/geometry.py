@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import operator
 
 import numpy as np
 from pydrake.geometry import (
@@ -39,6 +40,7 @@ from wallbounce.contact import compiled_geometry
 E_Z = np.array([0.0, 0.0, 1.0])
 E_X = np.array([1.0, 0.0, 0.0])
 SHAPE_KINDS = ("box", "sphere", "cylinder", "capsule", "convex")
+_BY_DISTANCE = operator.attrgetter("distance")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -184,19 +186,22 @@ class Environment:
 
     def query(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(D (n,) m, ∇D (n, 3), nearest shape's index (n,) int) at real points (n, 3): the nearest of
-        SceneGraph's `ComputeSignedDistanceToPoint` results; inf, zero and -1 with no shapes."""
+        SceneGraph's `ComputeSignedDistanceToPoint` results (the first of equals); inf, zero and -1
+        with no shapes."""
         points = np.asarray(points_W, float).reshape(-1, 3)
         n = len(points)
-        distance, gradient, index = np.full(n, np.inf), np.zeros((n, 3)), np.full(n, -1, np.int64)
-        if self.shapes:
-            query, ids = self._query, self._index
-            for k in range(n):
-                best = None
-                for result in query.ComputeSignedDistanceToPoint(points[k]):
-                    if best is None or result.distance < best.distance:
-                        best = result
-                distance[k], gradient[k], index[k] = best.distance, best.grad_W, ids[best.id_G]
-        return distance, gradient, index
+        if not self.shapes:
+            return np.full(n, np.inf), np.zeros((n, 3)), np.full(n, -1, np.int64)
+        # One binding call a point, and every field read once: the bindings' overhead is the cost.
+        compute = self._query.ComputeSignedDistanceToPoint
+        if len(self.shapes) == 1:
+            nearest = [compute(p)[0] for p in points]
+            index = np.zeros(n, np.int64)
+        else:
+            nearest = [min(compute(p), key=_BY_DISTANCE) for p in points]
+            index = np.array([self._index[result.id_G] for result in nearest], np.int64)
+        return (np.array([result.distance for result in nearest], float).reshape(n),
+                np.array([result.grad_W for result in nearest], float).reshape(n, 3), index)
 
     def distance_derivatives(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(D (n,), ∇D (n, 3), d∇D / d point (n, 3, 3)) at real points (n, 3): `query` and

@@ -88,7 +88,7 @@ class SceneShape:
 
 def horizontal_extent(shape: ContactShape) -> tuple[np.ndarray, np.ndarray]:
     """(low, high) (3,) of a ContactShape's axis-aligned bounding box in world, m (a convex mesh's from
-    its hull's vertices; the others from their own corners, the round ones grown by the radius)."""
+    its hull's vertices, a box's from its corners, the round shapes' from their axis and radius)."""
     X = shape.pose()
     if shape.kind == "convex":
         hull = shape.shape().GetConvexHull()
@@ -99,10 +99,13 @@ def horizontal_extent(shape: ContactShape) -> tuple[np.ndarray, np.ndarray]:
             shape.size)
         points = np.array([X.multiply(c) for c in corners])
         return points.min(axis=0), points.max(axis=0)
+    # Round shapes about the axis a (the shape's z): |a_i| L + r, a cylinder's discs r sqrt(1 - a_i^2).
     radius = shape.size[0]
     half = 0.5 * shape.size[1] if shape.kind in ("cylinder", "capsule") else 0.0
-    ends = np.array([X.multiply([0.0, 0.0, -half]), X.multiply([0.0, 0.0, half])])
-    return ends.min(axis=0) - radius, ends.max(axis=0) + radius
+    axis = np.abs(X.rotation().matrix()[:, 2])
+    disc = np.sqrt(np.maximum(1.0 - axis * axis, 0.0)) if shape.kind == "cylinder" else 1.0
+    extent = axis * half + radius * disc
+    return X.translation() - extent, X.translation() + extent
 
 
 @dataclasses.dataclass(frozen=True)

@@ -15,9 +15,10 @@ import math
 from pathlib import Path
 
 import numpy as np
+from pydrake.math import RigidTransform, RollPitchYaw
 from pydrake.multibody.plant import MultibodyPlantConfig
 
-from wallbounce.contact.geometry import BoxFootprint
+from wallbounce.contact.geometry import SHAPE_KINDS, BoxFootprint, ContactShape
 from wallbounce.contact.params import ContactParams
 from wallbounce.control.arm_controller import ArmControllerParams
 from wallbounce.control.body_controller import BodyControllerParams
@@ -63,6 +64,39 @@ class Wall:
 
     def footprint(self) -> BoxFootprint:
         return BoxFootprint.from_segment(self.start, self.end, self.thickness, self.height)
+
+
+@dataclasses.dataclass
+class Surface:
+    """A convex shape the hands may push on, at any pose: a tilted wall, a table top, a pillar.
+
+    kind: box, sphere, cylinder, capsule or convex. size (m): a box's full extents [x, y, z]; a
+    sphere's [radius]; a cylinder's or capsule's [radius, length], along the shape's z; a convex
+    mesh's [scale]. position: the shape's centre (world, m); rpy_deg: its frame's roll, pitch and yaw
+    (deg, Drake's RollPitchYaw: R = Rz(yaw) Ry(pitch) Rx(roll)). mesh: a convex mesh's OBJ file, relative
+    to the scenario file's folder (made absolute when the file is read; Drake takes its convex hull).
+    """
+
+    name: str = bounded("", pattern=f"({PATH_NAME})?")
+    kind: str = bounded("box", choices=SHAPE_KINDS)
+    size: list[float] = positive(default_factory=lambda: [0.1, 2.0, 2.0], lengths=(1, 2, 3))
+    position: list[float] = bounded(default_factory=lambda: [1.0, 0.0, 1.0], lengths=(3,))
+    rpy_deg: list[float] = bounded(default_factory=lambda: [0.0, 0.0, 0.0], lengths=(3,))
+    mesh: str = ""
+
+    def problems(self):
+        wanted = {"box": 3, "sphere": 1, "cylinder": 2, "capsule": 2, "convex": 1}[self.kind]
+        if len(self.size) != wanted:
+            yield "size", f"a {self.kind} has {wanted} sizes, got {len(self.size)}"
+        if self.kind == "convex" and not self.mesh:
+            yield "mesh", "a convex surface needs its mesh file"
+        if self.kind != "convex" and self.mesh:
+            yield "mesh", f"only a convex surface has a mesh file, not a {self.kind}"
+
+    def contact_shape(self) -> ContactShape:
+        """The ContactShape."""
+        X_WG = RigidTransform(RollPitchYaw(np.radians(self.rpy_deg)), np.asarray(self.position, float))
+        return ContactShape.at(self.kind, self.size, X_WG, self.mesh)
 
 
 @dataclasses.dataclass
@@ -210,6 +244,8 @@ class Scenario:
         "penetration_allowance": POSITIVE, "stiction_tolerance": POSITIVE,
         "sap_near_rigid_threshold": Bound(low=0.0)})
     walls: list[Wall] = bounded(default_factory=list, max_items=MAX_ITEMS)
+    # Shapes at any pose the hands may push on too (walls, in the scene: Scene.walls).
+    surfaces: list[Surface] = bounded(default_factory=list, max_items=MAX_ITEMS)
     obstacles: list[Obstacle] = bounded(default_factory=list, max_items=MAX_ITEMS)
     initial: InitialState = dataclasses.field(default_factory=InitialState)
     pushes: list[Push] = bounded(default_factory=list, max_items=MAX_ITEMS)
@@ -245,11 +281,20 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     scenario = parse_typed(text, Scenario, source, ScenarioError)
     for i, wall in enumerate(scenario.walls):
         wall.name = wall.name or f"wall_{i}"
+    for i, surface in enumerate(scenario.surfaces):
+        surface.name = surface.name or f"surface_{i}"
     for i, obstacle in enumerate(scenario.obstacles):
         obstacle.name = obstacle.name or f"obstacle_{i}"
-    names = [w.name for w in scenario.walls] + [o.name for o in scenario.obstacles]
+    names = ([w.name for w in scenario.walls] + [s.name for s in scenario.surfaces]
+             + [o.name for o in scenario.obstacles])
     if len(names) != len(set(names)):
         raise ScenarioError(source, "walls/obstacles", f"names must be unique, got {names}")
+    folder = Path(source).resolve().parent if source != "<string>" else Path.cwd()
+    for i, surface in enumerate(scenario.surfaces):  # a relative mesh path is the scenario file's
+        if surface.mesh:
+            surface.mesh = str(folder / surface.mesh)
+            if not Path(surface.mesh).is_file():
+                raise ScenarioError(source, f"surfaces[{i}].mesh", f"no such file: {surface.mesh}")
     _check_plant_config(scenario.plant, source)
     _check_initial_clearance(scenario, source)
     return scenario
@@ -284,7 +329,7 @@ def _check_initial_clearance(s: Scenario, source: str) -> None:
     """
     from wallbounce.sim.builder import build_robot_plant, set_initial_state
 
-    if not s.walls and not s.obstacles:
+    if not s.walls and not s.surfaces and not s.obstacles:
         return
     plant, scene_graph, diagram, instance, geometry_names = build_robot_plant(s)
     context = diagram.CreateDefaultContext()
