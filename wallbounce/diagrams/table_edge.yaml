@@ -1,6 +1,6 @@
-# Beyond the paper (issue 21): a table's top edge within reach. A table top (0.45 m high, 5 cm thick,
-# below the hands' 0.53 m with the arms nominal) stands ahead, its near edge 0.5 m from the ball
-# centre; the robot is shoved towards it and may
+# Beyond the paper (issue 21): a table's top edge within reach. A table top (0.5 m high, 5 cm thick,
+# just below the hands' 0.53 m with the arms nominal) stands ahead, its near edge 0.6 m from the ball
+# centre (nearer, the leaning column met it); the robot is shoved towards it and may
 # push on the edge, whose normal turns from the edge's front face to its top (the frame follows it).
 # With `arm_contacts: false` the same run is the ball-drive baseline.
 name: table_edge
@@ -11,13 +11,13 @@ surfaces:
   - name: table_top
     kind: box
     size: [0.8, 1.6, 0.05]
-    position: [0.9, 0.0, 0.425]
+    position: [1.0, 0.0, 0.475]
 initial:
   position: [0.0, 0.0]
 pushes:
   - start: 0.5
     duration: 0.3
-    magnitude: 60.0
+    magnitude: 45.0
     direction_deg: 0.0
     height: 0.7
 latency:
