@@ -6,8 +6,8 @@ real part, so f(x + i h e_k) = f(x) + i h df/dx e_k to machine precision for h =
 derivatives with no step-size trade-off. All perturbations of all knots are stacked into one batch
 and evaluated in a single vectorised call. Both MPCs use analytic Jacobians (srb, hybrid_contact,
 soft.dynamics_and_penalty_jacobians), which the tests check against this and which cost a
-fraction as much (scripts/bench_models.py); the contact frame's turn beside a wall's edge included
-(Environment.contact_frame_derivative).
+fraction as much (scripts/bench_models.py); the contact frame's turn where a surface curves included
+(Environment.sphere_frames_derivatives).
 """
 
 import numpy as np
