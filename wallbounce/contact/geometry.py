@@ -334,7 +334,8 @@ def frame_from_gradient(gradient: np.ndarray) -> tuple[np.ndarray, np.ndarray, n
     zero = 0.0 * g[:, 0]
     h = np.where((horizontal > compiled_geometry.HORIZONTAL)[:, None],
                  np.stack([g[:, 1], -g[:, 0], zero], -1), np.stack([zero, g[:, 2], -g[:, 1]], -1))
-    e_t = h / np.sqrt(np.sum(h * h, axis=1, keepdims=True))
+    with np.errstate(invalid="ignore"):  # no shapes: the NaN normal gives a NaN frame
+        e_t = h / np.sqrt(np.sum(h * h, axis=1, keepdims=True))
     return g, e_t, np.cross(e_t, g)
 
 
