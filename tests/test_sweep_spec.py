@@ -6,11 +6,13 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from pydrake.common.yaml import yaml_dump_typed
 from sweep_helpers import BASE, SHORT_SWEEP, write_sweep
 
 from wallbounce import cli
-from wallbounce.sim.scenario import DIAGRAMS_DIR, ScenarioError
-from wallbounce.sweep import SweepError, apply_parameters, load_sweep, parse_sweep
+from wallbounce.sim.scenario import DIAGRAMS_DIR, Scenario, ScenarioError
+from wallbounce.sweep import SweepError, load_sweep, parse_sweep, trial_tasks
+from wallbounce.sweep.trial import trial_scenario
 
 SHIPPED = sorted((DIAGRAMS_DIR / "sweeps").glob("*.yaml"))
 MEASURED_LATENCY = Path(__file__).parent / "data" / "measured_latency.yaml"
@@ -25,8 +27,58 @@ def test_shipped_sweep_loads_and_samples(path):
     sweep = load_sweep(path)
     scenario = sweep.base_scenario()
     assert not scenario.visualization.meshcat
-    for trial in range(3):
-        apply_parameters(scenario, sweep.parameters(trial))
+    for task in trial_tasks(sweep, range(20)):
+        trial_scenario(task)  # a valid scenario: no robot starting against a wall, in a box, ...
+
+
+FAMILIES = ("obstacle_appearing", "shove_directions", "wall_braking", "corridor", "wall_angles")
+
+
+@pytest.mark.parametrize("family", FAMILIES)
+def test_each_family_is_paired_and_has_a_twin_under_mismatch_and_noise(family):
+    nominal, mismatch = (load_sweep(DIAGRAMS_DIR / "sweeps" / f"{name}.yaml") for name in (family, f"{family}_mismatch"))
+    assert nominal.spec.paired and mismatch.spec.paired and nominal.base_yaml == mismatch.base_yaml
+    assert nominal.base_scenario().controller == "bilevel"
+    for trial in range(4):
+        drawn, twin = nominal.parameters(trial), mismatch.parameters(trial)
+        assert {k: twin[k] for k in drawn} == drawn  # the same seed: the family's draws, plus the errors
+        assert {"body_mass_offset", "body_com_offset_x", "estimate_position_noise"} <= twin.keys() - drawn.keys()
+
+
+PAIRED = SHORT_SWEEP.replace("  arm_contacts: [true, false]\n", "").replace(
+    "overrides: {controller: balance, duration: 1.0}", "overrides: {controller: bilevel, duration: 1.0, latency: 0.02}"
+) + "paired: true\n"
+
+
+def test_a_paired_sweep_runs_each_draw_with_and_without_arm_contacts():
+    sweep = parse_sweep(PAIRED, "paired.yaml")
+    params = [sweep.parameters(i) for i in range(8)]
+    for k in range(4):
+        arms, ball = params[2 * k], params[2 * k + 1]
+        assert (arms.pop("arm_contacts"), ball.pop("arm_contacts")) == (True, False)
+        assert arms == ball and arms["pair"] == k  # every draw, the noise seed too
+        assert "estimate_noise_seed" in arms
+    assert len({p["push_magnitude"] for p in params}) == 4
+    # Draw k of a paired sweep is trial k of the same sweep unpaired: the draws are the trials'.
+    unpaired = parse_sweep(PAIRED.replace("paired: true", "paired: false"), "unpaired.yaml")
+    for k in range(4):
+        assert {key: v for key, v in params[2 * k].items() if key != "pair"} == unpaired.parameters(k)
+    # Both runs of a pair get the same scenario but for the arm contacts.
+    first, second = (trial_scenario(task) for task in trial_tasks(sweep, [4, 5]))
+    assert (first.arm_contacts, second.arm_contacts) == (True, False)
+    second.arm_contacts = True
+    assert yaml_dump_typed(first, schema=Scenario) == yaml_dump_typed(second, schema=Scenario)
+
+
+@pytest.mark.parametrize("change, key, reason", [
+    (lambda t: t.replace("vary:\n", "vary:\n  arm_contacts: [true, false]\n"), "vary.arm_contacts", "leave it out"),
+    (lambda t: t.replace("trials: 4", "trials: 5"), "trials", "even"),
+    (lambda t: t.replace("controller: bilevel", "controller: balance"), "paired", "balance controller"),
+])
+def test_a_paired_sweep_refuses_what_would_break_its_pairs(tmp_path, change, key, reason):
+    with pytest.raises(SweepError) as info:
+        load_sweep(write_sweep(tmp_path, change(PAIRED)))
+    assert info.value.key == key and reason in info.value.reason, str(info.value)
 
 
 def test_push_survival_is_the_issue_campaign():

@@ -1,13 +1,15 @@
 """One trial (wallbounce.sweep.trial): parameters applied to the scenario, the row's outcome and
 failure reasons, and an exception recorded with its reason and traceback."""
 
+import dataclasses
 import math
 
 import numpy as np
 import pytest
 from sweep_helpers import BASE, SHORT_SWEEP
 
-from wallbounce.sim.scenario import load_scenario
+from wallbounce.contact.geometry import box_signed_distance
+from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario
 from wallbounce.sweep import TrialTask, apply_parameters, parse_sweep, run_trial, trial_tasks
 from wallbounce.sweep.spec import SuccessCriteria
 
@@ -42,6 +44,75 @@ def test_wall_angle_turns_the_wall_about_the_robot_keeping_its_distance():
     centre_line = abs(start @ normal)  # the robot starts at the origin
     assert centre_line - 0.5 * s.walls[0].thickness == pytest.approx(0.6)
     assert math.degrees(math.atan2(normal[1], normal[0])) % 180 == pytest.approx(30.0)
+
+
+def test_the_obstacle_lands_its_distance_ahead_of_where_the_planner_puts_the_robot():
+    base = load_scenario(DIAGRAMS_DIR / "obstacle_avoidance.yaml")  # start (0, 0), goal (3, 0), 0.5 m/s^2
+    s = apply_parameters(base, {"planner_speed": 0.6, "obstacle_appear_time": 1.5, "obstacle_distance": 0.5,
+                                "obstacle_lateral": -0.1, "obstacle_length": 0.3, "obstacle_width": 0.6})
+    # By hand: 1.2 s to reach 0.6 m/s (0.36 m), then 0.3 s at 0.6 m/s (0.18 m): 0.54 m at 1.5 s; the
+    # near face 0.5 m on, the centre half the length further (the planner's profile is sampled every
+    # centimetre of arc length).
+    box = s.obstacles[0]
+    assert box.center == pytest.approx([0.54 + 0.5 + 0.15, -0.1], abs=3e-3)
+    assert box.size[:2] == [0.3, 0.6] and box.appear_time == 1.5 and box.yaw_deg == 0.0
+    assert s.planner.speed == 0.6 and base.planner.speed == 0.5 and base.obstacles[0].center == [1.6, 0.0]
+    # Along a diagonal path the box turns to face along it, the lateral offset to the path's left.
+    base.goal.position = [3.0, 3.0]
+    s = apply_parameters(base, {"obstacle_appear_time": 0.0, "obstacle_distance": 1.0, "obstacle_lateral": 0.2})
+    box = s.obstacles[0]
+    ahead, left = np.array([1.0, 1.0]) / math.sqrt(2), np.array([-1.0, 1.0]) / math.sqrt(2)
+    assert box.yaw_deg == pytest.approx(45.0)
+    assert box.center == pytest.approx((1.0 + 0.15) * ahead + 0.2 * left)  # length 0.3 kept
+
+
+def test_the_second_wall_the_start_speed_and_the_yaws_land_where_they_say():
+    base = load_scenario(DIAGRAMS_DIR / "contact_model.yaml")  # heading +x at 0.6 m/s
+    s = apply_parameters(base, {"initial_speed": 0.9, "robot_yaw_deg": 30.0})
+    assert s.initial.velocity == pytest.approx([0.9, 0.0])
+    assert (s.initial.yaw_deg, s.goal.yaw_deg) == (30.0, 30.0)
+    base.walls.append(dataclasses.replace(base.walls[0], name="back", start=[-0.75, -1.5], end=[-0.75, 1.5]))
+    s = apply_parameters(base, {"wall_distance": 0.6, "other_wall_distance": 0.4})
+    assert s.walls[0].start == pytest.approx([0.65, -1.5]) and s.walls[1].end == pytest.approx([-0.45, 1.5])
+
+
+def test_turning_the_scene_keeps_every_distance_and_angle_relative_to_the_robot():
+    base = load_scenario(DIAGRAMS_DIR / "obstacle_avoidance.yaml")
+    base.initial.position, base.initial.velocity = [0.5, -0.2], [0.3, 0.1]
+    base.goal.position = [3.5, -0.2]
+    base.obstacles[0].center = [2.1, -0.2]
+    base.pushes = [load_scenario(BASE).pushes[0]]
+    s = apply_parameters(base, {"scene_yaw_deg": 90.0})
+    robot = np.array([0.5, -0.2])
+    # By hand, a quarter turn about the robot: (x, y) -> robot + (-(y - y0), x - x0).
+    assert s.walls[0].start == pytest.approx([0.5 - 0.58, -0.2 - 1.5])
+    assert s.walls[0].end == pytest.approx([0.5 - 0.58, -0.2 + 4.5])
+    assert s.obstacles[0].center == pytest.approx([0.5, -0.2 + 1.6]) and s.obstacles[0].yaw_deg == 90.0
+    assert s.goal.position == pytest.approx([0.5, -0.2 + 3.0]) and s.goal.yaw_deg == 90.0
+    assert s.initial.velocity == pytest.approx([-0.1, 0.3]) and s.initial.yaw_deg == 90.0
+    assert s.pushes[0].direction_deg == 90.0 and s.initial.position == [0.5, -0.2]
+    turned = apply_parameters(base, {"scene_yaw_deg": -137.0})
+    point = np.array([[*robot, 0.5]])
+    for before, after in zip(base.walls + base.obstacles, turned.walls + turned.obstacles):
+        distance, _ = box_signed_distance(before.footprint(), point)
+        assert box_signed_distance(after.footprint(), point)[0] == pytest.approx(distance)
+
+
+def test_a_scene_turned_a_quarter_turn_runs_as_the_untouched_one():
+    # The balance controller shoved into the wall; the same run with the world turned by -90 and 180
+    # deg. Quarter turns only: the body controller clips the ball torque per world axis (a square
+    # limit), so other turns saturate differently once the shove drives the torque to its limit.
+    vary = "  push_start: {value: 0.1}\n  push_magnitude: {value: 120}\n"
+    rows = {angle: short_trial(vary + f"  scene_yaw_deg: {{value: {angle}}}\n", duration=1.2, return_delay=0.5)
+            for angle in (0.0, -90.0, 180.0)}
+    assert rows[0.0]["max_body_penetration"] > 0  # the column met the wall: the turn reached the contact too
+    for angle in (-90.0, 180.0):
+        for key in ("max_lean_deg", "return_distance", "max_body_penetration"):
+            assert rows[angle][key] == pytest.approx(rows[0.0][key], rel=1e-6), key
+        assert rows[angle]["min_wall_distance"] == pytest.approx(rows[0.0]["min_wall_distance"], rel=1e-6)
+        turn = math.radians(angle)
+        rotation = np.array([[math.cos(turn), -math.sin(turn)], [math.sin(turn), math.cos(turn)]])
+        assert rows[angle]["final_position"] == pytest.approx(rotation @ rows[0.0]["final_position"], abs=1e-6)
 
 
 def _task(text: str, trial: int = 0, **success) -> TrialTask:

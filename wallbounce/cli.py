@@ -114,14 +114,23 @@ def _print_report(summary: dict, output) -> None:
         threshold = config.get("push_at_90_percent", {})
         at = threshold.get("logistic")
         where = threshold.get("note", "")
-        if at is not None:
+        if at is not None and at >= threshold["sampled_range"][0]:  # below the range the note says all
             low, high = threshold["interval_95"]
             where = f"below 90 % from {at:.1f} N (95 % interval {low:.1f} to {high:.1f} N)" + (
                 f"; {where.upper()}" if threshold.get("extrapolated") else "")
-        print(f"  {label}: {config['survived']}/{config['ran']} survived" + (f"; {where}" if where else ""))
+        interval = config.get("interval_95")
+        within = f" (95 % {interval[0]:.2f} to {interval[1]:.2f})" if interval else ""
+        print(f"  {label}: {config['survived']}/{config['ran']} survived{within}" + (f"; {where}" if where else ""))
     ratio = summary.get("ratio_arm_contacts_to_ball_drive_only")
     if ratio:
-        print(f"  ratio (arm contacts / ball drive only): {ratio:.2f}")
+        print(f"  ratio of the 90 % limits (arm contacts / ball drive only): {ratio:.2f}")
+    paired = summary.get("paired")
+    if paired:
+        verdict = (f"{paired['better'].replace('_', ' ')} survives more often" if paired["significant"]
+                   else "no significant difference")
+        print(f"  paired ({paired['complete_pairs']} complete pairs): both {paired['both_survived']}, only arm contacts "
+              f"{paired['only_arm_contacts_survived']}, only ball drive {paired['only_ball_drive_survived']}, neither "
+              f"{paired['neither_survived']}; exact McNemar p = {paired['mcnemar_exact_p']:.3g}: {verdict} (95 %)")
     print(f"Wrote {output}/summary.json, survival.png, failures.png")
 def _hardware(args) -> int:
     import dataclasses

@@ -6,7 +6,14 @@ apart). The push at which survival drops below 90 % comes from a logistic fit of
 magnitude (maximum likelihood, a small ridge so that a sample without overlap still gives a number),
 with its 95 % interval (the delta method on the fit's curvature), `extrapolated` when it lies outside
 the pushes sampled, and the first magnitude bin below 90 % beside it as a model-free check. A bin's
-survival interval is scipy's exact binomial (Clopper-Pearson) 95 % interval.
+survival interval, and each configuration's overall one, is the exact binomial (Clopper-Pearson)
+95 % interval. The ratio of the two configurations' limits is given only when both lie inside the
+pushes sampled (an extrapolated limit says only that the fit's curve passes 90 % somewhere else).
+
+A paired sweep's rows (`params.pair`, spec.SweepSpec.paired) also give `paired`: over the pairs whose
+two runs both completed, how many survived both ways, with arm contacts only, with the ball drive
+only, neither, and the exact McNemar test of the discordant pairs (two-sided, the binomial test of
+"arms only" among them at one half): `significant` at 95 %, and which way.
 """
 
 from __future__ import annotations
@@ -36,10 +43,61 @@ def summarize(rows: list[dict]) -> dict:
     summary = {"trials": len(rows), "completed": sum(not is_exception(r) for r in rows),
                "survival_threshold": SURVIVAL, "configurations": configs,
                "throughput": _throughput(rows)}
-    arms = configs.get("arm_contacts", {}).get("push_at_90_percent", {}).get("logistic")
-    ball = configs.get("ball_drive_only", {}).get("push_at_90_percent", {}).get("logistic")
-    summary["ratio_arm_contacts_to_ball_drive_only"] = arms / ball if arms and ball else None
+    summary["ratio_arm_contacts_to_ball_drive_only"] = _limit_ratio(configs)
+    if any("pair" in r["params"] for r in rows):
+        summary["paired"] = paired_outcomes(rows)
     return summary
+
+
+def _limit_ratio(configs: dict):
+    """Arms' 90 % limit over the ball drive's, or None unless both are fitted inside the sampled range."""
+    limits = [configs.get(label, {}).get("push_at_90_percent", {}) for label in ("arm_contacts", "ball_drive_only")]
+    if not all(limit.get("logistic") and not limit.get("extrapolated") for limit in limits):
+        return None
+    return limits[0]["logistic"] / limits[1]["logistic"]
+
+
+def clopper_pearson(successes: int, n: int, confidence: float = CONFIDENCE):
+    """The exact (Clopper-Pearson) interval [low, high] of a binomial proportion; None for n = 0."""
+    if n == 0:
+        return None
+    interval = binomtest(successes, n).proportion_ci(confidence_level=confidence, method="exact")
+    return [float(interval.low), float(interval.high)]
+
+
+def mcnemar_exact(arms_only: int, ball_only: int) -> float:
+    """The exact McNemar test's two-sided p-value: the binomial test of `arms_only` among the
+    discordant pairs at one half (1.0 when there is none)."""
+    discordant = arms_only + ball_only
+    return float(binomtest(arms_only, discordant, 0.5).pvalue) if discordant else 1.0
+
+
+def paired_outcomes(rows: list[dict]) -> dict:
+    """The paired comparison of a paired sweep's rows (see the module doc)."""
+    pairs: dict[int, dict] = {}
+    for r in rows:
+        if "pair" in r["params"]:
+            pairs.setdefault(r["params"]["pair"], {})[bool(r["params"].get("arm_contacts"))] = r
+    complete = {k: p for k, p in sorted(pairs.items())
+                if len(p) == 2 and not any(is_exception(r) for r in p.values())}
+    outcome = {k: (bool(p[True]["success"]), bool(p[False]["success"])) for k, p in complete.items()}
+    only_arms = [k for k, (arms, ball) in outcome.items() if arms and not ball]
+    only_ball = [k for k, (arms, ball) in outcome.items() if ball and not arms]
+    both = sum(arms and ball for arms, ball in outcome.values())
+    n, b, c = len(complete), len(only_arms), len(only_ball)
+    p_value = mcnemar_exact(b, c)
+    significant = p_value < 1 - CONFIDENCE
+    return {"pairs": len(pairs), "complete_pairs": n, "incomplete_pairs": len(pairs) - n,
+            "both_survived": both, "only_arm_contacts_survived": b, "only_ball_drive_survived": c,
+            "neither_survived": n - both - b - c,
+            "survival_arm_contacts": (both + b) / n if n else None,
+            "survival_ball_drive_only": (both + c) / n if n else None,
+            "interval_95_arm_contacts": clopper_pearson(both + b, n),
+            "interval_95_ball_drive_only": clopper_pearson(both + c, n),
+            "survival_difference": (b - c) / n if n else None,
+            "mcnemar_exact_p": p_value, "significant": significant,
+            "better": ("arm_contacts" if b > c else "ball_drive_only") if significant else None,
+            "pairs_only_arm_contacts_survived": only_arms, "pairs_only_ball_drive_survived": only_ball}
 
 
 def _bin_edges(rows: list[dict], per_configuration: int):
@@ -63,8 +121,9 @@ def _configuration(rows: list[dict], edges) -> dict:
     for r in rows:
         key = "exception" if is_exception(r) else (r["failure"] or "survived")
         reasons[key] = reasons.get(key, 0) + 1
-    out = {"trials": len(rows), "ran": len(ran), "survived": sum(r["success"] for r in ran),
-           "survival": (sum(r["success"] for r in ran) / len(ran)) if ran else None,
+    survived = sum(r["success"] for r in ran)
+    out = {"trials": len(rows), "ran": len(ran), "survived": survived,
+           "survival": survived / len(ran) if ran else None, "interval_95": clopper_pearson(survived, len(ran)),
            "outcomes": dict(sorted(reasons.items())),
            "not_returned": sum(bool(r.get("not_returned")) for r in ran),
            "body_touched_wall": sum(bool(r.get("body_touched_wall")) for r in ran),
@@ -97,15 +156,8 @@ def _bins(magnitude: np.ndarray, success: np.ndarray, edges: np.ndarray) -> list
         inside = success[index == k]
         n, s = len(inside), int(inside.sum())
         bins.append({"low": float(edges[k]), "high": float(edges[k + 1]), "trials": n, "survived": s,
-                     "survival": s / n if n else None, "interval_95": _interval(s, n)})
+                     "survival": s / n if n else None, "interval_95": clopper_pearson(s, n)})
     return bins
-
-
-def _interval(successes: int, n: int):
-    if n == 0:
-        return None
-    interval = binomtest(successes, n).proportion_ci(confidence_level=CONFIDENCE)
-    return [float(interval.low), float(interval.high)]
 
 
 def logistic_fit(x: np.ndarray, y: np.ndarray, ridge: float = 1e-3, iterations: int = 100, covariance=False):
@@ -152,7 +204,10 @@ def _threshold(magnitude: np.ndarray, success: np.ndarray, bins: list[dict]) -> 
     sampled = [float(magnitude.min()), float(magnitude.max())]
     out.update(logistic=limit, logistic_coefficients=[a, b], interval_95=[limit - half, limit + half],
                sampled_range=sampled, extrapolated=not sampled[0] <= limit <= sampled[1])
-    if out["extrapolated"]:
+    if limit < sampled[0]:
+        out["note"] = (f"survival is below 90 % already at the smallest push sampled, {sampled[0]:.1f} N: "
+                       f"the fit's 90 % point, {limit:.1f} N, is extrapolated below the pushes sampled")
+    elif out["extrapolated"]:
         out["note"] = (f"extrapolated: the fit puts 90 % at {limit:.1f} N, outside the "
                        f"{sampled[0]:.1f} to {sampled[1]:.1f} N sampled")
     return out

@@ -4,9 +4,11 @@ A sweep file (wallbounce/diagrams/sweeps/*.yaml) is loaded into `SweepSpec` by `
 scenario files are (each bound stated beside its field, the range a varied parameter may take beside
 its `Vary` field), so a bad key or value fails with `FILE: KEY: REASON` before any trial runs.
 Trial i draws every varied parameter from its own generator,
-`numpy.random.default_rng([seed, i, crc32(parameter name)])`: a trial's inputs depend only on the
-seed, its index and that parameter's distribution, not on the executor, the order trials run in, or
-which other parameters vary.
+`numpy.random.default_rng([seed, d, crc32(parameter name)])` with d = i (d = i // 2 in a paired
+sweep): a trial's inputs depend only on the seed, its draw index and that parameter's distribution,
+not on the executor, the order trials run in, or which other parameters vary. A paired sweep runs
+each draw twice: trial 2k with arm contacts, trial 2k + 1 without (ball drive only), both with every
+varied parameter (and the estimate-noise seed) of draw k; their rows carry `pair: k`.
 """
 
 
@@ -108,8 +110,20 @@ class Vary:
     `wall_angle_deg` then turns the wall about the robot's start (distance kept), so a push along the
     same direction meets it obliquely. `body_*` set the plant's `PlantError` (the controllers keep
     the model file: model mismatch); `estimate_*_noise` the `EstimateNoise` standard deviations.
-    `arm_contacts`: trial i uses entry i % n. Each field's bound is the range its parameter may
-    take: every number its distribution can draw must lie inside.
+    `initial_speed` scales the base's (non-zero) initial velocity to this speed, its direction kept;
+    `planner_speed` is the reference planner's commanded speed. `obstacle_*` place the base's first
+    obstacle on the straight line from the robot's start to its goal, turned to face along it: its
+    near face `obstacle_distance` m ahead of where the planner's speed profile (from rest, along the
+    line) puts the robot at `obstacle_appear_time` (when it appears), so distance over speed is the
+    time the robot has; its centre `obstacle_lateral` m to the line's left; `obstacle_length`
+    (along) by `obstacle_width` (across).
+    `other_wall_distance` moves the base's second wall as `wall_distance` moves the first (a corridor).
+    `robot_yaw_deg` is added to the robot's initial and goal yaw. `scene_yaw_deg`, applied after every
+    other parameter, turns the whole scene about the robot's start: walls, obstacles, goal, initial
+    velocity and yaw, and the pushes' directions, so a trial differs from its base only by where
+    "world x" points. `arm_contacts`: trial i uses entry i % n (a paired sweep sets it itself). Each
+    field's bound is the range its parameter may take: every number its distribution can draw must
+    lie inside.
     """
 
     push_magnitude: typing.Optional[Distribution] = non_negative(None)  # N
@@ -128,6 +142,16 @@ class Vary:
     body_com_offset_z: typing.Optional[Distribution] = None
     estimate_position_noise: typing.Optional[Distribution] = non_negative(None)  # std, m or rad
     estimate_velocity_noise: typing.Optional[Distribution] = non_negative(None)  # std, m/s or rad/s
+    initial_speed: typing.Optional[Distribution] = non_negative(None)  # m/s
+    planner_speed: typing.Optional[Distribution] = positive(None)  # m/s
+    obstacle_appear_time: typing.Optional[Distribution] = non_negative(None)  # s
+    obstacle_distance: typing.Optional[Distribution] = positive(None)  # m
+    obstacle_lateral: typing.Optional[Distribution] = None  # m
+    obstacle_length: typing.Optional[Distribution] = positive(None)  # m
+    obstacle_width: typing.Optional[Distribution] = positive(None)  # m
+    other_wall_distance: typing.Optional[Distribution] = positive(None)  # m
+    robot_yaw_deg: typing.Optional[Distribution] = None
+    scene_yaw_deg: typing.Optional[Distribution] = None
     arm_contacts: list[bool] = dataclasses.field(default_factory=list)
 
 
@@ -163,7 +187,8 @@ MAX_TRIALS = 100_000
 class SweepSpec:
     """A sweep: `scenario` (the base scenario file, relative to the sweep file), `trials`, `seed`,
     `overrides`, `vary`, `success`, and `trial_timeout` (s of wall time one trial may take before the
-    sweep gives up waiting; it stops, and a rerun resumes)."""
+    sweep gives up waiting; it stops, and a rerun resumes). `paired`: trials 2k and 2k + 1 are one draw
+    with and without arm contacts (see the module doc); `trials` then counts both, and is even."""
 
     name: str = bounded("sweep", pattern=PATH_NAME, note="it names the sweep's output folder")
     description: str = ""
@@ -174,6 +199,13 @@ class SweepSpec:
     vary: Vary = dataclasses.field(default_factory=Vary)
     success: SuccessCriteria = dataclasses.field(default_factory=SuccessCriteria)
     trial_timeout: float = positive(1800.0, high=86400.0, note="at most a day")
+    paired: bool = False
+
+    def problems(self):
+        if self.paired and self.vary.arm_contacts:
+            yield "vary.arm_contacts", "a paired sweep runs every draw with and without arm contacts itself; leave it out"
+        if self.paired and self.trials % 2:
+            yield "trials", f"a paired sweep runs two trials a draw: needs an even count, got {self.trials}"
 
 
 @dataclasses.dataclass
@@ -202,6 +234,7 @@ class Sweep:
 
 def sample_parameters(spec: SweepSpec, trial: int) -> dict:
     """Trial `trial`'s varied inputs: each parameter from its own generator (see the module doc)."""
+    draw = trial // 2 if spec.paired else trial
     params = {}
     for field in dataclasses.fields(Vary):
         name = field.name
@@ -210,9 +243,11 @@ def sample_parameters(spec: SweepSpec, trial: int) -> dict:
             if distribution:
                 params[name] = bool(distribution[trial % len(distribution)])
         elif distribution is not None:
-            params[name] = distribution.sample(_rng(spec.seed, trial, name), trial)
+            params[name] = distribution.sample(_rng(spec.seed, draw, name), draw)
     if params.get("estimate_position_noise") or params.get("estimate_velocity_noise"):
-        params["estimate_noise_seed"] = int(_rng(spec.seed, trial, "estimate_noise_seed").integers(2**31))
+        params["estimate_noise_seed"] = int(_rng(spec.seed, draw, "estimate_noise_seed").integers(2**31))
+    if spec.paired:
+        params.update(pair=draw, arm_contacts=trial % 2 == 0)
     return params
 
 
@@ -259,6 +294,19 @@ def _check_against_base(spec: SweepSpec, base: Scenario, source: str) -> None:
         raise SweepError(source, f"vary.{varied('push_')[0]}", "the base scenario has no push to vary")
     if varied("wall_") and not base.walls:
         raise SweepError(source, f"vary.{varied('wall_')[0]}", "the base scenario has no wall to move")
+    if varied("other_wall_") and len(base.walls) < 2:
+        raise SweepError(source, "vary.other_wall_distance", "the base scenario has no second wall to move")
+    if varied("obstacle_") and not base.obstacles:
+        raise SweepError(source, f"vary.{varied('obstacle_')[0]}", "the base scenario has no obstacle to move")
+    placed = [name for name in varied("obstacle_") if name != "obstacle_appear_time"]
+    if placed and not base.goal.position:
+        raise SweepError(source, f"vary.{placed[0]}",
+                         "obstacles are placed along the start-to-goal line; the base scenario has no goal position")
+    if varied("initial_speed") and not np.any(base.initial.velocity):
+        raise SweepError(source, "vary.initial_speed", "the base scenario's initial velocity is zero: no direction to keep")
+    if spec.paired and base.controller == "balance":
+        raise SweepError(source, "paired", "the balance controller makes no contact plans: pairing with and "
+                         "without arm contacts compares a controller with itself")
     if base.controller == "bilevel" and min(base.latency.contact_implicit, base.latency.hybrid) < 0:
         raise SweepError(source, "overrides.latency",
                          "the bi-level base scenario uses measured solve-time latency, which makes trials "

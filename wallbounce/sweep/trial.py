@@ -47,6 +47,7 @@ class TrialTask:
 def apply_parameters(base, params: dict):
     """A copy of Scenario `base` with the sampled `params` (names of spec.Vary) applied."""
     s = copy.deepcopy(base)
+    robot = np.asarray(s.initial.position, float)
     if s.pushes:
         push = s.pushes[0]
         push.magnitude = params.get("push_magnitude", push.magnitude)
@@ -55,20 +56,18 @@ def apply_parameters(base, params: dict):
         push.duration = params.get("push_duration", push.duration)
     if s.walls:
         wall = s.walls[0]
-        robot = np.asarray(s.initial.position, float)
-        start, end = np.asarray(wall.start, float), np.asarray(wall.end, float)
         if "wall_distance" in params:
-            along = (end - start) / np.linalg.norm(end - start)
-            normal = np.array([-along[1], along[0]])
-            offset = float((start - robot) @ normal)  # robot to centre line, along the normal
-            normal, offset = (normal, offset) if offset >= 0 else (-normal, -offset)
-            shift = (params["wall_distance"] + 0.5 * wall.thickness - offset) * normal
-            start, end = start + shift, end + shift
+            _move_wall(wall, robot, params["wall_distance"])
         if "wall_angle_deg" in params:
-            a = math.radians(params["wall_angle_deg"])
-            rotation = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
-            start, end = robot + rotation @ (start - robot), robot + rotation @ (end - robot)
-        wall.start, wall.end = start.tolist(), end.tolist()
+            wall.start, wall.end = (_turn(p, robot, params["wall_angle_deg"]) for p in (wall.start, wall.end))
+    if len(s.walls) > 1 and "other_wall_distance" in params:
+        _move_wall(s.walls[1], robot, params["other_wall_distance"])
+    s.planner.speed = params.get("planner_speed", s.planner.speed)
+    if s.obstacles:
+        _place_obstacle(s, robot, params)
+    if "initial_speed" in params:
+        velocity = np.asarray(s.initial.velocity, float)
+        s.initial.velocity = (params["initial_speed"] * velocity / np.linalg.norm(velocity)).tolist()
     for key in ("f_max", "alpha", "beta", "mu"):
         setattr(s.contact, key, params.get(f"contact_{key}", getattr(s.contact, key)))
     error = s.plant_error
@@ -80,7 +79,73 @@ def apply_parameters(base, params: dict):
     noise.velocity_std = params.get("estimate_velocity_noise", noise.velocity_std)
     noise.seed = params.get("estimate_noise_seed", noise.seed)
     s.arm_contacts = params.get("arm_contacts", s.arm_contacts)
+    if "robot_yaw_deg" in params:
+        s.initial.yaw_deg += params["robot_yaw_deg"]
+        s.goal.yaw_deg += params["robot_yaw_deg"]
+    if "scene_yaw_deg" in params:
+        _turn_scene(s, robot, params["scene_yaw_deg"])
     return s
+
+
+def _turn(point, centre: np.ndarray, angle_deg: float) -> list[float]:
+    """`point` (x, y) turned by `angle_deg` about `centre`."""
+    a = math.radians(angle_deg)
+    rotation = np.array([[math.cos(a), -math.sin(a)], [math.sin(a), math.cos(a)]])
+    return (centre + rotation @ (np.asarray(point, float) - centre)).tolist()
+
+
+def _move_wall(wall, robot: np.ndarray, distance: float) -> None:
+    """Moves `wall` along its normal so that its near face is `distance` m from `robot`."""
+    start, end = np.asarray(wall.start, float), np.asarray(wall.end, float)
+    along = (end - start) / np.linalg.norm(end - start)
+    normal = np.array([-along[1], along[0]])
+    offset = float((start - robot) @ normal)  # robot to centre line, along the normal
+    normal, offset = (normal, offset) if offset >= 0 else (-normal, -offset)
+    shift = (distance + 0.5 * wall.thickness - offset) * normal
+    wall.start, wall.end = (start + shift).tolist(), (end + shift).tolist()
+
+
+def _place_obstacle(s, robot: np.ndarray, params: dict) -> None:
+    """The first obstacle placed on the start-to-goal line (spec.Vary's `obstacle_*`): its near face
+    `obstacle_distance` m ahead of where the planner's profile from rest along that line puts the
+    robot at the appear time, its centre `obstacle_lateral` m to the line's left."""
+    from wallbounce.mpc.reference_planner import time_parametrize
+
+    box = s.obstacles[0]
+    box.appear_time = params.get("obstacle_appear_time", box.appear_time)
+    box.size = [params.get("obstacle_length", box.size[0]), params.get("obstacle_width", box.size[1]), box.size[2]]
+    if not {"obstacle_distance", "obstacle_lateral", "obstacle_length", "obstacle_width"} & params.keys():
+        return
+    goal = s.goal_position()
+    ahead = (goal - robot) / np.linalg.norm(goal - robot)
+    left = np.array([-ahead[1], ahead[0]])
+    centre = np.asarray(box.center, float)
+    if "obstacle_distance" in params:
+        times, positions, _ = time_parametrize(np.array([robot, goal]), s.planner.speed, s.planner.acceleration,
+                                               0.0, s.planner.sample_period)
+        travelled = float(np.interp(box.appear_time, times, (positions - robot) @ ahead))
+        along = travelled + params["obstacle_distance"] + 0.5 * box.size[0]
+    else:
+        along = float((centre - robot) @ ahead)
+    lateral = params.get("obstacle_lateral", float((centre - robot) @ left))
+    box.center = (robot + along * ahead + lateral * left).tolist()
+    box.yaw_deg = math.degrees(math.atan2(ahead[1], ahead[0]))
+
+
+def _turn_scene(s, robot: np.ndarray, angle_deg: float) -> None:
+    """Turns every wall, obstacle, the goal, the initial velocity and yaw and the pushes about `robot`."""
+    for wall in s.walls:
+        wall.start, wall.end = _turn(wall.start, robot, angle_deg), _turn(wall.end, robot, angle_deg)
+    for box in s.obstacles:
+        box.center = _turn(box.center, robot, angle_deg)
+        box.yaw_deg += angle_deg
+    if s.goal.position:
+        s.goal.position = _turn(s.goal.position, robot, angle_deg)
+    s.goal.yaw_deg += angle_deg
+    s.initial.yaw_deg += angle_deg
+    s.initial.velocity = _turn(s.initial.velocity, np.zeros(2), angle_deg)
+    for push in s.pushes:
+        push.direction_deg += angle_deg
 
 
 def trial_scenario(task: TrialTask):

@@ -16,7 +16,7 @@ vary:
   push_start: {uniform: [0.3, 0.8]}
   push_duration: {uniform: [0.2, 0.4]}
   push_direction_deg: {uniform: [-15.0, 15.0]}
-  wall_distance: {uniform: [0.4, 0.6]}
+  wall_distance: {uniform: [0.46, 0.6]}  # m: nearer, a turned wall touches a hand at the start
   wall_angle_deg: {uniform: [-20.0, 20.0]}
   contact_f_max: {uniform: [40.0, 60.0]}
   contact_alpha: {uniform: [20.0, 40.0]}

@@ -1,0 +1,32 @@
+# The corridor family (corridor.yaml, the same seed: pair k draws its parameters as there) under model mismatch and
+# state-estimate noise: the plant's body up to 10 % heavier or lighter and its CoM up to 2 cm off, which
+# the controllers do not know, and Gaussian noise on the state they read. Paired as the family is.
+# Run: wallbounce sweep wallbounce/diagrams/sweeps/corridor_mismatch.yaml --output docs/sweeps/corridor_mismatch
+name: corridor_mismatch
+description: The corridor family, the body up to 10 % off in mass and 2 cm in CoM, the state estimate noisy.
+scenario: scenarios/corridor.yaml
+trials: 100
+seed: 193
+paired: true
+overrides:
+  controller: bilevel
+  duration: 4.0
+  latency: 0.02
+vary:
+  wall_distance: {uniform: [0.35, 0.5]}  # m: the hands are 0.29 m to the sides
+  other_wall_distance: {uniform: [0.35, 0.5]}
+  push_direction_deg: {uniform: [-180.0, 180.0]}
+  push_magnitude: {uniform: [20.0, 120.0]}
+  push_start: {uniform: [0.3, 0.7]}
+  # Model mismatch (the plant's body against the controllers' model) and state-estimate noise.
+  body_mass_offset: {uniform: [-0.1, 0.1]}     # fraction of the body's mass
+  body_com_offset_x: {uniform: [-0.02, 0.02]}  # m, body frame
+  body_com_offset_y: {uniform: [-0.02, 0.02]}
+  estimate_position_noise: {uniform: [0.0, 0.002]}  # std, m or rad
+  estimate_velocity_noise: {uniform: [0.0, 0.02]}   # std, m/s or rad/s
+success:
+  max_lean_deg: 20.0
+  max_wall_penetration: 0.01
+  return_radius: 0.10
+  return_delay: 3.0
+trial_timeout: 900.0
