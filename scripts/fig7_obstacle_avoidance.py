@@ -9,7 +9,8 @@ touched by the body, the largest wall force asked of the arms (did it push the w
 it ran on after the box appeared before it was 0.3 m aside (the distance the swerve needed). Writes
 docs/figures/fig7_obstacle_avoidance.png (paths over the walls and the box) and .json; with
 --record, also a Meshcat recording of the bi-level run (runs/fig7/recording.html).
-Usage: python3 scripts/fig7_obstacle_avoidance.py [--output-dir DIR] [--record]
+`--scenario` draws another configuration (its first obstacle is the box), saved as `--name`.
+Usage: python3 scripts/fig7_obstacle_avoidance.py [--output-dir DIR] [--record] [--scenario FILE --name NAME]
 """
 
 import argparse
@@ -84,8 +85,11 @@ def main():
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--output-dir", type=Path, default=ROOT / "docs" / "figures")
     parser.add_argument("--record", action="store_true", help="also record the bi-level run in Meshcat (HTML)")
+    parser.add_argument("--scenario", type=Path, default=DIAGRAMS_DIR / "obstacle_avoidance.yaml",
+                        help="another configuration with a box (e.g. docs/figures/fig7_example.yaml)")
+    parser.add_argument("--name", default="fig7_obstacle_avoidance", help="the figure's file name")
     args = parser.parse_args()
-    base = load_scenario(DIAGRAMS_DIR / "obstacle_avoidance.yaml")
+    base = load_scenario(args.scenario)
     base.visualization.meshcat = False
     results, curves = {}, {}
     for label, arm_contacts in (("bi_level", True), ("ball_drive_only", False)):
@@ -94,7 +98,7 @@ def main():
         results[label], curves[label] = simulate(scenario)
         print(label, json.dumps(results[label], indent=1), flush=True)
     if args.record:
-        results["bi_level"]["recording"] = record(base, "fig7")
+        results["bi_level"]["recording"] = record(base, args.name.removesuffix("_obstacle_avoidance"))
     figure, (top, bottom) = plt.subplots(2, 1, figsize=(8, 7), gridspec_kw={"height_ratios": [2, 1]})
     scene = scene_of(base)  # the geometry the runs' plants and planners were given
     for wall in scene.walls:
@@ -112,13 +116,13 @@ def main():
     top.set_xlabel("x (m)")
     top.set_ylabel("y (m)")
     top.legend(fontsize=7)
-    top.set_title("Fig. 7: an obstacle appears at T = 2 s beside a wall")
+    top.set_title(f"Fig. 7: an obstacle appears at T = {base.obstacles[0].appear_time:.2f} s beside a wall")
     bottom.set_xlabel("time (s)")
     bottom.set_ylabel("commanded hand force (N)")
     bottom.legend(fontsize=7)
     for axis in (top, bottom):
         axis.grid(True, alpha=0.3)
-    save(figure, results, args.output_dir, "fig7_obstacle_avoidance")
+    save(figure, results, args.output_dir, args.name)
     return 0
 
 

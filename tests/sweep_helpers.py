@@ -46,3 +46,14 @@ def announced_sleeping_trial(task):
     """A sleeping trial that first leaves a file named by its process id in $WALLBOUNCE_TEST_MARKS."""
     (Path(os.environ["WALLBOUNCE_TEST_MARKS"]) / str(os.getpid())).touch()
     time.sleep(600)
+
+
+def scripted_obstacle_trial(task):
+    """An obstacle-family row without simulating: arm contacts always get by; the ball drive alone hits
+    the box when it appears less than 0.6 m ahead (for the success-region figure's test)."""
+    arms = task.params["arm_contacts"]
+    success = arms or task.params["obstacle_distance"] > 0.6
+    return {"trial": task.trial, "params": task.params, "success": success, "failure": None if success else "hit_wall",
+            "max_lean_deg": 4.0, "max_commanded_hand_force": 40.0 + task.params["pair"] if arms else 0.0,
+            "max_body_penetration": 0.0 if success else 0.02, "traceback": None,
+            "run": {"started_at": 0.0, "finished_at": 1.0, "wall_time": 1.0}}
