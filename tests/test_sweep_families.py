@@ -65,3 +65,24 @@ def test_the_success_region_figure_and_its_example_come_from_the_table(tmp_path,
     assert (figures / "fig7_success_region.png").read_bytes()[:4] == b"\x89PNG"
     example = load_scenario(figures / "fig7_example.yaml")
     assert example.arm_contacts and example.obstacles[0].appear_time == rows[2 * max(hits)]["params"]["obstacle_appear_time"]
+
+
+def test_the_family_table_reads_the_paired_counts_and_the_verdict(tmp_path, capsys):
+    sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "scripts"))
+    import sweep_family_table
+
+    # 8 pairs only the arms survived, 2 both, 1 neither: p = 2 / 2^8; 22 trials in 11 minutes.
+    outcomes = [(True, False)] * 8 + [(True, True)] * 2 + [(False, False)]
+    rows = []
+    for k, (arms, ball) in enumerate(outcomes):
+        for arm_contacts, success in ((True, arms), (False, ball)):
+            trial = 2 * k + (not arm_contacts)
+            rows.append({"trial": trial, "params": {"pair": k, "arm_contacts": arm_contacts}, "success": success,
+                         "failure": None if success else "fell", "max_lean_deg": 1.0,
+                         "run": {"started_at": 30.0 * trial, "finished_at": 30.0 * trial + 30.0, "wall_time": 30.0}})
+    (tmp_path / "fam").mkdir()
+    (tmp_path / "fam" / "summary.json").write_text(json.dumps(summarize(rows)))
+    assert sweep_family_table.main([str(tmp_path / "fam")]) == 0
+    line = capsys.readouterr().out.splitlines()[-1]
+    assert line.startswith("| fam | 11 | 10/11 (") and "| 2/11 (" in line
+    assert "| 8 | 0 | 0.00781 | arm contacts better | 2.00 |" in line
