@@ -15,11 +15,11 @@ overrides:
   duration: 12.0
 vary:
   obstacle_appear_time: {uniform: [1.0, 2.0]}
-  obstacle_distance: {uniform: [0.3, 0.9]}   # m ahead: with the box's length, its far face stays 0.8 m short of the goal
+  obstacle_distance: {uniform: [0.4, 0.9]}   # m ahead of the ball centre: past the hands (0.37 m)
   obstacle_lateral: {uniform: [-0.15, 0.05]}  # m, + towards the wall
   obstacle_length: {uniform: [0.2, 0.4]}
   obstacle_width: {uniform: [0.5, 0.7]}
-  planner_speed: {uniform: [0.4, 0.7]}
+  planner_speed: {uniform: [0.4, 1.0]}  # m/s: with the box's size, its far face stays 0.7 m short of the goal
 success:
   max_lean_deg: 20.0
   max_wall_penetration: 0.0
