@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from sweep_helpers import BASE, SHORT_SWEEP
 
-from wallbounce.contact.geometry import box_signed_distance
+from wallbounce.contact.geometry import Environment
 from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario
 from wallbounce.sweep import TrialTask, apply_parameters, parse_sweep, run_trial, trial_tasks
 from wallbounce.sweep.spec import SuccessCriteria
@@ -94,8 +94,8 @@ def test_turning_the_scene_keeps_every_distance_and_angle_relative_to_the_robot(
     turned = apply_parameters(base, {"scene_yaw_deg": -137.0})
     point = np.array([[*robot, 0.5]])
     for before, after in zip(base.walls + base.obstacles, turned.walls + turned.obstacles):
-        distance, _ = box_signed_distance(before.footprint(), point)
-        assert box_signed_distance(after.footprint(), point)[0] == pytest.approx(distance)
+        distance = Environment([before.footprint()]).signed_distance(point)
+        assert Environment([after.footprint()]).signed_distance(point) == pytest.approx(distance)
 
 
 def test_a_scene_turned_a_quarter_turn_runs_as_the_untouched_one():
