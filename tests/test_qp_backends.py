@@ -14,19 +14,24 @@ N, NX, NU, NG = 6, 3, 2, 4
 OPTIONS = SqpOptions(piqp_eps_abs=1e-7, piqp_eps_rel=1e-8)
 
 
-def _random_qp(seed: int, unused_input: int | None = None) -> QpData:
+def _random_qp(seed: int, unused_input: int | None = None, order: np.ndarray | None = None) -> QpData:
     """A strictly convex QP built around a feasible point, with every kind of path row; with
-    `unused_input`, that input enters no dynamics row."""
+    `unused_input`, that input enters no dynamics row; with `order`, stage k made of the random stage
+    `order[k]` (its Hessian, gradient, dynamics, rows and its point's stage values)."""
     rng = np.random.default_rng(seed)
     ns = NX + NU
     M = rng.normal(size=(N, ns, ns))
     dx = rng.uniform(-1, 1, (N + 1, NX))
     du = rng.uniform(-0.4, 0.4, (N, NU))
-    z = np.concatenate([dx[:-1], du], axis=1)
     dynamics = rng.normal(size=(N, NX, ns)) * 0.5
     if unused_input is not None:
         dynamics[:, :, NX + unused_input] = 0.0
     path = rng.normal(size=(N, NG, ns))
+    g = rng.normal(size=(N, ns)) * 3
+    if order is not None:
+        M, du, dynamics, path, g = M[order], du[order], dynamics[order], path[order], g[order]
+        dx = np.concatenate([dx[:-1][order], dx[-1:]])
+    z = np.concatenate([dx[:-1], du], axis=1)
     rows = np.einsum("kij,kj->ki", path, z)
     path_lower = np.full((N, NG), -np.inf)
     path_upper = np.full((N, NG), np.inf)
@@ -34,7 +39,7 @@ def _random_qp(seed: int, unused_input: int | None = None) -> QpData:
     path_upper[:, 1] = rows[:, 1] + 0.05  # one-sided
     path_lower[:, 2], path_upper[:, 2] = rows[:, 2] - 0.2, rows[:, 2] + 0.2  # two-sided; row 3 free
     return QpData(
-        H=M @ np.swapaxes(M, 1, 2) + 0.1 * np.eye(ns), g=rng.normal(size=(N, ns)) * 3,
+        H=M @ np.swapaxes(M, 1, 2) + 0.1 * np.eye(ns), g=g,
         H_N=np.eye(NX) * 2.0, g_N=rng.normal(size=NX),
         initial=dx[0], dynamics=dynamics, dynamics_rhs=np.einsum("kij,kj->ki", dynamics, z) - dx[1:],
         path=path, path_lower=path_lower, path_upper=path_upper,
@@ -208,3 +213,47 @@ def test_the_active_set_solver_hands_an_infeasible_qp_to_piqp_which_reports_it()
     assert not any(status.any() for status in backend._status.values())
     dx, du, status, _ = backend.solve(_random_qp(0))
     assert dx is not None
+
+
+@pytest.mark.parametrize("seed", [1, 2, 7])
+def test_an_active_set_carried_over_to_a_slid_grid_finds_clarabels_minimiser_in_fewer_factorisations(seed):
+    """carry_over(stages) starts the next QP from the last one's active set at the stages given: on a
+    QP whose stages slid by one (stage k is the last QP's stage k + 1, as a grid one stage on), from
+    the set slid with them, it finds the same minimiser (Clarabel's) as from the set left where it
+    was, in fewer Riccati factorisations. (These random QPs' dynamics couple the stages strongly, so
+    the set does not slide exactly: an iteration cap that lets both starts converge.)"""
+    import dataclasses
+
+    options = dataclasses.replace(OPTIONS, active_set_max_iter=100)
+    slide = np.concatenate([np.arange(1, N), [N - 1]])
+    qp, slid = _random_qp(seed), _random_qp(seed, order=slide)
+    loose = np.arange(N) % 2 == 0  # a pattern of bounds that slides with the stages
+    qp.u_upper[loose], slid.u_upper[loose[slide]] = np.inf, np.inf
+    results = {}
+    for carried in (False, True):
+        backend = ActiveSetQp(N, NX, NU, NG, options)
+        assert backend.solve(qp)[2] == "SOLVED"
+        if carried:
+            backend.carry_over(slide)
+        before = backend.counts.copy()
+        dx, du, status, _ = backend.solve(slid)
+        assert status == "SOLVED" and backend.fallbacks == 0, status
+        results[carried] = dx, du, backend.counts[1] - before[1]
+    dx_c, du_c, _, _ = ProgramQp(N, NX, NU, NG, "clarabel", OPTIONS).solve(slid)
+    for dx, du, _ in results.values():
+        np.testing.assert_allclose(dx, dx_c, atol=1e-6)
+        np.testing.assert_allclose(du, du_c, atol=1e-6)
+    assert results[True][2] < results[False][2], (results[True][2], results[False][2])
+
+
+def test_the_stages_under_a_slid_or_warped_grid_are_those_its_midpoints_lie_in():
+    from wallbounce.optim.sqp import stages_under
+
+    previous = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    np.testing.assert_array_equal(stages_under(previous, previous), [0, 1, 2, 3])
+    np.testing.assert_array_equal(stages_under(previous, previous + 0.4), [0, 1, 2, 3])  # less than half a stage
+    np.testing.assert_array_equal(stages_under(previous, previous + 0.6), [1, 2, 3, 3])  # the last past the end
+    # An event moved from knot 2 (t = 2) to knot 1: the stages before it stretch, those after shrink.
+    np.testing.assert_array_equal(stages_under(previous, np.array([0.2, 2.0, 2.8, 3.6, 4.2])), [1, 2, 3, 3])
+    np.testing.assert_array_equal(stages_under(previous, np.array([-1.0, 0.5, 1.5, 2.5, 3.5])), [0, 1, 2, 3])
+

@@ -288,6 +288,8 @@ class HybridMpc(MpcSystem):
 
     def prepare(self, inputs, times):
         self.problem.set_schedule(inputs.ports["schedule"], times)
+        if self._sqp is not None:
+            self._sqp.set_grid(times)
 
     def warm_start(self, inputs, memory: HybridMemory, times):
         """The draft plan when the schedule changed (or at the first solve), else the previous plan."""

@@ -26,10 +26,20 @@ class ActiveSetQp:
         self._options = options
         self._fallback = None  # a MultistageQp, made on the first QP that needs it
         self.fallbacks = 0
+        # Over all QPs: multiplier updates (LQ solves), Riccati factorisations, stages factored.
+        self.counts = np.zeros(3, np.int64)
         self._status = {"path": np.zeros((N, ng), np.int64), "u": np.zeros((N, nu), np.int64),
                         "x": np.zeros((N, nx), np.int64)}
         self._multiplier = {name: np.zeros(status.shape) for name, status in self._status.items()}
         self._no_path = np.zeros((N, 0, nx + nu)), np.zeros((N, 0)), np.zeros((N, 0))
+
+    def carry_over(self, stages: np.ndarray) -> None:
+        """The next QP starts from the active set and multipliers of stage `stages[k]` of the last one
+        at its stage k (and likewise for the state bounds on x_{k+1}): a warm start for a QP on a new
+        grid whose stage k lies over the last grid's stage `stages[k]` (N indices in [0, N))."""
+        for name, status in self._status.items():
+            self._status[name] = status[stages]
+            self._multiplier[name] = self._multiplier[name][stages]
 
     def _arrays(self, qp: QpData):
         path, path_lower, path_upper = (qp.path, qp.path_lower, qp.path_upper) if self.ng else \
@@ -48,7 +58,7 @@ class ActiveSetQp:
             qp.H, qp.g, qp.H_N, qp.g_N, qp.initial, qp.dynamics, qp.dynamics_rhs, path, *bounds["path"],
             *bounds["u"], *bounds["x"], self._status["path"], self._multiplier["path"], self._status["u"],
             self._multiplier["u"], self._status["x"], self._multiplier["x"], o.active_set_delta, o.active_set_eps,
-            ras.RULE_WEIGHT, o.active_set_max_iter, o.active_set_multiplier_updates, dx, du)
+            ras.RULE_WEIGHT, o.active_set_max_iter, o.active_set_multiplier_updates, dx, du, self.counts)
         if outcome == ras.SOLVED:
             return dx, du, "SOLVED", iterations
         self.fallbacks += 1

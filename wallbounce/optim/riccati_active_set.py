@@ -102,22 +102,25 @@ def _add_gram_lower(V, W, Q, rows):
 
 
 @numba.njit(cache=True)
-def _factor(H, H_N, D, C, path_status, u_status, x_status, inv_delta, P, L, K, Qxu):
+def _factor(H, H_N, D, C, path_status, u_status, x_status, inv_delta, P, L, K, Qxu, top):
     """The Riccati recursion of the penalised LQ problem with this active set: P[k] the value
     function's Hessian at x_k (k >= 1), L[k] the Cholesky factor of the input block, K[k] the feedback,
-    Qxu[k] the state-input block. False when an input block was not positive definite."""
+    Qxu[k] the state-input block. From stage `top` down (N: all, with P[N]); the stages after it keep
+    what they hold, which must be this active set's. False when an input block was not positive
+    definite."""
     N, ns = H.shape[0], H.shape[1]
     nx = H_N.shape[0]
     nu = ns - nx
     ng = C.shape[1]
-    P[N] = H_N
-    for i in range(nx):
-        if x_status[N - 1, i] != INACTIVE:
-            P[N, i, i] += inv_delta
+    if top >= N:
+        P[N] = H_N
+        for i in range(nx):
+            if x_status[N - 1, i] != INACTIVE:
+                P[N, i, i] += inv_delta
     Q = np.empty((ns, ns))
     V = np.empty((nx + ng, ns))  # the dynamics' rows, then the active path rows
     W = np.empty((nx + ng, ns))  # P_{k+1} times the dynamics' rows, then the active rows / delta
-    for k in range(N - 1, -1, -1):
+    for k in range(min(top, N - 1), -1, -1):
         V[:nx] = D[k]
         matrix_matrix_into(P[k + 1], V[:nx], W[:nx], False)
         rows = nx
@@ -249,8 +252,10 @@ def _update_multipliers(values, status, lower, upper, multiplier, inv_delta):
 
 @numba.njit(cache=True)
 def _next_active_set(values, status, lower, upper, multiplier, c):
-    """The primal-dual active-set rule on the inequality entries; returns how many changed."""
+    """The primal-dual active-set rule on the inequality entries; returns how many changed and the
+    last stage (row index k) with a change (-1: none)."""
     changed = 0
+    last = -1
     for k in range(values.shape[0]):
         for r in range(values.shape[1]):
             s = status[k, r]
@@ -267,10 +272,11 @@ def _next_active_set(values, status, lower, upper, multiplier, c):
                 new = INACTIVE
             if new != s:
                 changed += 1
+                last = k
                 status[k, r] = new
                 if new == INACTIVE:
                     multiplier[k, r] = 0.0
-    return changed
+    return changed, last
 
 
 @numba.njit(cache=True)
@@ -290,9 +296,11 @@ def prepare_status(status, multiplier, lower, upper, equality_rows):
 @numba.njit(cache=True)
 def solve(H, g, H_N, g_N, initial, D, rhs, C, path_lower, path_upper, u_lower, u_upper, x_lower, x_upper,
           path_status, path_multiplier, u_status, u_multiplier, x_status, x_multiplier,
-          delta, eps, c, max_iterations, max_multiplier_updates, x, u):
+          delta, eps, c, max_iterations, max_multiplier_updates, x, u, counts):
     """Solves the QP (QpData's arrays, C = path) from the active set and multipliers given, which it
-    updates in place, into x (N+1, nx) and u (N, nu). Returns (outcome, active-set iterations)."""
+    updates in place, into x (N+1, nx) and u (N, nu). Returns (outcome, active-set iterations); adds
+    the multiplier updates (LQ solves) to counts[0], the Riccati factorisations to counts[1] and the
+    stages they factored to counts[2]."""
     N, ns = H.shape[0], H.shape[1]
     nx = H_N.shape[0]
     nu = ns - nx
@@ -302,10 +310,18 @@ def solve(H, g, H_N, g_N, initial, D, rhs, C, path_lower, path_upper, u_lower, u
     K = np.empty((N, nu, nx))
     Qxu = np.empty((N, nx, nu))
     unchanged = 0  # iterations in a row that left the active set as it was
+    top = N  # the last stage whose factorisation the set's change touched (N: P[N] too)
     for iteration in range(1, max_iterations + 1):
-        if not _factor(H, H_N, D, C, path_status, u_status, x_status, inv_delta, P, L, K, Qxu):
-            return NOT_POSITIVE, iteration
+        # An unchanged set has the factorisation it had: its iteration only goes on with the updates.
+        # A changed one is factored again from the last stage it touched down (the recursion runs
+        # backwards, so the stages after it keep theirs).
+        if unchanged == 0:
+            counts[1] += 1
+            counts[2] += min(top, N - 1) + 1
+            if not _factor(H, H_N, D, C, path_status, u_status, x_status, inv_delta, P, L, K, Qxu, top):
+                return NOT_POSITIVE, iteration
         for _ in range(max_multiplier_updates):
+            counts[0] += 1
             gt, gt_N = _penalised_gradient(g, g_N, C, path_status, path_lower, path_upper, path_multiplier,
                                            u_status, u_lower, u_upper, u_multiplier, x_status, x_lower, x_upper,
                                            x_multiplier, inv_delta)
@@ -317,13 +333,18 @@ def solve(H, g, H_N, g_N, initial, D, rhs, C, path_lower, path_upper, u_lower, u
                             (x[1:], x_status, x_lower, x_upper, x_multiplier)):
                 residual_error, kkt_error = _update_multipliers(*entries, inv_delta)
                 worst, error = max(worst, residual_error), max(error, kkt_error)
-            if worst <= 0.01 * eps:
+            # Past a KKT point (stationary with the updated multipliers, as every update is) more
+            # updates refine it below the tolerance only.
+            if worst <= 0.01 * eps or (worst <= eps and error <= eps):
                 break
         if worst <= eps and error <= eps:
             return SOLVED, iteration
-        changed = (_next_active_set(values, path_status, path_lower, path_upper, path_multiplier, c)
-                   + _next_active_set(u, u_status, u_lower, u_upper, u_multiplier, c)
-                   + _next_active_set(x[1:], x_status, x_lower, x_upper, x_multiplier, c))
+        path_changed, path_last = _next_active_set(values, path_status, path_lower, path_upper, path_multiplier, c)
+        u_changed, u_last = _next_active_set(u, u_status, u_lower, u_upper, u_multiplier, c)
+        x_changed, x_last = _next_active_set(x[1:], x_status, x_lower, x_upper, x_multiplier, c)
+        changed = path_changed + u_changed + x_changed
+        # A bound on x_{k+1} enters stage k + 1's factorisation (P[N] for k + 1 = N).
+        top = max(path_last, u_last, x_last + 1 if x_changed else -1)
         unchanged = unchanged + 1 if not changed else 0
         if unchanged == 2:
             # The set is the rule's fixed point but its rows are not met: they are inconsistent as

@@ -29,6 +29,13 @@ def _kept(value):
 QP_SOLVERS = ("osqp", "clarabel", "piqp", "active_set")
 
 
+def stages_under(previous: np.ndarray, times: np.ndarray) -> np.ndarray:
+    """For each stage of the grid `times` (knot times, increasing), the stage of the grid `previous`
+    that its midpoint lies in: the first before that grid's start, the last past its end."""
+    midpoints = 0.5 * (times[:-1] + times[1:])
+    return np.clip(np.searchsorted(previous, midpoints, side="right") - 1, 0, len(previous) - 2)
+
+
 class RealTimeSqp:
     """Gauss-Newton SQP on a TrajectoryProblem with one QP, built once and updated in place."""
 
@@ -45,6 +52,7 @@ class RealTimeSqp:
         backends = {"piqp": MultistageQp, "active_set": ActiveSetQp}
         self.qp = backends[solver](N, nx, nu, ng, o) if solver in backends else ProgramQp(N, nx, nu, ng, solver, o)
         self._gauss_newton_cache = {}  # name: (the arrays it was computed from, (J, H))
+        self._grid = None  # the knot times of the last set_grid
         # x_{k+1} + S dx_{k+1} = F + A S dx_k + B S du_k, each row divided by its state's scale so that
         # every constraint row is of order one (the QP solvers converge in far fewer iterations); each
         # path row divided by its typical magnitude.
@@ -54,6 +62,19 @@ class RealTimeSqp:
             w = 1.0 / (p.path_scale if p.path_scale is not None else np.ones(ng))
             self._path_weights = w
             self._path_scale = w[:, None] * columns[None, :]  # (ng, nx + nu)
+
+    def set_grid(self, times: np.ndarray) -> None:
+        """The knot times (N + 1, increasing) of the steps that follow. Where they differ from the last
+        grid's, a QP back end that starts from the last QP's active set (`ActiveSetQp`) carries it over
+        by time: each new stage starts from the last grid's stage that its midpoint lies in (the last
+        one past that grid's end), so a stage keeps its constraints' set as the grid slides or warps.
+        Only the QP's start changes: its solution is the same to the solver's tolerance."""
+        times = np.array(times, float)
+        previous, self._grid = self._grid, times
+        carry_over = getattr(self.qp, "carry_over", None)
+        if previous is None or carry_over is None or np.array_equal(previous, times):
+            return
+        carry_over(stages_under(previous, times))
 
     def step(self, x0: np.ndarray, x_guess: np.ndarray, u_guess: np.ndarray, proximal_weight: float | None = None,
              iterations: int | None = None):
