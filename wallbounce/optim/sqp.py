@@ -65,14 +65,17 @@ class RealTimeSqp:
 
     def set_grid(self, times: np.ndarray) -> None:
         """The knot times (N + 1, increasing) of the steps that follow. Where they differ from the last
-        grid's, a QP back end that starts from the last QP's active set (`ActiveSetQp`) carries it over
-        by time: each new stage starts from the last grid's stage that its midpoint lies in (the last
-        one past that grid's end), so a stage keeps its constraints' set as the grid slides or warps.
+        grid's and overlap them, a QP back end that starts from the last QP's active set (`ActiveSetQp`)
+        carries it over by time: each new stage starts from the last grid's stage that its midpoint lies
+        in (the last one past that grid's end), so a stage keeps its constraints' set as the grid slides
+        or warps.
         Only the QP's start changes: its solution is the same to the solver's tolerance."""
         times = np.array(times, float)
         previous, self._grid = self._grid, times
         carry_over = getattr(self.qp, "carry_over", None)
-        if previous is None or carry_over is None or np.array_equal(previous, times):
+        # A grid wholly after the last one (a process that solves a chain's ticks again after others
+        # solved the ones between) shares no stage with it: its set stays where it is.
+        if previous is None or carry_over is None or np.array_equal(previous, times) or times[0] >= previous[-1]:
             return
         carry_over(stages_under(previous, times))
 
