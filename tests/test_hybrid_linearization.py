@@ -4,8 +4,10 @@ environment: the model the other tests hold to the MultibodyPlant and the comple
 import numpy as np
 import pytest
 from derivative_checks import random_states
+from pydrake.math import RigidTransform, RollPitchYaw
 
-from wallbounce.contact.geometry import BoxFootprint, Environment
+from wallbounce.contact import compiled_geometry
+from wallbounce.contact.geometry import BoxFootprint, ContactShape, Environment
 from wallbounce.contact.params import ContactParams
 from wallbounce.model import layout, srb
 from wallbounce.model.layout import HybridInput
@@ -134,7 +136,7 @@ def test_compiled_model_carries_the_walls_and_parameters(model):
     assert compiled.constants.tolist() == [model.effective_mass, model.upper_mass, model.ball_radius,
                                            model.gravity, model.arms.hand_radius, 0.7]
     empty = hybrid_linearization.CompiledModel.build(model, Environment([]), ContactParams())
-    assert empty.shape_table.shape == (0, 17) and empty.planes.shape == (0, 4)
+    assert empty.shape_table.shape == (0, compiled_geometry.TABLE_COLUMNS) and empty.planes.shape == (0, 4)
 
 
 def test_equals_numpy_beside_round_and_tilted_shapes(model):
@@ -157,3 +159,28 @@ def test_equals_numpy_beside_round_and_tilted_shapes(model):
         (_, _, _), (g, G_x, _) = _assert_same(problem, x, _inputs(rng, n))
         turns.append(np.abs(G_x[:, 4]).max())  # the normal-force row moves with the hand only as the frame turns
     assert min(turns[:3]) > 1.0
+
+
+def test_the_one_call_primitive_pass_equals_the_scene_graph_pass(model):
+    """A scene of primitives is linearised in one compiled call with the closed-form field; with the
+    SceneGraph's query between the passes instead (the path a scene with a convex mesh takes) the
+    result is the same to rounding."""
+    rng = np.random.default_rng(5)
+    tilted = RigidTransform(RollPitchYaw(0.0, -0.35, 0.2), [0.55, 0.0, 0.8])
+    environment = Environment([ContactShape.at("box", (0.1, 2.0, 1.6), tilted),
+                               ContactShape.at("cylinder", (0.15, 2.0), RigidTransform([-0.2, 0.6, 1.0])),
+                               ContactShape.at("capsule", (0.1, 0.6), RigidTransform([-0.5, -0.5, 0.9])),
+                               ContactShape.at("sphere", (0.2,), RigidTransform([0.1, -0.7, 0.9]))])
+    compiled = hybrid_linearization.CompiledModel.build(model, environment, ContactParams())
+    n = 20
+    x = _hands_at(model, rng, n, [(0.42, 0.0), (-0.2, 0.42), (-0.45, -0.3), (0.1, -0.45)])
+    u, dt = _inputs(rng, n)[:, :HybridInput.SIZE], np.full(n, 0.01)
+    one_call = hybrid_linearization.linearize(compiled, x, u, dt)
+    environment.primitive = False  # the query's path
+    try:
+        queried = hybrid_linearization.linearize(compiled, x, u, dt)
+    finally:
+        environment.primitive = True
+    for name, a, b in zip(NAMES, (*one_call[0], *one_call[1]), (*queried[0], *queried[1])):
+        np.testing.assert_allclose(a, b, rtol=0, atol=1e-11 * max(1.0, np.abs(b).max()), err_msg=name)
+    assert np.mean(one_call[1][0][:, 3] < 0.1) > 0.2  # many hands near a surface

@@ -115,6 +115,61 @@ def test_gradient_turn_and_frame_turn_against_differences_of_the_query(shapes, k
         np.testing.assert_allclose(turn[kept], _differences(queried(1 + i), points[kept], h), rtol=0, atol=2e-5)
 
 
+PRIMITIVES = ["box", "sphere", "cylinder", "capsule"]
+
+
+def _near_features(shape, n, rng):
+    """Points (n, 3), world, within 2 cm of the shape's edges, corners, rims and caps (its frame's
+    features, on both sides of the surface) and of the box's faces."""
+    if shape.kind == "box":
+        half = 0.5 * np.asarray(shape.size)
+        # A corner, then some coordinates moved along its edges or faces.
+        features = rng.choice([-1.0, 1.0], (n, 3)) * half
+        free = rng.random((n, 3)) < 0.4
+        features[free] = (rng.uniform(-1, 1, (n, 3)) * half)[free]
+    else:
+        radius = shape.size[0]
+        half = 0.5 * shape.size[1] if len(shape.size) > 1 else 0.0
+        angle = rng.uniform(0, 2 * np.pi, n)
+        z = np.where(rng.random(n) < 0.5, rng.choice([-1.0, 1.0], n) * half, rng.uniform(-half, half, n))
+        features = np.column_stack([radius * np.cos(angle), radius * np.sin(angle), z])
+    local = features + rng.uniform(-0.02, 0.02, (n, 3))
+    return shape.pose().multiply(local.T).T
+
+
+@pytest.mark.parametrize("kind", PRIMITIVES)
+def test_the_compiled_field_is_scene_graphs_on_every_primitive(shapes, kind):
+    """The closed forms (compiled_geometry.signed_distance) against the reference, SceneGraph's
+    ComputeSignedDistanceToPoint on the same SceneGraph: distance, gradient and nearest point, at
+    random points inside and outside and beside edges, corners, rims and caps."""
+    shape = shapes[kind]
+    environment = Environment([shape])
+    assert environment.primitive
+    rng = np.random.default_rng(11)
+    points = np.vstack([_points(shape, 1000, rng), _near_features(shape, 1000, rng)])
+    distance, gradient, index = environment.query(points)
+    reference, reference_gradient, reference_index = environment.scene_graph_query(points)
+    assert (distance < 0).sum() > 100 and (distance > 0).sum() > 100 and (np.abs(distance) < 0.02).sum() > 300
+    np.testing.assert_allclose(distance, reference, rtol=0, atol=1e-14)
+    np.testing.assert_allclose(gradient, reference_gradient, rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(index, reference_index)
+    X_WG = shape.pose()
+    compute = environment._query.ComputeSignedDistanceToPoint
+    nearest_W = np.array([X_WG.multiply(compute(p)[0].p_GN) for p in points])
+    np.testing.assert_allclose(points - distance[:, None] * gradient, nearest_W, rtol=0, atol=1e-12)
+
+
+def test_the_compiled_nearest_of_several_shapes_is_scene_graphs_and_a_mesh_uses_the_query(shapes):
+    primitives = Environment([shapes[kind] for kind in PRIMITIVES])
+    points = np.random.default_rng(12).uniform(-1.0, 2.0, (2000, 3))
+    for got, want in zip(primitives.query(points), primitives.scene_graph_query(points)):
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    with_mesh = Environment(list(shapes.values()))
+    assert not with_mesh.primitive
+    for got, want in zip(with_mesh.query(points[:50]), with_mesh.scene_graph_query(points[:50])):
+        np.testing.assert_array_equal(got, want)
+
+
 def test_the_frame_is_orthonormal_and_right_handed_at_any_angle(shapes):
     environment = Environment(list(shapes.values())[:4])
     points = np.random.default_rng(3).uniform(-1.5, 2.0, (300, 3))

@@ -1,9 +1,18 @@
-"""What a signed-distance query does not give, for one point, compiled with numba: the turn of the
-distance field's gradient (its derivative, the surface's curvature seen from the point) and the contact
-frame at any angle with its derivative.
+"""The distance field of the primitive shapes, and what a signed-distance query does not give, for one
+point, compiled with numba: the signed distance and its gradient (box at any pose, sphere, cylinder,
+capsule), the turn of the gradient (its derivative, the surface's curvature seen from the point) and
+the contact frame at any angle with its derivative.
 
 SceneGraph's point query (`QueryObject.ComputeSignedDistanceToPoint`) gives the distance D, the unit
-gradient g = grad_W and the nearest geometry; the closest point is p - D g. From the shape's kind and
+gradient g = grad_W and the nearest geometry; the closest point is p - D g. It costs about 1.9 us a
+point through the Python bindings, which at the hybrid tick's 80 hand centres was a third of the
+tick, so for the primitive kinds `signed_distance` repeats it in closed form (Drake's own formulas,
+distance_to_point_callback.h, the same conventions: a box's gradient inside is its nearest face's
+normal, the first axis of equals) and `nearest` takes the minimum over shapes (the first of equals),
+callable from compiled code with no Python call per point. The query stays the reference (tests/
+test_shapes.py holds the two equal at random points inside, outside and beside edges and corners)
+and the only path for a convex mesh, which has no closed form here: a scene with one uses the query
+for every point (`Environment.primitive`). From the shape's kind and
 size (`Environment.shape_table`, `Environment.planes`) and that point, `gradient_derivative` gives
 dg/dp, the sum over the surface's principal directions t_i of k_i / (1 + D k_i) t_i t_i^T (k_i the
 principal curvature at the closest point; inf on an edge or corner, where the term is 1 / D):
@@ -23,12 +32,14 @@ import numpy as np
 # error_model="numpy": a division by zero gives inf or NaN, as in the numpy model, instead of raising.
 _jit = numba.njit(cache=True, error_model="numpy")
 
-# Shape kinds in `Environment.shape_table`'s first column.
-POLYTOPE, SPHERE, CYLINDER, CAPSULE = 0, 1, 2, 3
+# Shape kinds in `Environment.shape_table`'s first column: POLYTOPE a convex mesh (planes only, no
+# closed-form distance here), BOX a box (planes for the gradient's turn, half extents for the distance).
+POLYTOPE, SPHERE, CYLINDER, CAPSULE, BOX = 0, 1, 2, 3, 4
 # Layout of a shape table row: kind, R_WG (9, row-major), p_WG (3), radius (m), half length (m),
-# first plane row, plane count (polytopes: `Environment.planes`, rows [n_W (3), offset (m)]).
-KIND, ROTATION, TRANSLATION, RADIUS, HALF_LENGTH, FIRST_PLANE, PLANE_COUNT = 0, 1, 10, 13, 14, 15, 16
-TABLE_COLUMNS = 17
+# first plane row, plane count (polytopes: `Environment.planes`, rows [n_W (3), offset (m)]), a box's
+# half extents (3, m).
+KIND, ROTATION, TRANSLATION, RADIUS, HALF_LENGTH, FIRST_PLANE, PLANE_COUNT, HALF_EXTENTS = 0, 1, 10, 13, 14, 15, 16, 17
+TABLE_COLUMNS = 20
 # A closest point within this distance (m) of a face plane, rim or cap lies on it.
 ON_SURFACE = 1e-9
 # Below this horizontal norm of the normal the surface is taken as horizontal (geometry.HORIZONTAL).
@@ -46,7 +57,7 @@ def gradient_derivative(p, distance, gradient, shape, planes, out):
     if kind == SPHERE:
         _project_out(gradient, 1.0 / (distance + shape[RADIUS]), out)
         return
-    if kind == POLYTOPE:
+    if kind == POLYTOPE or kind == BOX:
         if distance < 0.0:
             return
         n_closest = 0.0
@@ -187,3 +198,99 @@ def frames(gradients, derivatives, e_n, de_n, e_t, de_t, e_b, de_b):
     """`frame` for n points: gradients (n, 3), derivatives (n, 3, 3), into the (n, 3) and (n, 3, 3) arrays."""
     for k in range(gradients.shape[0]):
         frame(gradients[k], derivatives[k], e_n[k], de_n[k], e_t[k], de_t[k], e_b[k], de_b[k])
+
+
+# --- the primitives' signed distance (Drake's ComputeSignedDistanceToPoint in closed form) -----------------
+
+@_jit
+def signed_distance(p, shape, gradient):
+    """The signed distance (m, negative inside) from the point p (3,) to the primitive shape with table
+    row `shape` (BOX, SPHERE, CYLINDER or CAPSULE), its unit gradient (world) into `gradient` (3,), as
+    SceneGraph's point query gives them; NaN for a POLYTOPE (a convex mesh: use the query)."""
+    kind = int(shape[KIND])
+    R = shape[ROTATION:ROTATION + 9]
+    d0, d1, d2 = p[0] - shape[TRANSLATION], p[1] - shape[TRANSLATION + 1], p[2] - shape[TRANSLATION + 2]
+    # The point in the shape's frame, q = R_WG^T (p - p_WG).
+    q0 = R[0] * d0 + R[3] * d1 + R[6] * d2
+    q1 = R[1] * d0 + R[4] * d1 + R[7] * d2
+    q2 = R[2] * d0 + R[5] * d1 + R[8] * d2
+    g0, g1, g2 = 1.0, 0.0, 0.0  # the gradient in the shape's frame; +x where it is undefined (Drake's choice)
+    if kind == SPHERE:
+        norm = np.sqrt(q0 * q0 + q1 * q1 + q2 * q2)
+        distance = norm - shape[RADIUS]
+        if norm > 0.0:
+            g0, g1, g2 = q0 / norm, q1 / norm, q2 / norm
+    elif kind == CAPSULE:
+        half = shape[HALF_LENGTH]
+        z = min(max(q2, -half), half)  # the closest point of the axis segment
+        e2 = q2 - z
+        norm = np.sqrt(q0 * q0 + q1 * q1 + e2 * e2)
+        distance = norm - shape[RADIUS]
+        if norm > 0.0:
+            g0, g1, g2 = q0 / norm, q1 / norm, e2 / norm
+    elif kind == CYLINDER:
+        radius, half = shape[RADIUS], shape[HALF_LENGTH]
+        rho = np.sqrt(q0 * q0 + q1 * q1)
+        u0, u1 = 1.0, 0.0  # the radial direction
+        if rho > 0.0:
+            u0, u1 = q0 / rho, q1 / rho
+        side, cap = rho - radius, abs(q2) - half  # > 0: outside that surface's slab
+        sign_z = 1.0 if q2 >= 0.0 else -1.0
+        if side <= 0.0 and cap <= 0.0:  # inside: the nearer of the side and the caps
+            if cap > side:
+                distance, g0, g1, g2 = cap, 0.0, 0.0, sign_z
+            else:
+                distance, g0, g1, g2 = side, u0, u1, 0.0
+        elif side <= 0.0:  # above or below a cap
+            distance, g0, g1, g2 = cap, 0.0, 0.0, sign_z
+        elif cap <= 0.0:  # beside the side
+            distance, g0, g1, g2 = side, u0, u1, 0.0
+        else:  # beside the rim
+            distance = np.sqrt(side * side + cap * cap)
+            g0, g1, g2 = side / distance * u0, side / distance * u1, cap / distance * sign_z
+    elif kind == BOX:
+        h0, h1, h2 = shape[HALF_EXTENTS], shape[HALF_EXTENTS + 1], shape[HALF_EXTENTS + 2]
+        o0, o1, o2 = abs(q0) - h0, abs(q1) - h1, abs(q2) - h2  # > 0: outside that pair of faces
+        s0 = 1.0 if q0 >= 0.0 else -1.0
+        s1 = 1.0 if q1 >= 0.0 else -1.0
+        s2 = 1.0 if q2 >= 0.0 else -1.0
+        if o0 <= 0.0 and o1 <= 0.0 and o2 <= 0.0:  # inside: the nearest face (the first of equals)
+            if o0 >= o1 and o0 >= o2:
+                distance, g0, g1, g2 = o0, s0, 0.0, 0.0
+            elif o1 >= o2:
+                distance, g0, g1, g2 = o1, 0.0, s1, 0.0
+            else:
+                distance, g0, g1, g2 = o2, 0.0, 0.0, s2
+        else:  # outside: towards the box's closest point
+            c0, c1, c2 = max(o0, 0.0) * s0, max(o1, 0.0) * s1, max(o2, 0.0) * s2
+            distance = np.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+            g0, g1, g2 = c0 / distance, c1 / distance, c2 / distance
+    else:
+        gradient[:] = np.nan
+        return np.nan
+    for i in range(3):  # R_WG g
+        gradient[i] = R[3 * i] * g0 + R[3 * i + 1] * g1 + R[3 * i + 2] * g2
+    return distance
+
+
+@_jit
+def nearest(p, table, gradient, scratch):
+    """(distance (m), index) of the nearest shape of `table` (primitives only) at the point p (3,), its
+    gradient into `gradient` (3,): the minimum of `signed_distance` over shapes, the first of equals;
+    (inf, -1) and a zero gradient with no shapes. `scratch`: a 3-vector."""
+    best, index = np.inf, -1
+    gradient[:] = 0.0
+    for s in range(table.shape[0]):
+        distance = signed_distance(p, table[s], scratch)
+        if distance < best:
+            best, index = distance, s
+            gradient[:] = scratch
+    return best, index
+
+
+@_jit
+def nearest_all(points, table, distance, gradient, index):
+    """`nearest` for points (n, 3), into distance (n,), gradient (n, 3), index (n,) int."""
+    scratch = np.empty(3)
+    for k in range(points.shape[0]):
+        distance[k], index[k] = nearest(points[k], table, gradient[k], scratch)

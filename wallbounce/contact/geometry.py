@@ -177,6 +177,9 @@ class Environment:
         # Anchored geometry never moves: one QueryObject serves every query (it reads _context).
         self._query = self._scene_graph.get_query_output_port().Eval(self._context)
         self.shape_table, self.planes = shape_tables(self.shapes)
+        # Every shape has a closed form (no convex mesh): `query` is compiled_geometry's, the SceneGraph's
+        # query its reference (`scene_graph_query`).
+        self.primitive = all(shape.kind != "convex" for shape in self.shapes)
 
     def __getstate__(self):
         return {"walls": self.walls}
@@ -185,9 +188,23 @@ class Environment:
         self.__init__(state["walls"])
 
     def query(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(D (n,) m, ∇D (n, 3), nearest shape's index (n,) int) at real points (n, 3): the nearest of
-        SceneGraph's `ComputeSignedDistanceToPoint` results (the first of equals); inf, zero and -1
-        with no shapes."""
+        """(D (n,) m, ∇D (n, 3), nearest shape's index (n,) int) at real points (n, 3): the nearest
+        shape's signed distance and gradient (the first of equals); inf, zero and -1 with no shapes.
+        For a scene of primitives (`primitive`: boxes, spheres, cylinders, capsules) the closed forms
+        of compiled_geometry.nearest_all, which give what `scene_graph_query` gives to rounding
+        without its binding call a point (about 1.9 us each); with a convex mesh, `scene_graph_query`."""
+        if not self.primitive:
+            return self.scene_graph_query(points_W)
+        points = np.ascontiguousarray(np.asarray(points_W, float).reshape(-1, 3))
+        n = len(points)
+        distance, gradient, index = np.empty(n), np.empty((n, 3)), np.empty(n, np.int64)
+        compiled_geometry.nearest_all(points, self.shape_table, distance, gradient, index)
+        return distance, gradient, index
+
+    def scene_graph_query(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """`query` from the SceneGraph this object owns: the nearest of its `ComputeSignedDistanceToPoint`
+        results (the first of equals). The reference for the compiled closed forms and the path for
+        convex meshes; inf, zero and -1 with no shapes."""
         points = np.asarray(points_W, float).reshape(-1, 3)
         n = len(points)
         if not self.shapes:
@@ -284,7 +301,7 @@ class Environment:
 
 def shape_tables(shapes: list[ContactShape]) -> tuple[np.ndarray, np.ndarray]:
     """(table (m, compiled_geometry.TABLE_COLUMNS), planes (k, 4)): what compiled_geometry reads of each
-    shape: kind, X_WG, radius and half length; a polytope's (box, convex mesh) face planes in world,
+    shape: kind, X_WG, radius and half length, a box's half extents; a polytope's (box, convex mesh) face planes in world,
     rows [unit outward normal (3), offset (m)], n . x <= offset inside."""
     cg = compiled_geometry
     table = np.zeros((len(shapes), cg.TABLE_COLUMNS))
@@ -295,7 +312,9 @@ def shape_tables(shapes: list[ContactShape]) -> tuple[np.ndarray, np.ndarray]:
         row = table[i]
         row[cg.ROTATION:cg.ROTATION + 9], row[cg.TRANSLATION:cg.TRANSLATION + 3] = R.ravel(), p
         if shape.kind in ("box", "convex"):
-            row[cg.KIND] = cg.POLYTOPE
+            row[cg.KIND] = cg.BOX if shape.kind == "box" else cg.POLYTOPE
+            if shape.kind == "box":
+                row[cg.HALF_EXTENTS:cg.HALF_EXTENTS + 3] = 0.5 * np.asarray(shape.size)
             row[cg.FIRST_PLANE] = len(planes)
             if shape.kind == "box":
                 local = [(sign * np.eye(3)[a], 0.5 * shape.size[a]) for a in range(3) for sign in (1.0, -1.0)]

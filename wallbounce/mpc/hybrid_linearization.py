@@ -61,13 +61,14 @@ DynamicsWork.__doc__ = ("`_dynamics`' scratch: dW_T (3, 3, 3); qd, dA_v (5,); A_
 @dataclasses.dataclass(frozen=True)
 class CompiledModel:
     """What the compiled code reads, as arrays: the SRB parameters, the friction coefficient, and the
-    environment whose SceneGraph is queried at the hands (the one object outside the compiled code).
+    environment (its shapes' table, from which the compiled code evaluates a scene of primitives'
+    field; a scene with a convex mesh is queried through its SceneGraph, outside the compiled code).
 
     constants: [effective_mass (kg), upper_mass (kg), ball_radius (m), gravity (m/s^2), hand_radius (m), mu].
     com_B (3,), inertia_B (3, 3), shoulder (2, 3), axes (2, 3, 3), elbow (2, 3), wrist (2, 3): as in
     srb.SrbParameters and srb.ArmKinematics.
     shape_table, planes: `Environment.shape_table` and `Environment.planes` (compiled_geometry's view
-    of the shapes, for the gradient's turn).
+    of the shapes, for the primitives' distance and every shape's gradient turn).
     """
 
     constants: np.ndarray
@@ -101,17 +102,24 @@ def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndar
     and both arms' contact rows g (n, 24) with theirs (n, 24, 16), (n, 24, 15): what
     `HybridProblem.dynamics` and `HybridProblem._chained_rows` give.
 
-    Three passes: the compiled stages (dynamics, and the hands at x_k and at F with FK's Jacobians),
-    one SceneGraph query of the environment at those 4 n hand centres (distance, gradient, nearest
-    shape), and the compiled rows."""
+    The compiled stages (dynamics, and the hands at x_k and at F with FK's Jacobians), the environment's
+    field at those 4 n hand centres (distance, gradient, nearest shape), and the compiled rows. For a
+    scene of primitives (`Environment.primitive`) the field is compiled_geometry's closed form and
+    all three run in one compiled call, with no Python call per point (the SceneGraph query through
+    the bindings cost about 1.9 us a point, 80 points a tick at N = 20); with a convex mesh the field
+    is the SceneGraph query between two compiled passes."""
     n = x.shape[0]
     dynamics = np.empty((n, NX)), np.empty((n, NX, NX)), np.empty((n, NX, NU))
     rows = np.empty((n, 2 * ROWS)), np.empty((n, 2 * ROWS, NX)), np.empty((n, 2 * ROWS, NU))
     hands, P_x = np.empty((2, n, 2, 3)), np.zeros((2, n, 2, 3, NX))  # [0]: at x_k, [1]: at F(x_k, u_k)
     c = compiled
     x, u, dt = _floats(x), _floats(u), _floats(dt).reshape(-1)
+    if c.environment.primitive:
+        _linearize_primitive(x, u, dt, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow, c.wrist,
+                             c.shape_table, c.planes, *dynamics, hands, P_x, *rows)
+        return dynamics, rows
     _stages(x, u, dt, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow, c.wrist, *dynamics, hands, P_x)
-    distance, gradient, index = c.environment.query(hands.reshape(-1, 3))
+    distance, gradient, index = c.environment.scene_graph_query(hands.reshape(-1, 3))
     _all_rows(u, dt, c.constants, c.shape_table, c.planes, hands, P_x, distance.reshape(2, n, 2),
               gradient.reshape(2, n, 2, 3), index.reshape(2, n, 2), dynamics[1], dynamics[2], *rows)
     return dynamics, rows
@@ -444,6 +452,19 @@ def _all_rows(u, dt, constants, table, planes, hands, P_x, distance, gradient, i
             for i in range(ROWS):
                 for j in range(3):
                     G_u_arm[i, _FORCE + 3 * arm + j] += R_f[i, j]
+
+
+@_jit
+def _linearize_primitive(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wrist, table, planes, F, F_x,
+                         F_u, hands, P_x, g, G_x, G_u):
+    """`linearize` for a scene of primitives, in one compiled call: `_stages`, the closed-form field
+    at the hands (compiled_geometry.nearest_all) and `_all_rows`."""
+    n = x.shape[0]
+    _stages(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wrist, F, F_x, F_u, hands, P_x)
+    distance, gradient, index = np.empty(4 * n), np.empty((4 * n, 3)), np.empty(4 * n, np.int64)
+    compiled_geometry.nearest_all(hands.reshape(4 * n, 3), table, distance, gradient, index)
+    _all_rows(u, dt, constants, table, planes, hands, P_x, distance.reshape(2, n, 2), gradient.reshape(2, n, 2, 3),
+              index.reshape(2, n, 2), F_x, F_u, g, G_x, G_u)
 
 
 @_jit
