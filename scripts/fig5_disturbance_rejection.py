@@ -10,8 +10,6 @@ Usage: python3 scripts/fig5_disturbance_rejection.py [--output-dir DIR] [--laten
 """
 
 import argparse
-import copy
-import json
 import sys
 from pathlib import Path
 
@@ -25,7 +23,7 @@ from wallbounce.sim.scenario import DIAGRAMS_DIR, Push, load_scenario  # noqa: E
 from wallbounce.sim.simulation import ScenarioRun  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from figure_common import ROOT, record, save  # noqa: E402
+from figure_common import ROOT, both_ways, record, save  # noqa: E402
 
 PUSH_TIMES = (0.5, 4.0, 7.5)
 
@@ -69,12 +67,7 @@ def main():
                         direction_deg=base.pushes[0].direction_deg, height=base.pushes[0].height)
                    for t in PUSH_TIMES]
     base.latency.contact_implicit = base.latency.hybrid = args.latency
-    results, curves = {}, {}
-    for label, arm_contacts in (("bi_level", True), ("ball_drive_only", False)):
-        scenario = copy.deepcopy(base)
-        scenario.arm_contacts = arm_contacts
-        results[label], curves[label] = simulate(scenario)
-        print(label, json.dumps(results[label], indent=1), flush=True)
+    results, curves = both_ways(base, simulate)
     if args.record:
         results["bi_level"]["recording"] = record(base, "fig5")
     figure, axes = plt.subplots(3, 1, figsize=(8, 7), sharex=True)

@@ -14,8 +14,6 @@ Usage: python3 scripts/fig7_obstacle_avoidance.py [--output-dir DIR] [--record] 
 """
 
 import argparse
-import copy
-import json
 import sys
 from pathlib import Path
 
@@ -31,7 +29,7 @@ from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario  # noqa: E402
 from wallbounce.sim.simulation import ScenarioRun  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from figure_common import ROOT, record, save  # noqa: E402
+from figure_common import ROOT, both_ways, record, save  # noqa: E402
 
 GOAL_RADIUS = 0.10
 SWERVE = 0.3  # m aside, for the distance a swerve needs
@@ -91,12 +89,7 @@ def main():
     args = parser.parse_args()
     base = load_scenario(args.scenario)
     base.visualization.meshcat = False
-    results, curves = {}, {}
-    for label, arm_contacts in (("bi_level", True), ("ball_drive_only", False)):
-        scenario = copy.deepcopy(base)
-        scenario.arm_contacts = arm_contacts
-        results[label], curves[label] = simulate(scenario)
-        print(label, json.dumps(results[label], indent=1), flush=True)
+    results, curves = both_ways(base, simulate)
     if args.record:
         results["bi_level"]["recording"] = record(base, args.name.removesuffix("_obstacle_avoidance"))
     figure, (top, bottom) = plt.subplots(2, 1, figsize=(8, 7), gridspec_kw={"height_ratios": [2, 1]})

@@ -12,8 +12,6 @@ Usage: python3 scripts/fig_surfaces.py NAME [--output-dir DIR]   (NAME: pillar_t
 """
 
 import argparse
-import copy
-import json
 import sys
 from pathlib import Path
 
@@ -29,7 +27,7 @@ from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario  # noqa: E402
 from wallbounce.sim.simulation import ScenarioRun  # noqa: E402
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from figure_common import ROOT, save  # noqa: E402
+from figure_common import ROOT, both_ways, save  # noqa: E402
 
 GOAL_RADIUS = 0.10
 ASIDE = 1.0  # m to the side: when the turn has been made
@@ -70,12 +68,7 @@ def main():
     args = parser.parse_args()
     base = load_scenario(DIAGRAMS_DIR / f"{args.name}.yaml")
     base.visualization.meshcat = False
-    results, curves = {}, {}
-    for label, arm_contacts in (("bi_level", True), ("ball_drive_only", False)):
-        scenario = copy.deepcopy(base)
-        scenario.arm_contacts = arm_contacts
-        results[label], curves[label] = simulate(scenario)
-        print(label, json.dumps(results[label], indent=1), flush=True)
+    results, curves = both_ways(base, simulate)
     figure, (top, side, force) = plt.subplots(3, 1, figsize=(8, 10), gridspec_kw={"height_ratios": [2, 1, 1]})
     scene = scene_of(base)
     for wall in scene.walls:

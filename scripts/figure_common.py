@@ -1,5 +1,5 @@
-"""What the figure scripts share: saving a figure with its numbers, and recording a scenario's run in
-Meshcat as a self-contained HTML file."""
+"""What the figure scripts share: running a scenario with and without arm contacts, saving a figure
+with its numbers, and recording a scenario's run in Meshcat as a self-contained HTML file."""
 
 import copy
 import json
@@ -8,6 +8,19 @@ from pathlib import Path
 from wallbounce.sim.simulation import run_scenario
 
 ROOT = Path(__file__).resolve().parent.parent
+
+
+def both_ways(base, simulate) -> tuple[dict, dict]:
+    """Runs `simulate(scenario)` -> (numbers, curves) on copies of `base` with arm contacts on
+    ("bi_level") and off ("ball_drive_only"), printing each one's numbers; returns ({label: numbers},
+    {label: curves})."""
+    results, curves = {}, {}
+    for label, arm_contacts in (("bi_level", True), ("ball_drive_only", False)):
+        scenario = copy.deepcopy(base)
+        scenario.arm_contacts = arm_contacts
+        results[label], curves[label] = simulate(scenario)
+        print(label, json.dumps(results[label], indent=1), flush=True)
+    return results, curves
 
 
 def record(scenario, name: str) -> str:
