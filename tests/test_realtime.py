@@ -93,11 +93,13 @@ def _poll_until(executor, value, condition, timeout=300.0):
 
 def test_async_executor_solves_from_the_newest_inputs_and_starts_a_chain_per_context():
     model = srb.SrbParameters.from_model()
-    executor = AsyncExecutor()
+    executor = AsyncExecutor(niceness=7)
     system = ContactImplicitMpc(model, WALL, ContactParams(), MpcParams(num_intervals=10), executor)
     try:
         assert executor.start()
         worker = executor.worker()
+        # The worker runs below this process, as a robot's planners run below its control loop.
+        assert os.getpriority(os.PRIO_PROCESS, worker.pid) == min(os.nice(0) + 7, 19)
         initial = system.initial_memory()
         value = executor.submit(initial, _ci_inputs(model, 0.0), converge=True)
         # Handed over without waiting: nothing solved yet, the plan output has no plan.
@@ -117,6 +119,12 @@ def test_async_executor_solves_from_the_newest_inputs_and_starts_a_chain_per_con
         assert second.memory.ticks == 1 and executor.plan(second).start_time == pytest.approx(5.0)
     finally:
         executor.close()
+
+
+def test_an_async_executor_refuses_a_niceness_outside_0_to_19():
+    for niceness in (-1, 20):
+        with pytest.raises(ValueError, match="niceness"):
+            AsyncExecutor(niceness=niceness)
 
 
 def test_results_go_back_without_the_deferred_cost_evaluation():
@@ -207,6 +215,7 @@ def test_real_time_run_paces_the_simulation_and_solves_on_the_wall_clock():
                               "latency: {real_time: true}, walls: [{start: [0.7, -1.5], end: [0.7, 1.5]}]}")
     run = ScenarioRun(scenario)
     assert isinstance(run.system.hybrid_mpc.executor(), AsyncExecutor)
+    assert run.system.hybrid_mpc.executor().niceness == scenario.latency.worker_niceness == 10
     names = {run.system.diagram.GetSubsystemByName("controller").GetSystems()[i].get_name()
              for i in range(len(run.system.diagram.GetSubsystemByName("controller").GetSystems()))}
     assert "plan_latency" not in names and "plan_age_guard" in names

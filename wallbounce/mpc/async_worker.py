@@ -42,12 +42,13 @@ _log = logging.getLogger("wallbounce.mpc")
 
 class AsyncWorker:
     """The parent's side: one MpcSystem's worker process (rebuilt from `recipe`, (class, constructor
-    arguments), with `shared`, its `shared_values()`, checked on start), fed the newest inputs.
-    Never waits, but in `wait_ready`. The process ends on `close`, or when this object is deleted."""
+    arguments), with `shared`, its `shared_values()`, checked on start), fed the newest inputs;
+    the process runs `niceness` (0-19) below this one. Never waits, but in `wait_ready`. The process
+    ends on `close`, or when this object is deleted."""
 
-    def __init__(self, recipe, name: str, shared):
+    def __init__(self, recipe, name: str, shared, niceness: int = 0):
         self.name = name
-        self._process, self._channel = start_worker_process(recipe, shared, NEWEST)
+        self._process, self._channel = start_worker_process(recipe, shared, NEWEST, niceness)
         self._finalizer = weakref.finalize(self, close_worker_process, self._process, self._channel)
         self._shared_types = type_names(shared)
         self.ready = False  # its system is built and its shared values checked

@@ -152,14 +152,18 @@ class AsyncExecutor(MpcExecutor):
     Not reproducible: what a run does depends on how fast the worker solves. A context whose state
     value is not of the worker's current chain (a new simulator or session: its initial MpcMemory)
     starts a new chain from that value; contexts are served one at a time. Call `start` before the
-    first tick (a new interpreter takes seconds) and `close` at the end (else: at exit).
+    first tick (a new interpreter takes seconds) and `close` at the end (else: at exit). The worker
+    runs `niceness` (0-19) below this process (scenario `latency.worker_niceness`).
     """
 
-    def __init__(self, poll_period: float | None = None):
+    def __init__(self, poll_period: float | None = None, niceness: int = 0):
         super().__init__()
         if poll_period is not None and not poll_period > 0:
             raise ValueError(f"AsyncExecutor: poll_period must be positive, got {poll_period}")
+        if not 0 <= niceness <= 19:
+            raise ValueError(f"AsyncExecutor: niceness must be in [0, 19], got {niceness}")
         self.poll_period = poll_period
+        self.niceness = niceness
         self._worker: AsyncWorker | None = None
         self._newest: AsyncValue | None = None  # the newest value of the worker's current chain
 
@@ -181,7 +185,8 @@ class AsyncExecutor(MpcExecutor):
     def _live_worker(self) -> AsyncWorker:
         if self._worker is None:
             system = self.system()
-            self._worker = AsyncWorker(system.worker_recipe(), system.get_name(), system.shared_values())
+            self._worker = AsyncWorker(system.worker_recipe(), system.get_name(), system.shared_values(),
+                                       self.niceness)
         return self._worker
 
     def submit(self, previous, inputs, converge: bool):

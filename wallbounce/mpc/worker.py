@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import collections
 import dataclasses
+import functools
 import io
 import itertools
 import logging
@@ -278,10 +279,13 @@ _channels = itertools.count()
 ORDERED, NEWEST = "ordered", "newest"
 
 
-def start_worker_process(recipe, shared, mode: str) -> tuple[subprocess.Popen, SharingChannel]:
+def start_worker_process(recipe, shared, mode: str, niceness: int = 0) -> tuple[subprocess.Popen, SharingChannel]:
     """A worker process serving `mode` for the system of `recipe` ((class, constructor arguments)),
     and the channel to it, whose messages refer to `shared` (the system's `shared_values()`). The
-    worker's first message is (0, True, `type_names` of its own shared values)."""
+    worker's first message is (0, True, `type_names` of its own shared values). `niceness` (0-19) is
+    added to this process's nice value in the worker (a lower priority; SCHED_BATCH in any case)."""
+    if not 0 <= niceness <= 19:
+        raise ValueError(f"worker niceness must be in [0, 19], got {niceness}")
     # A new interpreter running this module, not multiprocessing: its spawn and forkserver methods
     # would run the user's main script again in the worker, and fork would copy threads' locks.
     ours, theirs = socket.socketpair()
@@ -291,7 +295,8 @@ def start_worker_process(recipe, shared, mode: str) -> tuple[subprocess.Popen, S
     level = logging.getLogger("wallbounce").getEffectiveLevel()
     process = subprocess.Popen(
         [sys.executable, "-m", "wallbounce.mpc.worker", str(theirs.fileno()), str(level)],
-        pass_fds=[theirs.fileno()], env=environment, stdin=subprocess.DEVNULL, preexec_fn=_lower_priority)
+        pass_fds=[theirs.fileno()], env=environment, stdin=subprocess.DEVNULL,
+        preexec_fn=functools.partial(_lower_priority, niceness))
     theirs.close()
     connection = Connection(ours.detach())
     key = f"{os.getpid()}.{next(_channels)}"
@@ -323,10 +328,11 @@ def type_names(values) -> list[str]:
     return [type(value).__qualname__ for value in values]
 
 
-def _lower_priority() -> None:
+def _lower_priority(niceness: int) -> None:
     # A batch process does not preempt the process that wakes it: woken by each tick sent, a worker
     # of the usual policy preempted the simulation in the middle of its send (measured: 1 ms a send).
     os.sched_setscheduler(0, os.SCHED_BATCH, os.sched_param(0))
+    os.nice(niceness)
 
 
 def close_worker_process(process: subprocess.Popen, connection: SharingChannel) -> None:

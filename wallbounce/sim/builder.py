@@ -301,7 +301,7 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
 
     def executor(latency, poll_period=None):
         if real_time:
-            return AsyncExecutor(poll_period)
+            return AsyncExecutor(poll_period, scenario.latency.worker_niceness)
         # A worker only with a fixed latency: a measured one is the solve time, known once solved.
         return WorkerExecutor() if scenario.latency.worker_processes and latency >= 0 else InlineExecutor()
 

@@ -198,7 +198,11 @@ class Latency:
     `max_plan_age` and `max_draft_age` (s, positive and finite) bound how old the followed plan and
     the contact-implicit draft may be (plan age: now less the time of the state the plan started
     from) before the controller holds position with its arms retracted (control.plan_age). With
-    the fixed 20 ms latencies the plans are at most 25 ms (hybrid) and 87 ms (draft) old."""
+    the fixed 20 ms latencies the plans are at most 25 ms (hybrid) and 87 ms (draft) old.
+    `worker_niceness` (0-19, with `real_time`): how far below the state-to-command loop the MPC
+    worker processes run (added to this process's nice value), as a robot's planners run below its
+    control loop: the loop then has a core whenever a state arrives, and a late plan only ages (and
+    degrades, above) instead of delaying the command."""
 
     contact_implicit: float = -1.0
     hybrid: float = -1.0
@@ -206,6 +210,7 @@ class Latency:
     real_time: bool = False
     max_plan_age: float = positive(0.05)
     max_draft_age: float = positive(0.25)
+    worker_niceness: int = bounded(10, low=0, high=19)
 
 
 @dataclasses.dataclass
