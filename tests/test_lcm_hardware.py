@@ -276,15 +276,20 @@ def test_run_stops_on_the_stop_flag_with_a_safe_command():
     assert h.commands[-1].mode == command_t.MODE_SAFE
 
 
+def _status_after_states(h, count: int):
+    """Sends `count` states 5 ms apart, then publishes a status; the status received."""
+    for k in range(count):
+        h.send(h.message(5000 * k))
+    h.loop.publish_status(0.0)
+    h.flush()
+    return h.statuses[-1]
+
+
 def test_bilevel_loop_reports_its_mpcs_in_the_status():
     scenario = parse_scenario(WALL_SCENARIO)
     h = Harness(scenario, real_time=False)  # each tick solved when its plan is due (tests/test_realtime.py: not)
-    for k in range(3):
-        h.send(h.message(5000 * k))
+    status = _status_after_states(h, 3)
     assert all(c.mode == command_t.MODE_BILEVEL for c in h.commands)
-    h.loop.publish_status(0.0)
-    h.flush()
-    status = h.statuses[-1]
     assert status.mode == command_t.MODE_BILEVEL
     assert status.contact_implicit_solve_ms > 0 and status.hybrid_solve_ms > 0
     assert status.num_contact_intervals == len(status.contact_arm)
@@ -348,12 +353,8 @@ def test_contact_implicit_loop_reports_its_mpc_and_no_hybrid_one_in_the_status()
     scenario = parse_scenario("{controller: contact_implicit, visualization: {meshcat: false}, "
                               "latency: {contact_implicit: 0.01}, walls: [{start: [0.55, -1.5], end: [0.55, 1.5]}]}")
     h = Harness(scenario, real_time=False)
-    for k in range(4):  # past the draft's latency
-        h.send(h.message(5000 * k))
+    status = _status_after_states(h, 4)  # past the draft's latency
     assert all(c.mode == command_t.MODE_CONTACT_IMPLICIT for c in h.commands)
-    h.loop.publish_status(0.0)
-    h.flush()
-    status = h.statuses[-1]
     assert status.mode == command_t.MODE_CONTACT_IMPLICIT
     assert status.contact_implicit_solve_ms > 0 and status.hybrid_solve_ms == -1.0
     assert status.hybrid_failures == 0 and status.num_contact_intervals == 0

@@ -20,7 +20,7 @@ import dataclasses
 import weakref
 
 from wallbounce.mpc.async_worker import AsyncWorker
-from wallbounce.mpc.worker import MemoryFuture, MpcWorker, PendingPlan, resolved
+from wallbounce.mpc.worker import MemoryFuture, MpcWorker, PendingPlan, check_niceness, resolved
 
 
 class MpcExecutor:
@@ -160,8 +160,7 @@ class AsyncExecutor(MpcExecutor):
         super().__init__()
         if poll_period is not None and not poll_period > 0:
             raise ValueError(f"AsyncExecutor: poll_period must be positive, got {poll_period}")
-        if not 0 <= niceness <= 19:
-            raise ValueError(f"AsyncExecutor: niceness must be in [0, 19], got {niceness}")
+        check_niceness(niceness)  # here, not when the worker starts at the first tick
         self.poll_period = poll_period
         self.niceness = niceness
         self._worker: AsyncWorker | None = None

@@ -284,8 +284,7 @@ def start_worker_process(recipe, shared, mode: str, niceness: int = 0) -> tuple[
     and the channel to it, whose messages refer to `shared` (the system's `shared_values()`). The
     worker's first message is (0, True, `type_names` of its own shared values). `niceness` (0-19) is
     added to this process's nice value in the worker (a lower priority; SCHED_BATCH in any case)."""
-    if not 0 <= niceness <= 19:
-        raise ValueError(f"worker niceness must be in [0, 19], got {niceness}")
+    check_niceness(niceness)
     # A new interpreter running this module, not multiprocessing: its spawn and forkserver methods
     # would run the user's main script again in the worker, and fork would copy threads' locks.
     ours, theirs = socket.socketpair()
@@ -302,6 +301,12 @@ def start_worker_process(recipe, shared, mode: str, niceness: int = 0) -> tuple[
     key = f"{os.getpid()}.{next(_channels)}"
     connection.send((recipe, key, mode))
     return process, SharingChannel(connection, key, shared)
+
+
+def check_niceness(niceness: int) -> None:
+    """Raises ValueError unless `niceness` (the nice levels a worker runs below its parent) is in [0, 19]."""
+    if not 0 <= niceness <= 19:
+        raise ValueError(f"worker niceness must be in [0, 19], got {niceness}")
 
 
 def compact(inputs, sent: dict):
