@@ -39,7 +39,8 @@ initial:
   position: [0.0, 0.0]
 """
 
-SCREENSHOT_TIMEOUT = 90.0  # s, per Chromium run (one usually takes 3-10 s)
+SCREENSHOT_TIMEOUT = 60.0  # s, per Chromium run (one usually takes 3-10 s)
+SCREENSHOT_ATTEMPTS = 2  # a run that hangs is tried once more (see screenshot)
 MIN_ORANGE_PIXELS = 500  # of 800 x 600; the robot's body covers ~1500-2000 in the default camera view
 MIN_PIXEL_STD = 10.0
 
@@ -56,7 +57,21 @@ def _chromium() -> str:
 
 
 def screenshot(html: Path, png: Path, user_data_dir: Path) -> Path:
-    """Renders file://`html` in headless Chromium into `png` (800 x 600) and returns `png`."""
+    """Renders file://`html` in headless Chromium into `png` (800 x 600) and returns `png`.
+
+    Headless Chromium with a virtual-time budget now and then never exits (seen about once in a few
+    dozen suite runs on a loaded host, with nothing in its output), so a run that times out is killed
+    and tried once more with a fresh profile; a second timeout, or any failed exit, fails the test."""
+    for attempt in range(1, SCREENSHOT_ATTEMPTS + 1):
+        output = _chromium_screenshot(html, png, user_data_dir / f"attempt-{attempt}")
+        if output is not None:
+            return png
+    pytest.fail(f"Chromium did not finish a screenshot of {html} within {SCREENSHOT_TIMEOUT:.0f} s in "
+                f"{SCREENSHOT_ATTEMPTS} attempts")
+
+
+def _chromium_screenshot(html: Path, png: Path, user_data_dir: Path) -> bytes | None:
+    """One headless Chromium run writing `png`: its output, or None when it timed out (then killed)."""
     user_data_dir.mkdir(parents=True, exist_ok=False)  # a fresh profile for every run
     command = [
         _chromium(), "--headless", "--no-sandbox", "--disable-gpu", "--disable-quic", "--no-first-run",
@@ -73,13 +88,13 @@ def screenshot(html: Path, png: Path, user_data_dir: Path) -> Path:
     except subprocess.TimeoutExpired:
         os.killpg(process.pid, signal.SIGKILL)
         output, _ = process.communicate()
-        pytest.fail(f"Chromium did not finish a screenshot of {html} within {SCREENSHOT_TIMEOUT:.0f} s; "
-                    f"its output ended:\n{_tail(output)}")
+        print(f"Chromium timed out on {html}; its output ended:\n{_tail(output)}")
+        return None
     if process.returncode != 0 or not png.is_file() or png.stat().st_size == 0:
         pytest.fail(f"Chromium exited with {process.returncode} and "
                     f"{'wrote an empty' if png.is_file() else 'did not write the'} screenshot {png}; "
                     f"its output ended:\n{_tail(output)}")
-    return png
+    return output
 
 
 def _tail(output: bytes, lines: int = 20) -> str:
