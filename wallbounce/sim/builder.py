@@ -23,6 +23,7 @@ from pydrake.systems.primitives import ConstantVectorSource, Multiplexer
 
 from wallbounce.contact.geometry import Environment
 from wallbounce.contact.scene import Scene, SceneBox, SceneGeometry, SceneShape
+from wallbounce.contact.world_file import read_world_file
 from wallbounce.control.arm_controller import ArmController
 from wallbounce.control.body_controller import BodyController, standing_still
 from wallbounce.control.cache import PlantKinematics
@@ -36,9 +37,12 @@ from wallbounce.sim.scenario import Scenario
 
 
 def scene_of(scenario: Scenario) -> Scene:
-    """The scenario's walls, surfaces and obstacles as the diagram's one Scene (contact.scene), to be
-    built once per diagram and handed to everything that needs the world's geometry."""
+    """The scenario's walls, surfaces, world file's shapes (contact.world_file, read again here) and
+    obstacles as the diagram's one Scene (contact.scene), to be built once per diagram and handed to
+    everything that needs the world's geometry."""
     surfaces = tuple(SceneShape(s.name, s.contact_shape()) for s in scenario.surfaces)
+    if scenario.world_file:
+        surfaces += read_world_file(scenario.world_file)
     return Scene(walls=tuple(SceneBox(w.name, w.footprint()) for w in scenario.walls) + surfaces,
                  obstacles=tuple(SceneBox(o.name, o.footprint(), o.appear_time) for o in scenario.obstacles))
 

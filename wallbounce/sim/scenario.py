@@ -251,6 +251,10 @@ class Scenario:
     walls: list[Wall] = bounded(default_factory=list, max_items=MAX_ITEMS)
     # Shapes at any pose the hands may push on too (walls, in the scene: Scene.walls).
     surfaces: list[Surface] = bounded(default_factory=list, max_items=MAX_ITEMS)
+    # An SDFormat (.sdf) or URDF (.urdf) file whose collision geometries, all welded to the world, are
+    # surfaces too (contact.world_file), named model::link::geometry; relative to the scenario file's
+    # folder (made absolute when the file is read). "": none.
+    world_file: str = ""
     obstacles: list[Obstacle] = bounded(default_factory=list, max_items=MAX_ITEMS)
     initial: InitialState = dataclasses.field(default_factory=InitialState)
     pushes: list[Push] = bounded(default_factory=list, max_items=MAX_ITEMS)
@@ -290,11 +294,11 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
         surface.name = surface.name or f"surface_{i}"
     for i, obstacle in enumerate(scenario.obstacles):
         obstacle.name = obstacle.name or f"obstacle_{i}"
+    folder = Path(source).resolve().parent if source != "<string>" else Path.cwd()
     names = ([w.name for w in scenario.walls] + [s.name for s in scenario.surfaces]
-             + [o.name for o in scenario.obstacles])
+             + [o.name for o in scenario.obstacles] + [s.name for s in _world_file_shapes(scenario, folder, source)])
     if len(names) != len(set(names)):
         raise ScenarioError(source, "walls/obstacles", f"names must be unique, got {names}")
-    folder = Path(source).resolve().parent if source != "<string>" else Path.cwd()
     for i, surface in enumerate(scenario.surfaces):  # a relative mesh path is the scenario file's
         if surface.mesh:
             surface.mesh = str(folder / surface.mesh)
@@ -303,6 +307,20 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
     _check_plant_config(scenario.plant, source)
     _check_initial_clearance(scenario, source)
     return scenario
+
+
+def _world_file_shapes(scenario: Scenario, folder: Path, source: str) -> tuple:
+    """Makes `scenario.world_file` absolute (relative: to `folder`) and returns its shapes
+    (contact.world_file.read_world_file; none without a file). Raises ScenarioError at `world_file`."""
+    from wallbounce.contact.world_file import WorldFileError, read_world_file
+
+    if not scenario.world_file:
+        return ()
+    scenario.world_file = str(folder / scenario.world_file)
+    try:
+        return read_world_file(scenario.world_file)
+    except WorldFileError as error:
+        raise ScenarioError(source, "world_file", str(error)) from None
 
 
 def _check_plant_config(config: MultibodyPlantConfig, source: str) -> None:
@@ -334,7 +352,7 @@ def _check_initial_clearance(s: Scenario, source: str) -> None:
     """
     from wallbounce.sim.builder import build_robot_plant, set_initial_state
 
-    if not s.walls and not s.surfaces and not s.obstacles:
+    if not s.walls and not s.surfaces and not s.obstacles and not s.world_file:
         return
     plant, scene_graph, diagram, instance, geometry_names = build_robot_plant(s)
     context = diagram.CreateDefaultContext()
