@@ -159,6 +159,15 @@ def test_a_missing_or_foreign_world_file_is_refused(tmp_path, file, reason):
         read_world_file(tmp_path / file)
 
 
+def test_a_world_file_larger_than_the_input_limit_is_refused(tmp_path):
+    from wallbounce.sim.schema import MAX_FILE_BYTES
+
+    _write_world(tmp_path, _sdf(_static_model(_collision(*SHAPES[1][:3]))) + " " * MAX_FILE_BYTES)
+    (tmp_path / "s.yaml").write_text("world_file: world.sdf\n")
+    with pytest.raises(ScenarioError, match="s.yaml: world_file: is larger than"):
+        load_scenario(tmp_path / "s.yaml")
+
+
 def test_world_file_names_that_clash_once_made_names_are_refused(tmp_path):
     # Drake keeps 'a b' and 'a_b' apart; as scene names (other characters as _) they are one.
     sphere = "<sphere><radius>0.1</radius></sphere>"

@@ -26,7 +26,7 @@ from wallbounce.model.bounds import POSITIVE, Bound, bounded, non_negative, posi
 from wallbounce.mpc.reference_planner import PlannerParams
 from wallbounce.mpc.schedule import ScheduleParams
 from wallbounce.mpc.tracking import MpcParams, contact_implicit_mpc_params, hybrid_mpc_params
-from wallbounce.sim.schema import InputError, parse_typed, read_input
+from wallbounce.sim.schema import MAX_FILE_BYTES, InputError, parse_typed, read_input
 
 CONTROLLERS = ("balance", "bilevel", "contact_implicit")
 # A name that becomes a file or directory name (the run's output folder): no separators, no "..".
@@ -317,6 +317,9 @@ def _world_file_shapes(scenario: Scenario, folder: Path, source: str) -> tuple:
     if not scenario.world_file:
         return ()
     scenario.world_file = str(folder / scenario.world_file)
+    path = Path(scenario.world_file)
+    if path.is_file() and path.stat().st_size > MAX_FILE_BYTES:
+        raise ScenarioError(source, "world_file", f"is larger than {MAX_FILE_BYTES} bytes (an input-size limit)")
     try:
         return read_world_file(scenario.world_file)
     except WorldFileError as error:
