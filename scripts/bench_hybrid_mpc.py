@@ -7,7 +7,8 @@ per tick the wall time, SQP and QP iterations, success and the plan's worst cont
 at least 200 ticks at 200 Hz. On a few recorded states it then solves the same problem with SNOPT and
 Ipopt (warm-started from the real-time plan). Prints medians, writes docs/benchmarks/bench_hybrid_mpc.json.
 With --scenario FILE the environment is that scenario's walls and surfaces instead; the loop, its start
-and its schedule stay (with pillar_turn.yaml the closed left hand reaches for the pillar beside its path).
+and its schedule stay (with pillar_turn.yaml the closed left hand reaches for the pillar ahead-left of its
+path; that scenario's world is an SDFormat file).
 Usage: python3 scripts/bench_hybrid_mpc.py [--ticks 200] [--exact-states 3] [--solver piqp|clarabel|osqp]
        [--scenario FILE] [--output FILE]
 """

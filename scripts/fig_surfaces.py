@@ -1,6 +1,7 @@
 """Beyond the paper (issue 21): the scenarios with shapes at any angle, each against its ball-drive baseline.
 
-For one of the shipped scenarios pillar_turn.yaml (arriving at 1 m/s, turn right round a pillar),
+For one of the shipped scenarios pillar_turn.yaml (arriving at 1 m/s, turn right out of a corridor
+round a pillar ahead; its world an SDFormat file),
 leaning_wall.yaml (shoved towards a wall leaning 20 degrees back) and table_edge.yaml (shoved towards a
 table's top edge), runs the bi-level controller and the same controller without arm contacts, and
 prints and saves per run: fall, deepest penetration (mm) of any contact, largest lean, largest hand

@@ -40,7 +40,8 @@ def test_the_wheel_installs_and_runs_a_scenario_outside_the_checkout(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     for data in ("wallbounce/models/shmoobot.urdf", "wallbounce/diagrams/disturbance_rejection.yaml",
                  "wallbounce/diagrams/hardware.yaml", "wallbounce/diagrams/sweeps/push_survival.yaml",
-                 "wallbounce/diagrams/sweeps/scenarios/corridor.yaml", "wallbounce/py.typed"):
+                 "wallbounce/diagrams/sweeps/scenarios/corridor.yaml", "wallbounce/diagrams/corridor_corner.sdf",
+                 "wallbounce/py.typed"):
         assert data in names, data
 
     venv = tmp_path / "venv"

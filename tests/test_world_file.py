@@ -7,7 +7,7 @@ import pytest
 
 from wallbounce.contact.world_file import WorldFileError, read_world_file
 from wallbounce.sim.builder import build_robot_plant, scene_of
-from wallbounce.sim.scenario import ScenarioError, load_scenario
+from wallbounce.sim.scenario import DIAGRAMS_DIR, ScenarioError, load_scenario
 
 CUBE_OBJ = ("v -1 -1 -1\nv 1 -1 -1\nv 1 1 -1\nv -1 1 -1\nv -1 -1 1\nv 1 -1 1\nv 1 1 1\nv -1 1 1\n"
             "f 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n")
@@ -184,3 +184,24 @@ def test_the_robot_may_not_start_inside_a_world_file_shape(tmp_path):
     (tmp_path / "s.yaml").write_text("world_file: world.sdf\n")
     with pytest.raises(ScenarioError, match="initial.position: the robot starts inside or touching 'room::walls::post'"):
         load_scenario(tmp_path / "s.yaml")
+
+
+# The shipped world (diagrams/corridor_corner.sdf) written as a scenario's surfaces.
+SHIPPED_AS_SURFACES = """
+surfaces:
+  - {name: left_wall, kind: box, size: [3.0, 0.1, 2.0], position: [-0.5, 0.9, 1.0]}
+  - {name: right_wall, kind: box, size: [1.5, 0.1, 2.0], position: [-1.25, -0.6, 1.0]}
+  - {name: pillar, kind: cylinder, size: [0.1, 2.0], position: [0.75, 0.3, 1.0]}
+"""
+
+
+def test_the_shipped_world_is_the_field_of_its_shapes_written_as_surfaces(tmp_path):
+    scenario = load_scenario(DIAGRAMS_DIR / "pillar_turn.yaml")
+    assert scenario.world_file == str(DIAGRAMS_DIR / "corridor_corner.sdf") and not scenario.surfaces
+    (tmp_path / "twin.yaml").write_text(SHIPPED_AS_SURFACES)
+    shipped, twin = scene_of(scenario), scene_of(load_scenario(tmp_path / "twin.yaml"))
+    assert [w.name for w in shipped.walls] == [f"corridor::walls::{w.name}" for w in twin.walls]
+    points = _random_points(1000, seed=5)
+    for query in ("query", "scene_graph_query"):
+        for a, b in zip(getattr(shipped.environment, query)(points), getattr(twin.environment, query)(points)):
+            np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-12)
