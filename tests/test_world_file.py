@@ -9,6 +9,10 @@ from wallbounce.contact.world_file import WorldFileError, read_world_file
 from wallbounce.sim.builder import build_robot_plant, scene_of
 from wallbounce.sim.scenario import DIAGRAMS_DIR, ScenarioError, load_scenario
 
+# An L-shaped prism, 1 m high: concave (volume 3 m^3, its hull's 3.5).
+L_OBJ = ("v 0 0 0\nv 2 0 0\nv 2 1 0\nv 1 1 0\nv 1 2 0\nv 0 2 0\nv 0 0 1\nv 2 0 1\nv 2 1 1\nv 1 1 1\nv 1 2 1\n"
+         "v 0 2 1\nf 1 3 2\nf 1 4 3\nf 1 5 4\nf 1 6 5\nf 7 8 9\nf 7 9 10\nf 7 10 11\nf 7 11 12\n"
+         + "".join(f"f {i + 1} {(i + 1) % 6 + 1} {(i + 1) % 6 + 7}\nf {i + 1} {(i + 1) % 6 + 7} {i + 7}\n" for i in range(6)))
 CUBE_OBJ = ("v -1 -1 -1\nv 1 -1 -1\nv 1 1 -1\nv -1 1 -1\nv -1 -1 1\nv 1 -1 1\nv 1 1 1\nv -1 1 1\n"
             "f 1 4 3 2\nf 5 6 7 8\nf 1 2 6 5\nf 2 3 7 6\nf 3 4 8 7\nf 4 1 5 8\n")
 
@@ -42,6 +46,7 @@ SHAPES = [
 
 def _write_world(tmp_path, text: str, name: str = "world.sdf"):
     (tmp_path / "cube.obj").write_text(CUBE_OBJ)
+    (tmp_path / "l.obj").write_text(L_OBJ)
     (tmp_path / name).write_text(text)
     return tmp_path / name
 
@@ -106,7 +111,7 @@ def test_a_urdf_world_welded_to_the_world_gives_the_same_shapes(tmp_path):
     shapes = read_world_file(_write_world(tmp_path, urdf, "room.urdf"))
     sdf = read_world_file(_write_world(tmp_path, _sdf(_static_model(_collision(*SHAPES[1][:3]))), "room.sdf"))
     # The world link's own geometry too, after the models' bodies.
-    assert [s.name for s in shapes] == ["room::walls::pillar", "kerb"]
+    assert [s.name for s in shapes] == ["room::walls::pillar", "world::kerb"]
     assert [s.contact_shape.kind for s in shapes] == ["cylinder", "box"]
     assert shapes[1].contact_shape.translation == (2.0, 2.0, 0.05)
     np.testing.assert_allclose(shapes[0].contact_shape.translation, sdf[0].contact_shape.translation, atol=1e-12)
@@ -140,6 +145,8 @@ def test_a_convex_element_and_a_link_posed_in_its_model_are_placed_in_world(tmp_
     ("stretched_mesh", _sdf(_static_model(_collision("m", "2 0 1 0 0 0", "<mesh><uri>cube.obj</uri>"
                                                      "<scale>0.1 0.2 0.1</scale></mesh>"))),
      "a mesh's scale must be uniform"),
+    ("concave_mesh", _sdf(_static_model(_collision("l", "2 0 0 0 0 0", "<mesh><uri>l.obj</uri></mesh>"))),
+     "a Mesh that is not convex \\(volume 3 m\\^3, its hull's 3.5\\); declare it convex"),
     ("malformed", "<sdf version='1.9'><world name='w'><model", "Drake cannot parse it"),
 ])
 def test_a_world_file_it_cannot_take_is_refused_clearly(tmp_path, name, text, reason):
