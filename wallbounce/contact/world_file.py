@@ -2,21 +2,20 @@
 
 `read_world_file` parses the file with Drake's `Parser` into a MultibodyPlant and SceneGraph of its
 own (used only here, then dropped) and takes every proximity (collision) geometry of the parsed
-models, at its pose in world, as a `SceneShape`: a Box, Sphere, Cylinder or Capsule as the closed-form
-primitive of that kind (`ContactShape`), a Convex or a convex Mesh as a convex mesh on the SceneGraph
-query path. A Mesh must be convex (its volume its hull's, to 1e-9): Drake's point distance to a Mesh is
-to the mesh itself, which `Environment`'s convex field would not give for a concave one (declare such
-a mesh convex, `<drake:declare_convex/>`, to take its hull). The
-consumers then read these shapes from the one `contact.scene.Scene` like any scenario surface: the
-simulated plant registers them again, and the controllers' `Environment` builds its own SceneGraph
-of them (it needs no plant).
+models, at its pose in world, as a `SceneShape`: a Box, Sphere, Cylinder or Capsule as the
+closed-form primitive of that kind (`ContactShape`), a Convex or a convex Mesh as a convex mesh on
+the SceneGraph query path. A Mesh must be convex (its volume its hull's, to 1e-9): Drake's point
+distance to a Mesh is to the mesh itself, which `Environment`'s convex field would not give for a
+concave one (declare such a mesh convex, `<drake:declare_convex/>`, to take its hull). The consumers
+then read these shapes from the one `contact.scene.Scene` like any scenario surface: the simulated
+plant registers them again, and the controllers' `Environment` builds its own SceneGraph of them (it
+needs no plant).
 
 Every geometry must be fixed in world: on the world body or on a body welded to it (a static model,
 or a link with a fixed joint to the world). A free or jointed body, any other shape (HalfSpace,
 Ellipsoid, ...), a concave Mesh, an in-memory mesh, a non-uniformly scaled mesh or a file Drake
-cannot parse raises
-`WorldFileError`, whose message names the geometry and the reason. Visual geometry is not read: the
-drawing shows the collision shapes, as it does for every surface.
+cannot parse raises `WorldFileError`, whose message names the geometry and the reason. Visual
+geometry is not read: the drawing shows the collision shapes, as it does for every surface.
 """
 
 from __future__ import annotations

@@ -20,6 +20,7 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 
 from wallbounce.contact.geometry import SHAPE_KINDS, BoxFootprint, ContactShape
 from wallbounce.contact.params import ContactParams
+from wallbounce.contact.world_file import WorldFileError, read_world_file
 from wallbounce.control.arm_controller import ArmControllerParams
 from wallbounce.control.body_controller import BodyControllerParams
 from wallbounce.model.bounds import POSITIVE, Bound, bounded, non_negative, positive
@@ -312,8 +313,6 @@ def parse_scenario(text: str, source: str = "<string>") -> Scenario:
 def _world_file_shapes(scenario: Scenario, folder: Path, source: str) -> tuple:
     """Makes `scenario.world_file` absolute (relative: to `folder`) and returns its shapes
     (contact.world_file.read_world_file; none without a file). Raises ScenarioError at `world_file`."""
-    from wallbounce.contact.world_file import WorldFileError, read_world_file
-
     if not scenario.world_file:
         return ()
     scenario.world_file = str(folder / scenario.world_file)
