@@ -212,3 +212,16 @@ def test_the_shipped_world_is_the_field_of_its_shapes_written_as_surfaces(tmp_pa
     for query in ("query", "scene_graph_query"):
         for a, b in zip(getattr(shipped.environment, query)(points), getattr(twin.environment, query)(points)):
             np.testing.assert_allclose(a, b, rtol=0.0, atol=1e-12)
+
+
+def test_a_dumped_scenario_keeps_its_world_file_wherever_it_is_read_again(tmp_path, monkeypatch):
+    # A sweep's trial is the base scenario dumped and parsed again, from another folder.
+    from pydrake.common.yaml import yaml_dump_typed
+
+    from wallbounce.sim.scenario import Scenario, parse_scenario
+
+    scenario = load_scenario(DIAGRAMS_DIR / "pillar_turn.yaml")
+    monkeypatch.chdir(tmp_path)
+    again = parse_scenario(yaml_dump_typed(scenario, schema=Scenario), source="trial 3")
+    assert again.world_file == scenario.world_file
+    assert [w.name for w in scene_of(again).walls] == [w.name for w in scene_of(scenario).walls]
