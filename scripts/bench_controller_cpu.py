@@ -7,7 +7,8 @@ the disturbance-rejection scenario and its MPCs on the wall clock in their worke
 hardware file's real_time), whose solves are not counted: they are other processes.
   CPU: the controller and the simulated robot (RobotSimulation) in this process on memq://, paced at
     real time (one state every 5 ms of wall time, so the MPCs' plans arrive as they would), CPU time
-    of this thread (time.thread_time) and of the process around each state's work, median and p99
+    of this thread (time.thread_time) and of the process around each state's work, and of the thread
+    from the state's arrival to its command's publication (what the robot waits for), median and p99
     after the first `--warmup` s. Wall-clock figures on a shared host drift; CPU time drifts less.
   instructions (`--instructions`): the states of that run replayed into a new controller under
     valgrind's callgrind, instrumented around the replay after the same warm-up: instructions per
@@ -62,7 +63,16 @@ def measure_cpu(seconds: float, warmup: float, record: Path | None) -> dict:
     sim = RobotSimulation(scenario)
     period = 1.0 / RATE
     steps, skip = int(round(seconds * RATE)), int(round(warmup * RATE))
-    thread_ms, process_ms, messages = [], [], []
+    thread_ms, process_ms, messages, command_ms = [], [], [], []
+    published = []  # thread CPU time at each command's publication (the command channel's only)
+    publish = loop.lcm.publish
+
+    def timed_publish(channel, data):
+        if channel == loop.config.lcm.command_channel:
+            published.append(time.thread_time_ns())
+        publish(channel, data)
+
+    loop.lcm.publish = timed_publish
     next_tick = time.monotonic()
     try:
         for k in range(1, steps + 1):
@@ -75,19 +85,24 @@ def measure_cpu(seconds: float, warmup: float, record: Path | None) -> dict:
             if k > skip:
                 thread_ms.append(1e-6 * (thread1 - thread0))
                 process_ms.append(1e-6 * (process1 - process0))
+                command_ms.append(1e-6 * (published[-1] - thread0))
             sim.use_remote(command_torque(command))
             sim.advance(period, k)
             next_tick += period
             time.sleep(max(0.0, next_tick - time.monotonic()))
         status = loop.status()
+        stack = loop.system.controller.stack
+        results = {name: stack[name].executor().worker().results for name in ("contact_implicit_mpc", "hybrid_mpc")}
     finally:
         loop.close()
     if record is not None:
         record.write_bytes(pickle.dumps(messages))
     x, y, yaw, lean = sim.pose()
     return {"states": len(thread_ms), "thread_cpu_ms": summarize(thread_ms), "process_cpu_ms": summarize(process_ms),
+            "to_command_cpu_ms": summarize(command_ms),
             "thread_cpu_ms_mean": float(np.mean(thread_ms)), "final_pose": [float(x), float(y), float(yaw), float(lean)],
-            "fell": bool(sim.fallen), "plan_degradations": int(status.plan_degradations)}
+            "fell": bool(sim.fallen), "plan_degradations": int(status.plan_degradations),
+            "plans_received": results}
 
 
 def replay(messages: Path, warmup: float) -> None:
@@ -134,8 +149,11 @@ def measure_tree(tree: Path, args, record: Path | None, messages: Path | None) -
 
 def line(label: str, row: dict) -> str:
     cpu, proc = row["thread_cpu_ms"], row["process_cpu_ms"]
+    first = row["to_command_cpu_ms"]
     text = (f"{label}: thread CPU {cpu['median']:.3f} ms median, p99 {cpu['p99']:.3f} (process {proc['median']:.3f} / "
-            f"{proc['p99']:.3f}) per state over {row['states']} states; {row['plan_degradations']} plan degradations")
+            f"{proc['p99']:.3f}; to the command's publication {first['median']:.3f} / {first['p99']:.3f}) per state "
+            f"over {row['states']} states; {row['plan_degradations']} plan degradations; plans received "
+            f"{row['plans_received']}")
     if "instructions_per_state" in row:
         text += f"; {row['instructions_per_state'] / 1e6:.2f} M instructions per state (callgrind)"
     return text

@@ -10,7 +10,7 @@ from pydrake.common.value import AbstractValue
 
 from wallbounce.hardware.config import DEFAULT_HARDWARE_CONFIG, HardwareConfig, load_hardware_config
 from wallbounce.hardware.diagram import CommandEncoder, CommandLimiter, RobotStateDecoder, model_torque_limits
-from wallbounce.hardware.loop import MessageDrivenLoop, StopFlag
+from wallbounce.hardware.loop import EVENT_TIME_TOLERANCE, MessageDrivenLoop, StopFlag
 from wallbounce.hardware.messages import COMMAND_SIZE, LcmConnection, StateCodec, command_torque
 from wallbounce.lcmtypes import command_t, controller_status_t, robot_state_t
 from wallbounce.model.robot import NOMINAL_ARM_POSITIONS
@@ -264,7 +264,8 @@ def test_watchdog_publishes_safe_commands_logs_once_and_resumes(caplog):
     assert commands[-1].mode == command_t.MODE_BALANCE and commands[-1].state_utime == 7_000_000
     assert loop.counters.sessions == 2 and not loop._watchdog_active
     assert any("back" in r.getMessage() for r in caplog.records)
-    assert loop.simulator.get_context().get_time() == 0.0
+    # A new session's clock from zero (the loop ends each state just past the events at its time).
+    assert 0.0 < loop.simulator.get_context().get_time() <= EVENT_TIME_TOLERANCE
 
 
 def test_run_stops_on_the_stop_flag_with_a_safe_command():

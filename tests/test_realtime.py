@@ -168,7 +168,7 @@ def test_hardware_loop_keeps_commanding_while_its_mpcs_are_stopped_then_recovers
     stack = loop.system.controller.stack
     workers = [stack[name].executor().worker() for name in ("contact_implicit_mpc", "hybrid_mpc")]
     try:
-        assert all(w is not None and w.ready for w in workers)
+        assert all(w is not None and w.ready and w.results >= 1 for w in workers)  # warmed up
         k = 0
         deadline = time.monotonic() + 300
         while True:  # paced at the robot's rate, until the followed plans are fresh
@@ -227,3 +227,168 @@ def test_real_time_run_paces_the_simulation_and_solves_on_the_wall_clock():
     assert counters["hybrid_mpc"]["ticks"] > 0 and counters["contact_implicit_mpc"]["ticks"] > 0
     assert run.system.hybrid_mpc.executor().worker() is None  # closed at the end of the run
     assert math.isfinite(summary.final_position[0])
+
+
+def test_held_ticks_go_to_the_worker_only_when_released():
+    model = srb.SrbParameters.from_model()
+    executor = AsyncExecutor()
+    system = ContactImplicitMpc(model, WALL, ContactParams(), MpcParams(num_intervals=10), executor)
+    try:
+        assert executor.start()
+        worker = executor.worker()
+        executor.hold()
+        value = executor.submit(system.initial_memory(), _ci_inputs(model, 0.0), converge=True)
+        value = executor.poll(value)
+        assert worker.ticks_sent == 0 and not worker.idle
+        executor.release()
+        assert worker.ticks_sent == 1
+        value = _poll_until(executor, value, lambda v: v.memory.ticks == 1)
+        assert worker.idle and executor.plan(value).start_time == 0.0
+    finally:
+        executor.close()
+
+
+class InlineAsyncWorker:
+    """AsyncWorker's interface, solving each tick in this process when it is handed over, and
+    recording each hand-over (("hand-over", MPC name, tick time, x0)) in the shared `events`."""
+
+    events: list = []
+
+    def __init__(self, recipe, name, shared, niceness=0):
+        cls, arguments = recipe
+        self.system, self.name = cls(*arguments), name
+        self.ready = self.alive = True
+        self.chain = self.results = self.ticks_sent = 0
+        self._memory = self._result = self._waiting = None
+        self._held = False
+
+    @property
+    def idle(self):
+        return self._waiting is None
+
+    def wait_ready(self, timeout):
+        return True
+
+    def hold(self):
+        self._held = True
+
+    def release(self):
+        self._held = False
+        self._send()
+
+    def submit(self, inputs, converge, restart=None):
+        if restart is not None:
+            self.chain += 1
+            self._memory = restart
+        self._waiting = (inputs, converge)
+        self._send()
+
+    def _send(self):
+        if self._held or self._waiting is None:
+            return
+        (inputs, converge), self._waiting = self._waiting, None
+        self.events.append(("hand-over", self.name, inputs.time, inputs.x0.copy()))
+        self.ticks_sent += 1
+        self._memory = self._result = self.system.advance(self._memory, inputs, converge)
+
+    def receive(self):
+        result, self._result = self._result, None
+        self.results += result is not None
+        return result
+
+    def close(self):
+        self.alive = False
+
+
+def test_the_command_goes_out_before_the_mpcs_hand_overs_which_take_the_state_just_received(monkeypatch):
+    """Each state's command is published before any MPC tick is handed to its worker; the hybrid MPC's
+    tick at the state's time is handed over after that command, solving from that state."""
+    from wallbounce.mpc import executors
+
+    monkeypatch.setattr(executors, "AsyncWorker", InlineAsyncWorker)
+    events = InlineAsyncWorker.events = []
+    scenario = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
+    lcm = LcmConnection("memq://")
+    loop = MessageDrivenLoop(HardwareConfig(), scenario, lcm=lcm)
+    publish = lcm.publish
+    monkeypatch.setattr(lcm, "publish", lambda channel, data: (
+        events.append(("publish", channel, command_t.decode(data).state_utime)), publish(channel, data)))
+    assert events and all(kind == "hand-over" for kind, *_ in events)  # the warm-up's, published nothing
+    del events[:]
+    sim = RobotSimulation(scenario)
+    estimator = loop.system.controller.estimator
+    try:
+        for k in range(1, 31):
+            utime = sim.utime()
+            _step(loop, sim, k)
+            x = estimator.get_x_output_port().Eval(estimator.GetMyContextFromRoot(loop.simulator.get_context()))
+            published = [i for i, e in enumerate(events) if e[0] == "publish" and e[2] == utime]
+            assert len(published) == 1
+            before, after = events[:published[0]], events[published[0] + 1:]
+            # Nothing of this state handed over before its command; the hybrid tick at its time after it.
+            assert not [e for e in before if e[0] == "hand-over" and e[2] >= utime * 1e-6 - 1e-9]
+            ticks = [e for e in after if e[0] == "hand-over" and e[1] == "hybrid_mpc"]
+            assert len(ticks) == 1 and ticks[0][2] == pytest.approx(utime * 1e-6), (k, [e[:3] for e in events])
+            np.testing.assert_array_equal(ticks[0][3], x)
+            del events[:]
+        assert not loop.status().plan_degraded  # the plans solved at the hand-overs are followed
+    finally:
+        loop.close()
+
+
+def test_the_loop_warms_its_mpcs_up_before_answering_and_counts_nothing_of_it(monkeypatch):
+    """Before the first state: each MPC has solved (in a throwaway session on the scenario's initial
+    state) until the controller would follow its plans; nothing was published, nothing counted, and
+    the first state starts a session and a chain of its own."""
+    from wallbounce.mpc import executors
+
+    monkeypatch.setattr(executors, "AsyncWorker", InlineAsyncWorker)
+    events = InlineAsyncWorker.events = []
+    scenario = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
+    lcm = LcmConnection("memq://")
+    published = []
+    lcm.subscribe(HardwareConfig().lcm.command_channel, published.append)
+    loop = MessageDrivenLoop(HardwareConfig(), scenario, lcm=lcm)
+    try:
+        lcm.drain()
+        workers = {w.name: w for w in (e.worker() for e in loop._async_executors)}
+        assert set(workers) == {"contact_implicit_mpc", "hybrid_mpc"}
+        assert all(w.results >= 1 and w.idle for w in workers.values())
+        # From the scenario's initial state, at rest.
+        x0 = {name: [x for kind, n, t, x in events if n == name][0] for name in workers}
+        initial = scenario.initial
+        assert x0["hybrid_mpc"][:2] == pytest.approx(initial.position)
+        assert published == [] and loop.counters == type(loop.counters)() and loop.simulator is None
+        chains = {name: w.chain for name, w in workers.items()}
+        sim = RobotSimulation(scenario)
+        _step(loop, sim, 1)
+        assert loop.counters.sessions == 1 and loop.counters.commands_published == 1
+        assert {name: w.chain for name, w in workers.items()} == {n: c + 1 for n, c in chains.items()}
+    finally:
+        loop.close()
+
+
+class SilentAsyncWorker(InlineAsyncWorker):
+    """A worker that takes ticks and never answers."""
+
+    def _send(self):
+        if not self._held and self._waiting is not None:
+            self._waiting = None
+
+
+def test_a_warm_up_without_plans_gives_up_with_a_warning_and_the_robot_is_held(monkeypatch, caplog):
+    from wallbounce.hardware import loop as loop_module
+    from wallbounce.mpc import executors
+
+    monkeypatch.setattr(executors, "AsyncWorker", SilentAsyncWorker)
+    monkeypatch.setattr(loop_module, "WARM_UP_TIMEOUT", 0.2)
+    scenario = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
+    loop = MessageDrivenLoop(HardwareConfig(), scenario, lcm=LcmConnection("memq://"))
+    try:
+        assert "warm-up: no fresh plans" in caplog.text
+        assert loop.counters == type(loop.counters)()
+        sim = RobotSimulation(scenario)
+        command = _step(loop, sim, 1)
+        assert command.mode == command_t.MODE_BILEVEL and loop.status().plan_degraded
+    finally:
+        loop.close()

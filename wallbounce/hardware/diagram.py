@@ -46,7 +46,7 @@ from wallbounce.hardware.messages import (
 from wallbounce.hardware.plausibility import StatePlausibility
 from wallbounce.lcmtypes import command_t, robot_state_t
 from wallbounce.model.robot import RobotIndices, add_shmoobot
-from wallbounce.sim.builder import build_controller, scene_of
+from wallbounce.sim.builder import build_controller, scene_of, set_initial_state
 from wallbounce.sim.scenario import Scenario
 
 
@@ -189,6 +189,7 @@ class HardwareDiagram:
     encoder: CommandEncoder
     mode: int
     plausibility: StatePlausibility  # the check of each state message, for the robot's model
+    start_state: np.ndarray  # the scenario's initial plant state [q; v]: the MPCs' warm-up state (loop)
 
 
 def build_hardware_diagram(config: HardwareConfig, scenario: Scenario) -> HardwareDiagram:
@@ -219,5 +220,8 @@ def build_hardware_diagram(config: HardwareConfig, scenario: Scenario) -> Hardwa
     builder.ExportOutput(encoder.GetOutputPort("command"), "command")
     diagram = builder.Build()
     diagram.set_name("shmoobot_hardware")
+    plant_context = plant.CreateDefaultContext()
+    set_initial_state(plant, plant_context, instance, scenario)
     return HardwareDiagram(diagram, controller, decoder, limiter, encoder, mode,
-                           StatePlausibility(config.plausibility, plant, instance))
+                           StatePlausibility(config.plausibility, plant, instance),
+                           plant.GetPositionsAndVelocities(plant_context))

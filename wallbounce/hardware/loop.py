@@ -31,6 +31,15 @@ _log = logging.getLogger("wallbounce.hardware")
 # command goes stale.
 SAFE_ANSWERED = ("non_finite", "implausible")
 
+# s: an event this close to a state message's time is at that time (MessageDrivenLoop._command); far
+# below the utime's microsecond.
+EVENT_TIME_TOLERANCE = 1e-8
+
+# MessageDrivenLoop.warm_up: the throwaway session's state period (s, the robot's 200 Hz) and how long
+# it may take (s: a first compilation of the MPCs' compiled code takes tens of seconds on a busy host).
+WARM_UP_PERIOD = 0.005
+WARM_UP_TIMEOUT = 300.0
+
 
 class StopFlag:
     """Set by SIGINT or SIGTERM (once installed) or by `set()`; loops poll it between waits."""
@@ -111,6 +120,7 @@ class MessageDrivenLoop:
         self._message_input = None  # the diagram's fixed state_message input (FixedInputPortValue)
         self._latched = None  # the discrete state the forced updates compute (allocated per session)
         self.lcm.subscribe(config.lcm.state_channel, self.receive)
+        self._async_executors = [system.executor() for system in self._async_mpcs()]
         self.start_mpcs()
 
     # -- messages in ---------------------------------------------------------------------------------
@@ -147,9 +157,40 @@ class MessageDrivenLoop:
         sets the message as input, handles the events at its time (the MPCs' ticks solve from it, as
         in simulation, where the updates at t see the plant's state at t), then evaluates the command
         once, publishes it and latches it (the forced discrete updates: the limiter's last command,
-        the body controller's integrators); returns the command."""
+        the body controller's integrators); returns the command.
+
+        The asynchronous MPCs' hand-overs are held until the command is out (AsyncExecutor.hold): their
+        ticks take this state's inputs when they happen, but the inputs are pickled to the workers
+        only after the publication, so the command does not wait for them."""
+        for executor in self._async_executors:
+            executor.hold()
+        try:
+            command = self._command(message)
+            self.lcm.publish(self.config.lcm.command_channel, command.encode())
+        finally:
+            for executor in self._async_executors:
+                executor.release()
+        # After the publication: its cached evaluation is what the forced updates latch.
+        context = self.simulator.get_mutable_context()
+        self.diagram.CalcForcedDiscreteVariableUpdate(context, self._latched)
+        context.SetDiscreteState(self._latched)
+        self.counters.states_stepped += 1
+        self.counters.commands_published += 1
+        self._last_state_utime = message.utime
+        self._last_mode = command.mode
+        return command
+
+    def _command(self, message: robot_state_t) -> command_t:
+        """The diagram advanced to the message (`step`) and its command evaluated, not published.
+
+        The events at the message's time are those within EVENT_TIME_TOLERANCE of it: Drake places a
+        periodic event at offset + k period, which can lie an ulp after the message's time (5 ms x 5
+        is 0.025, 25000 us x 1e-6 is 0.024999999999999998), and such a tick would otherwise wait for
+        the next message and solve from the state before. The diagram goes to the message's time less
+        the tolerance with the previous state held, then past it by the tolerance with the new one."""
         if self.simulator is None or self._session_utime0 is None:
             self._start_session(message)
+            t = 0.0
         else:
             context = self.simulator.get_mutable_context()
             t = (message.utime - self._session_utime0) * 1e-6
@@ -160,26 +201,16 @@ class MessageDrivenLoop:
                                  "(logged once; counted in clock_jumps)", lag)
                 self.counters.clock_jumps += 1
                 self.counters.skipped_time += lag
-                context.SetTime(t)
+                context.SetTime(t - EVENT_TIME_TOLERANCE)
                 # Re-schedule the periodic events from the new time; the MPCs keep their plans.
                 self.simulator.Initialize(InitializeParams(suppress_initialization_events=True))
             else:
-                self.simulator.AdvanceTo(t)
+                self.simulator.AdvanceTo(t - EVENT_TIME_TOLERANCE)
             # The new message in place of the last (FixValue would deep-copy it: a third of a
             # millisecond a state); messages are never changed once decoded.
             self._message_input.GetMutableData().set_value(message)
-        self.simulator.AdvancePendingEvents()  # the updates due at the message's time, from it
-        context = self.simulator.get_mutable_context()
-        command = self.diagram.get_output_port(0).Eval(context)
-        self.lcm.publish(self.config.lcm.command_channel, command.encode())
-        # After the publication: its cached evaluation is what the forced updates latch.
-        self.diagram.CalcForcedDiscreteVariableUpdate(context, self._latched)
-        context.SetDiscreteState(self._latched)
-        self.counters.states_stepped += 1
-        self.counters.commands_published += 1
-        self._last_state_utime = message.utime
-        self._last_mode = command.mode
-        return command
+        self.simulator.AdvanceTo(t + EVENT_TIME_TOLERANCE)  # the updates due at the message's time, from it
+        return self.diagram.get_output_port(0).Eval(self.simulator.get_context())
 
     def step_pending(self) -> command_t | None:
         """Steps on the newest accepted state not yet stepped on (a new session after a watchdog
@@ -280,17 +311,63 @@ class MessageDrivenLoop:
             rejects=dict(self.filter.rejects.counts), **stats)
 
     def start_mpcs(self) -> None:
-        """Starts the MPCs' asynchronous worker processes (when the scenario's controller has them) and
-        waits until they are up: a new interpreter takes seconds, which the first state must not wait
-        for. The constructor calls it."""
-        for system in self._async_mpcs():
-            if not system.executor().start():
-                _log.error("%s: its asynchronous worker did not start; it gives no plans", system.get_name())
+        """Starts the MPCs' asynchronous worker processes (when the scenario's controller has them),
+        waits until they are up (a new interpreter takes seconds, which the first state must not wait
+        for), then warms them up (`warm_up`). The constructor calls it."""
+        for executor in self._async_executors:
+            if not executor.start():
+                _log.error("%s: its asynchronous worker did not start; it gives no plans",
+                           executor.system().get_name())
+        self.warm_up()
+
+    def warm_up(self, timeout: float | None = None) -> bool:
+        """The asynchronous MPCs' first solves, before any state is answered: a worker's first tick
+        loads (or compiles) its compiled code and iterates to convergence, which took seconds, and
+        until the plans come the controller holds the robot (control.plan_age). A throwaway session
+        on the scenario's initial state (HardwareDiagram.start_state, at rest where the robot
+        starts), stepped every WARM_UP_PERIOD of wall time with nothing published, until the
+        controller would follow fresh plans (its plan age guard not degraded) and the workers are
+        idle, or `timeout` s (default WARM_UP_TIMEOUT; a warning: the robot is then held until the
+        plans come). Counters and
+        session are then reset: the first state starts the real session, each MPC a new chain from
+        its initial memory (the workers keep only their compiled code and solver warm starts).
+        Returns whether the plans came in time (True without asynchronous MPCs)."""
+        if not self._async_executors:
+            return True
+        timeout = WARM_UP_TIMEOUT if timeout is None else timeout
+        start = self.clock()
+        codec, state = self.system.decoder.codec, self.system.start_state
+        guard = self.system.controller.stack["plan_age_guard"]
+        self._start_session(codec.message(state, 0))
+        workers = [executor.worker() for executor in self._async_executors]
+        k = 0
+        try:
+            while not self._plans_fresh(guard):
+                if self.clock() - start > timeout or not all(w is not None and w.alive for w in workers):
+                    _log.warning("warm-up: no fresh plans after %.1f s; the robot is held until they come",
+                                 self.clock() - start)
+                    return False
+                time.sleep(WARM_UP_PERIOD)
+                k += 1
+                self._command(codec.message(state, round(k * WARM_UP_PERIOD * 1e6)))
+            # The ticks still in flight would delay the real session's first ones: their results are dropped.
+            while not all(w.idle for w in workers if w.alive) and self.clock() - start < timeout:
+                time.sleep(1e-3)
+                for w in workers:
+                    w.receive()
+            _log.info("warm-up: the MPCs' plans after %.2f s", self.clock() - start)
+            return True
+        finally:
+            self.simulator = self._session_utime0 = self._message_input = None
+            self.counters = LoopCounters()
+
+    def _plans_fresh(self, guard) -> bool:
+        return not plan_ages(guard, self.simulator.get_context())["plan_degraded"]
 
     def close(self) -> None:
         """Stops the MPCs' asynchronous worker processes (`run` does it on its way out)."""
-        for system in self._async_mpcs():
-            system.executor().close()
+        for executor in self._async_executors:
+            executor.close()
 
     def _async_mpcs(self) -> list:
         from wallbounce.mpc.executors import AsyncExecutor

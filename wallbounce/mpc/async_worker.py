@@ -9,6 +9,10 @@ result comes back as the MpcMemory, its plan stamped with the time of the state 
 tick's `TickInputs.time`: robot time on the robot), without the deferred cost evaluation of its
 statistics (`without_deferred_cost`).
 
+Between `hold()` and `release()` a tick is kept, not sent (the hardware loop holds its MPCs' hand-overs
+while it computes and publishes a state's command, then releases them: the command goes out before the
+inputs are pickled to the workers, and the ticks still solve from that state).
+
 A chain is one run of ticks from one starting memory (a session of the hardware loop, a simulator's
 context): `submit(..., restart=memory)` starts a new one, and results of an older chain are dropped.
 
@@ -58,6 +62,7 @@ class AsyncWorker:
         self._chain_of: dict[int, int] = {}  # job in flight -> its chain
         self._in_flight: int | None = None
         self._waiting = None  # (restart memory or None, inputs, converge) not sent yet
+        self._held = False  # hold(): keep the waiting tick until release()
         self._sent: dict = {}  # the reference and port values sent last, by name (worker.compact)
         self.ticks_sent = self.ticks_dropped = self.results = self.errors = 0
 
@@ -76,6 +81,21 @@ class AsyncWorker:
             restart, _, waiting_converge = self._waiting
             converge = converge or waiting_converge
         self._waiting = (restart, inputs, converge)
+        self._send_waiting()
+
+    @property
+    def idle(self) -> bool:
+        """No tick in flight or waiting to be sent."""
+        return self._in_flight is None and self._waiting is None
+
+    def hold(self) -> None:
+        """Keeps any tick submitted from now on (and one already waiting) from being sent until
+        `release`; results are still received."""
+        self._held = True
+
+    def release(self) -> None:
+        """Ends a `hold`: sends the waiting tick now if the worker is free (else once it is)."""
+        self._held = False
         self._send_waiting()
 
     def receive(self):
@@ -116,7 +136,7 @@ class AsyncWorker:
         return self.ready
 
     def _send_waiting(self) -> None:
-        if not self.alive or self._in_flight is not None or self._waiting is None:
+        if self._held or not self.alive or self._in_flight is not None or self._waiting is None:
             return
         restart, inputs, converge = self._waiting
         self._waiting = None

@@ -165,6 +165,7 @@ class AsyncExecutor(MpcExecutor):
         self.niceness = niceness
         self._worker: AsyncWorker | None = None
         self._newest: AsyncValue | None = None  # the newest value of the worker's current chain
+        self._held = False  # between hold() and release()
 
     def worker(self) -> AsyncWorker | None:
         """The worker (None before `start` or the first tick)."""
@@ -186,7 +187,22 @@ class AsyncExecutor(MpcExecutor):
             system = self.system()
             self._worker = AsyncWorker(system.worker_recipe(), system.get_name(), system.shared_values(),
                                        self.niceness)
+            if self._held:
+                self._worker.hold()
         return self._worker
+
+    def hold(self) -> None:
+        """Ticks submitted from now on are kept, not handed to the worker, until `release` (the
+        hardware loop: its command is published first, AsyncWorker.hold)."""
+        self._held = True
+        if self._worker is not None:
+            self._worker.hold()
+
+    def release(self) -> None:
+        """Hands the tick kept since `hold` to the worker (if it is free; else when it is)."""
+        self._held = False
+        if self._worker is not None:
+            self._worker.release()
 
     def submit(self, previous, inputs, converge: bool):
         worker = self._live_worker()
