@@ -36,6 +36,8 @@ def test_shipped_configuration_loads():
     ("limits: {max_torque: [1, 2]}", "limits.max_torque"),
     ("limits: {max_torque_rate: 3}", "limits.max_torque_rate"),
     ("scenario: missing.yaml", ""),
+    ("real_time_priority: 100", "real_time_priority"),
+    ("real_time_priority: -1", "real_time_priority"),
 ])
 def test_bad_configuration_names_file_and_key(tmp_path, text, key):
     path = tmp_path / "hw.yaml"

@@ -9,6 +9,7 @@ from wallbounce.hardware.messages import (
     LcmBus,
 )
 from wallbounce.hardware.plausibility import PlausibilityLimits
+from wallbounce.hardware.scheduling import DEFAULT_REAL_TIME_PRIORITY
 from wallbounce.model.bounds import bounded, positive
 from wallbounce.sim.scenario import DIAGRAMS_DIR, ScenarioError, load_scenario
 from wallbounce.sim.schema import parse_typed, read_input
@@ -38,6 +39,9 @@ class HardwareConfig:
     true): the MPCs solve asynchronously on the wall clock (the scenario's `latency.real_time`), so
     no state waits for a solve; false keeps the scenario's own setting (fixed latencies: each state
     may wait for the plan due at its time, which only a robot in lockstep can afford).
+    `real_time_priority` (1-99; 0: normal scheduling): the loop runs SCHED_FIFO at this priority
+    while it answers the robot (`MessageDrivenLoop.run`; wallbounce.hardware.scheduling: refused by
+    the OS, a warning and normal priority), its MPC workers below it.
     """
 
     scenario: str = bounded("disturbance_rejection.yaml", pattern=r".+\.ya?ml", note="a scenario file")
@@ -54,6 +58,7 @@ class HardwareConfig:
     max_catch_up: float = positive(0.015)
     limits: CommandLimits = dataclasses.field(default_factory=CommandLimits)
     real_time: bool = True
+    real_time_priority: int = bounded(DEFAULT_REAL_TIME_PRIORITY, low=0, high=99, note="SCHED_FIFO, 0: normal")
 
 
 def load_hardware_config(path: str | Path) -> tuple[HardwareConfig, object]:

@@ -21,6 +21,7 @@ from wallbounce.hardware.messages import (
     command_message,
     status_message,
 )
+from wallbounce.hardware.scheduling import real_time_priority
 from wallbounce.lcmtypes import command_t, robot_state_t
 from wallbounce.sim.scenario import Scenario
 
@@ -263,15 +264,18 @@ class MessageDrivenLoop:
 
     def run(self, stop=None, duration: float | None = None) -> LoopCounters:
         """Spins until `stop` is truthy (a StopFlag) or `duration` s of wall time; on the way out
-        publishes one SAFE command so that the robot need not wait for its timeout."""
+        publishes one SAFE command so that the robot need not wait for its timeout. Runs at the
+        configuration's `real_time_priority` (SCHED_FIFO; wallbounce.hardware.scheduling): each spin
+        blocks on the bus for up to `poll_timeout`, so the loop never holds a core it does not use."""
         stop = stop if stop is not None else StopFlag()
         start = self.clock()
         self._last_activity = start
         try:
-            while not stop and (duration is None or self.clock() - start < duration):
-                self.spin_once()
-            self._publish_safe(self.clock())
-            self.publish_status(self.clock())
+            with real_time_priority(self.config.real_time_priority, "hardware loop"):
+                while not stop and (duration is None or self.clock() - start < duration):
+                    self.spin_once()
+                self._publish_safe(self.clock())
+                self.publish_status(self.clock())
         finally:
             self.close()
         return self.counters

@@ -48,6 +48,7 @@ from wallbounce.hardware.messages import (
     check_command_mode,
     command_torque,
 )
+from wallbounce.hardware.scheduling import DEFAULT_REAL_TIME_PRIORITY, real_time_priority
 from wallbounce.lcmtypes import command_t, controller_status_t, robot_state_t
 from wallbounce.model.robot import END_EFFECTOR_BODIES
 from wallbounce.sim.builder import add_world, build_controller, set_initial_state
@@ -74,6 +75,9 @@ class RobotSimOptions:
     duration: float | None = None
     bus: LcmBus = dataclasses.field(default_factory=LcmBus)
     actuators: ActuatorLimits = dataclasses.field(default_factory=ActuatorLimits)
+    # SCHED_FIFO priority of the loop (1-99; 0: normal), as on the robot's own computer
+    # (wallbounce.hardware.scheduling; refused by the OS: a warning and normal priority).
+    real_time_priority: int = DEFAULT_REAL_TIME_PRIORITY
 
 
 @dataclasses.dataclass
@@ -312,6 +316,12 @@ class RobotProcess:
         return cmd, "fresh command"
 
     def run(self, stop=None) -> RobotRun:
+        """Publishes, steps and paces until the scenario's duration, a fall or `stop`, at the options'
+        `real_time_priority`; every wait blocks on the bus (`_handle_until`)."""
+        with real_time_priority(self.options.real_time_priority, "robot-sim"):
+            return self._run(stop)
+
+    def _run(self, stop) -> RobotRun:
         opts, sim = self.options, self.sim
         stop = stop if stop is not None else StopFlag()
         duration = opts.duration if opts.duration is not None else sim.scenario.duration
