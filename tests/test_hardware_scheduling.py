@@ -68,14 +68,20 @@ def _refuse(monkeypatch) -> list:
     return calls
 
 
-def _run_loop(priority: int, seen: list) -> MessageDrivenLoop:
-    """The balance loop run briefly at `priority`; `seen`: the scheduling at each spin."""
+def thread_scheduling(tid: int) -> tuple[int, int]:
+    return os.sched_getscheduler(tid) & ~os.SCHED_RESET_ON_FORK, os.sched_getparam(tid).sched_priority
+
+
+def _run_loop(priority: int, seen: list, url: str = "memq://") -> MessageDrivenLoop:
+    """The balance loop run briefly at `priority`; `seen`: the scheduling at each spin, of the loop's
+    thread and of its LCM receive threads."""
     loop = MessageDrivenLoop(HardwareConfig(real_time_priority=priority, poll_timeout=0.001), BALANCE,
-                             lcm=LcmConnection("memq://"))
+                             lcm=LcmConnection(url))
     spin = loop.spin_once
 
     def recorded(timeout=None):
         seen.append(scheduling_now())
+        seen.extend(thread_scheduling(tid) for tid in loop.lcm.receive_threads())
         return spin(timeout)
 
     loop.spin_once = recorded
@@ -88,8 +94,8 @@ def test_the_hardware_loop_answers_at_its_configured_priority():
     before, seen = scheduling_now(), []
     with real_time_priority(9, "probe") as granted:
         pass
-    _run_loop(9, seen)
-    assert seen and scheduling_now() == before
+    loop = _run_loop(9, seen, f"udpm://239.255.76.67:{7700 + os.getpid() % 100}?ttl=0")
+    assert loop.lcm.receive_threads() and seen and scheduling_now() == before
     assert set(seen) == ({(os.SCHED_FIFO, 9)} if granted else {before})
 
 
@@ -130,3 +136,20 @@ def test_robot_sim_runs_at_its_priority_and_a_refusal_does_not_stop_it(monkeypat
     run_ = run(RobotSimOptions(real_time_priority=11))
     assert calls and run_.states_published == 4 and set(seen) == {before}
     assert scheduling_now() == before
+
+
+def test_the_lcm_receive_thread_runs_at_the_loops_priority():
+    """udpm:// reads its socket in a thread LCM starts at the first subscription: every state passes
+    through it, so it runs at the loop's priority with the loop, and as it was after."""
+    lcm = LcmConnection(f"udpm://239.255.76.67:{7600 + os.getpid() % 100}?ttl=0")
+    assert not lcm.receive_threads()
+    lcm.subscribe("TEST_CHANNEL", lambda data: None)
+    threads = lcm.receive_threads()
+    assert len(threads) == 1
+    (tid,) = threads
+    before = (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority)
+    with real_time_priority(13, "test", threads) as granted:
+        inside = (os.sched_getscheduler(tid) & ~os.SCHED_RESET_ON_FORK, os.sched_getparam(tid).sched_priority)
+    assert (os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority) == before
+    assert inside == ((os.SCHED_FIFO, 13) if granted else before)
+    assert not LcmConnection("memq://").receive_threads()

@@ -39,3 +39,7 @@ limits:
 # waits for a solve; plans older than the scenario's latency.max_plan_age / max_draft_age make the
 # controller hold position with its arms retracted. false: the scenario's fixed latencies (lockstep only).
 real_time: true
+# SCHED_FIFO priority of the loop while it answers the robot (1-99; 0: normal scheduling), as a
+# robot runs its control loop; the MPC workers run below it. Refused by the OS (no CAP_SYS_NICE or
+# RLIMIT_RTPRIO): one warning, normal priority.
+real_time_priority: 50

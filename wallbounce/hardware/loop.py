@@ -271,7 +271,7 @@ class MessageDrivenLoop:
         start = self.clock()
         self._last_activity = start
         try:
-            with real_time_priority(self.config.real_time_priority, "hardware loop"):
+            with real_time_priority(self.config.real_time_priority, "hardware loop", self.lcm.receive_threads()):
                 while not stop and (duration is None or self.clock() - start < duration):
                     self.spin_once()
                 self._publish_safe(self.clock())

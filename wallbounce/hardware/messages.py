@@ -11,6 +11,7 @@ about world x, y (2), yaw torque (1), arm torques (6)], N m.
 
 import dataclasses
 import logging
+import os
 import struct
 import time
 
@@ -62,12 +63,23 @@ class LcmConnection:
 
     def __init__(self, url: str = DEFAULT_LCM_URL):
         self.url = url
+        before = _thread_ids()
         self._lcm = lcm.LCM(url)
+        self._threads = _thread_ids() - before
 
     def subscribe(self, channel: str, handler) -> None:
         """Calls `handler(data: bytes)` for each message on `channel`, from within `handle`."""
+        before = _thread_ids()
         subscription = self._lcm.subscribe(channel, lambda _channel, data: handler(data))
         subscription.set_queue_capacity(self.QUEUE_CAPACITY)
+        self._threads |= _thread_ids() - before
+
+    def receive_threads(self) -> frozenset[int]:
+        """The ids of the threads LCM started for this connection (udpm:// reads its socket in a
+        thread of its own, started at the first subscription, through which every message passes
+        before `handle` sees it): a loop at real-time priority raises them with it
+        (wallbounce.hardware.scheduling). Linux only (empty elsewhere)."""
+        return frozenset(self._threads)
 
     def publish(self, channel: str, data: bytes) -> None:
         self._lcm.publish(channel, data)
@@ -90,6 +102,14 @@ class LcmConnection:
         while self.handle(0.0):
             n += 1
         return n
+
+
+def _thread_ids() -> set[int]:
+    """The ids of this process's threads now (Linux: /proc/self/task; elsewhere none)."""
+    try:
+        return {int(tid) for tid in os.listdir("/proc/self/task")}
+    except OSError:
+        return set()
 
 
 class Rejected(Exception):

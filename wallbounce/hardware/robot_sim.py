@@ -318,7 +318,7 @@ class RobotProcess:
     def run(self, stop=None) -> RobotRun:
         """Publishes, steps and paces until the scenario's duration, a fall or `stop`, at the options'
         `real_time_priority`; every wait blocks on the bus (`_handle_until`)."""
-        with real_time_priority(self.options.real_time_priority, "robot-sim"):
+        with real_time_priority(self.options.real_time_priority, "robot-sim", self.lcm.receive_threads()):
             return self._run(stop)
 
     def _run(self, stop) -> RobotRun:
