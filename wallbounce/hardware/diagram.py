@@ -126,7 +126,7 @@ class CommandLimiter(LeafSystem):
         output.SetFromVector(self._limited(context))
 
     def _latch(self, context, discrete_state):
-        out = self._limited(context)
+        out = self._output.Eval(context)  # the command just published: its cached value
         discrete_state.get_mutable_vector(self._last).SetFromVector([*out, context.get_time(), 1.0])
 
     def forget(self, context) -> None:

@@ -10,6 +10,9 @@ about world x, y (2), yaw torque (1), arm torques (6)], N m.
 
 
 import dataclasses
+import functools
+import io
+import itertools
 import logging
 import os
 import struct
@@ -120,28 +123,39 @@ class Rejected(Exception):
         self.reason, self.detail = reason, detail
 
 
-def _float_fields(message_type) -> list[str]:
-    return [name for name, kind in zip(message_type.__slots__, message_type.__typenames__) if kind == "double"]
+@functools.cache
+def _float_fields(message_type) -> tuple[str, ...]:
+    return tuple(name for name, kind in zip(message_type.__slots__, message_type.__typenames__) if kind == "double")
 
 
 def decode_checked(message_type, data: bytes):
     """Decodes `data` as `message_type`, or raises Rejected: truncated (shorter than the message),
     malformed (wrong type fingerprint, trailing bytes, undecodable) or non_finite (a NaN or inf in any
-    floating-point field)."""
+    floating-point field). Runs on every message: it decodes from a buffer and checks that the
+    buffer is used up (rather than encoding the message again to compare lengths), and checks all
+    floating-point numbers in one array, naming the fields only for a message that fails."""
     if len(data) < 8:  # not even the type's fingerprint
         raise Rejected("truncated", f"{len(data)} bytes")
+    buffer = io.BytesIO(data)
     try:
-        message = message_type.decode(data)
+        message = message_type.decode(buffer)
     except struct.error as error:
         raise Rejected("truncated", f"{len(data)} bytes: {error}") from None
     except Exception as error:  # a wrong fingerprint is ValueError; anything else is as bad
         raise Rejected("malformed", f"{len(data)} bytes: {error}") from None
-    if len(message.encode()) != len(data):
-        raise Rejected("malformed", f"{len(data)} bytes, of which {len(message.encode())} decode")
-    bad = [name for name in _float_fields(message_type) if not np.all(np.isfinite(getattr(message, name)))]
-    if bad:
+    if buffer.tell() != len(data):
+        raise Rejected("malformed", f"{len(data)} bytes, of which {buffer.tell()} decode")
+    fields = _float_fields(message_type)
+    values = [getattr(message, name) for name in fields]
+    if not np.isfinite(_flat(values)).all():
+        bad = [name for name, value in zip(fields, values) if not np.all(np.isfinite(value))]
         raise Rejected("non_finite", ", ".join(bad))
     return message
+
+
+def _flat(values) -> np.ndarray:
+    """The numbers of scalar and sequence fields, in one array."""
+    return np.fromiter(itertools.chain.from_iterable(v if isinstance(v, (list, tuple)) else (v,) for v in values), float)
 
 
 class RejectCounter:

@@ -137,7 +137,8 @@ class RobotSimulation:
         diagram = self.system.diagram
         self._command = diagram.GetInputPort("command")
         self._source = diagram.GetInputPort("source")
-        self._command.FixValue(self.context, np.zeros(COMMAND_SIZE))
+        # Written in place at each step (a new FixValue allocates a value and a port ticket each time).
+        self._command_value = self._command.FixValue(self.context, np.zeros(COMMAND_SIZE))
         self._source.FixValue(self.context, AbstractValue.Make(self.system.source_index[ONBOARD]))
         self.source = ONBOARD
         self.transitions: list[tuple[float, str, str]] = []
@@ -183,7 +184,7 @@ class RobotSimulation:
         self._source.FixValue(self.context, AbstractValue.Make(self.system.source_index[source]))
 
     def use_remote(self, torque: np.ndarray, reason: str = "fresh command") -> None:
-        self._command.FixValue(self.context, np.asarray(torque, float))
+        self._command_value.GetMutableData().get_mutable_value().SetFromVector(np.asarray(torque, float))
         self._switch(REMOTE, reason)
 
     def use_onboard(self, reason: str) -> None:
