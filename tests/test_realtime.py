@@ -248,6 +248,23 @@ def test_held_ticks_go_to_the_worker_only_when_released():
         executor.close()
 
 
+def test_an_async_executor_warms_its_worker_up_in_a_chain_of_its_own():
+    model = srb.SrbParameters.from_model()
+    executor = AsyncExecutor()
+    system = ContactImplicitMpc(model, WALL, ContactParams(), MpcParams(num_intervals=10), executor)
+    try:
+        assert executor.warm_up(_ci_inputs(model, 0.0))
+        worker = executor.worker()
+        assert worker.results == 1 and worker.idle and worker.ticks_sent == 1
+        warm_chain = worker.chain
+        value = executor.submit(system.initial_memory(), _ci_inputs(model, 2.0), converge=True)
+        assert value.chain == warm_chain + 1 and value.memory.ticks == 0
+        value = _poll_until(executor, value, lambda v: v.memory.ticks == 1)  # from the initial memory
+        assert executor.plan(value).start_time == 2.0
+    finally:
+        executor.close()
+
+
 class InlineAsyncWorker:
     """AsyncWorker's interface, solving each tick in this process when it is handed over, and
     recording each hand-over (("hand-over", MPC name, tick time, x0)) in the shared `events`."""

@@ -135,6 +135,15 @@ class AsyncWorker:
             self.receive()
         return self.ready
 
+    def wait_idle(self, timeout: float) -> bool:
+        """Receives (and drops) results until no tick is in flight or waiting (up to `timeout` s);
+        whether it is idle."""
+        deadline = time.monotonic() + timeout
+        while self.alive and not self.idle and time.monotonic() < deadline:
+            self._channel.poll(0.05)
+            self.receive()
+        return self.alive and self.idle
+
     def _send_waiting(self) -> None:
         if self._held or not self.alive or self._in_flight is not None or self._waiting is None:
             return

@@ -176,6 +176,18 @@ class AsyncExecutor(MpcExecutor):
         whether it has."""
         return self._live_worker().wait_ready(timeout)
 
+    def warm_up(self, inputs, timeout: float = 300.0) -> bool:
+        """Solves one tick of `inputs` (TickInputs: a representative state) to convergence from the
+        system's initial memory, in a chain of its own, and waits (up to `timeout` s) for it: a
+        worker's first tick loads or compiles its compiled code (seconds), which a run's first
+        ticks then need not wait for. The next tick of any context starts a new chain. Whether it
+        was solved in time."""
+        worker = self._live_worker()
+        if not worker.wait_ready(timeout):
+            return False
+        worker.submit(inputs, True, restart=self.system().initial_memory())
+        return worker.wait_idle(timeout)
+
     def close(self) -> None:
         """Stops the worker process; a later tick starts a new one."""
         if self._worker is not None:

@@ -159,10 +159,14 @@ class ScenarioRun:
     def run(self, progress: bool = False) -> RunSummary:
         for name in self._hidden:
             self._set_obstacle_visible(name, False, 0.0)
-        executors = [mpc.executor() for mpc in (self.system.contact_implicit_mpc, self.system.hybrid_mpc)
-                     if mpc is not None and isinstance(mpc.executor(), AsyncExecutor)]
-        for executor in executors:  # the asynchronous workers up before the clock starts (seconds)
-            executor.start()
+        mpcs = [mpc for mpc in (self.system.contact_implicit_mpc, self.system.hybrid_mpc)
+                if mpc is not None and isinstance(mpc.executor(), AsyncExecutor)]
+        executors = [mpc.executor() for mpc in mpcs]
+        root = self.simulator.get_context()
+        # The asynchronous workers up, and through their first solve from the initial state, before
+        # the clock starts (seconds: see AsyncExecutor.warm_up).
+        for mpc in mpcs:
+            mpc.executor().warm_up(mpc.tick_inputs(mpc.GetMyContextFromRoot(root)))
         try:
             return self._run(progress)
         finally:
