@@ -33,14 +33,20 @@ def summarize(samples: list[float]) -> dict:
 
 def plan_age_summary(statuses) -> dict:
     """Plan ages per MPC (ms: `summarize`, None without samples) from controller_status_t messages of a
-    session (those after the first state), with the share of samples degraded and the degradations."""
+    session (those after the first state), with the share of samples degraded and the degradations.
+    Start-up apart: `startup_ms`, from the session's first sample to its first not degraded (the
+    robot held until the first plans; None if none was), and the share degraded after it."""
     session = [s for s in statuses if s.last_state_utime > 0]
     ages = {}
     for key, field in (("hybrid", "plan_age_ms"), ("contact_implicit", "draft_age_ms")):
         samples = [getattr(s, field) for s in session if getattr(s, field) >= 0]  # -1: no plan yet
         ages[key] = summarize(samples) if samples else None
+    first = next((i for i, s in enumerate(session) if not s.plan_degraded), None)
+    after = session[first:] if first is not None else []
     return {"plan_age_ms": ages, "status_samples": len(session),
             "degraded_samples_share": sum(s.plan_degraded for s in session) / max(len(session), 1),
+            "startup_ms": 1e-3 * (session[first].utime - session[0].utime) if first is not None else None,
+            "degraded_after_startup_share": sum(s.plan_degraded for s in after) / len(after) if after else None,
             "plan_degradations": max((s.plan_degradations for s in session), default=0)}
 
 
@@ -50,9 +56,12 @@ def age_line(row: dict) -> str:
         ages = row["plan_age_ms"][key]
         return ages[stat] if ages else float("nan")
 
+    startup = row.get("startup_ms")
+    after = ("never fresh" if startup is None else
+             f"{startup:.0f} ms, then {100 * row['degraded_after_startup_share']:.1f} % of samples degraded")
     return (f"plan age hybrid {figure('hybrid', 'median'):.1f} ms median, p99 {figure('hybrid', 'p99'):.1f}; draft "
             f"{figure('contact_implicit', 'median'):.1f} / {figure('contact_implicit', 'p99'):.1f} ms; "
-            f"{row['plan_degradations']} degradations")
+            f"{row['plan_degradations']} degradations; start-up {after}")
 
 
 def host_probe_ms(repeats: int = 5) -> float:

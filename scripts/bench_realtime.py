@@ -132,7 +132,9 @@ def main():
             print(f"{label}: answered in time {100 * row['answered_in_time_share']:.1f} %, on remote commands "
                   f"{100 * row['remote_command_share']:.1f} %, fell {row['fell']}, end state "
                   f"{100 * row['position_error_m']:.1f} cm / {row['yaw_error_deg']:.2f} deg yaw / "
-                  f"{row['lean_error_deg']:.2f} deg lean from the reference; {age_line(row)} "
+                  f"{row['lean_error_deg']:.2f} deg lean from the reference; round trip "
+                  f"{row['round_trip_ms'].get('median', float('nan')):.2f} ms median, p99 "
+                  f"{row['round_trip_ms'].get('p99', float('nan')):.2f}, {row['overruns']} robot overruns; {age_line(row)} "
                   f"(load {row['load_average_1min_before']:.1f})", flush=True)
     path = write_results("realtime", {"transport": "udpm loopback, ttl=0", "scenario": "disturbance_rejection",
                                       "robot": "robot-sim in real time at 200 Hz, command timeout 20 ms",
