@@ -2,7 +2,8 @@
 
 Starts the controller as its own process (`python3 -m wallbounce.cli hardware --scenario ...`), then
 publishes robot_state_t at 200 Hz (the disturbance-rejection robot standing at its start, utime
-advancing 5 ms a message) and listens for the commands in between. Per controller (balance, and the
+advancing 5 ms a message; at the robot side's real-time priority, as robot-sim) and listens for the
+commands in between. Per controller (balance, and the
 bi-level MPC stack with `--bilevel`, its MPCs on the wall clock as diagrams/hardware.yaml says):
 round-trip latency from publishing a state to receiving the command answering it (median, p90, p99),
 the share of states answered at all and answered before the next state went out, and for the
@@ -29,6 +30,7 @@ def measure(controller: str, messages: int, rate: float, url: str) -> dict:
     
     from wallbounce.hardware.messages import LcmBus, LcmConnection
     from wallbounce.hardware.robot_sim import RobotSimulation
+    from wallbounce.hardware.scheduling import DEFAULT_REAL_TIME_PRIORITY, real_time_priority
     from wallbounce.lcmtypes import command_t, controller_status_t
     from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario
 
@@ -75,14 +77,16 @@ def measure(controller: str, messages: int, rate: float, url: str) -> dict:
             answered.clear()
             trips.clear()
             tick = time.perf_counter()
-            for k in range(1, messages + 1):
-                state.utime = int(k * period * 1e6)
-                sent[state.utime] = time.perf_counter()
-                lcm.publish(bus.state_channel, state.encode())
-                tick += period
-                while (remaining := tick - time.perf_counter()) > 0:
-                    lcm.handle(remaining)
-                in_time += state.utime in answered
+            # The robot's side at the robot's priority, as robot-sim runs (hardware.scheduling).
+            with real_time_priority(DEFAULT_REAL_TIME_PRIORITY, "bench_lcm", lcm.receive_threads()):
+                for k in range(1, messages + 1):
+                    state.utime = int(k * period * 1e6)
+                    sent[state.utime] = time.perf_counter()
+                    lcm.publish(bus.state_channel, state.encode())
+                    tick += period
+                    while (remaining := tick - time.perf_counter()) > 0:
+                        lcm.handle(remaining)
+                    in_time += state.utime in answered
             end = time.perf_counter() + 1.0
             while time.perf_counter() < end:  # late answers still count as answered
                 lcm.handle(0.05)
