@@ -286,6 +286,9 @@ class InlineAsyncWorker:
     def wait_ready(self, timeout):
         return True
 
+    def wait_idle(self, timeout):
+        return self.idle
+
     def hold(self):
         self._held = True
 

@@ -10,7 +10,7 @@ interface, driven by the robot's state messages (`wallbounce hardware wallbounce
 
 Drake's LcmDrivenLoop is not bound in Python, so `MessageDrivenLoop` is its equivalent: wait (with a
 timeout) for a state message, advance the diagram to the message's time, set the message as the
-diagram's input, latch and publish the command. It receives and publishes through one
+diagram's input, publish the command, then hand the MPCs' ticks over and latch it. It receives and publishes through one
 `LcmConnection` (the `lcm` module, whose subscription queues can be made to keep every message;
 DrakeLcm's keep one, so a busy loop would step on a stale state). The controller sees each state
 held until the next one, as a zero-order hold would give it; the MPCs' clocks (15 and 200 Hz) and

@@ -89,9 +89,12 @@ class MessageDrivenLoop:
     duplicated, out-of-order and jumping utimes are counted and dropped; a non-finite or implausible
     one is answered SAFE, SAFE_ANSWERED) is stepped on: the diagram is advanced to
     the message's time with the previous state held, the new state is set as its input, and the
-    limited command is latched and published. Time is the message's utime less the utime of the
-    session's first message, so a session starts at t = 0 whatever the robot's clock reads. When
-    several accepted messages wait, only the newest is stepped on (the others are `superseded`).
+    limited command is published, then the MPCs' ticks of that state are handed to their workers and
+    the command is latched (`step`). Time is the message's utime less the utime of the session's first
+    message, so a session starts at t = 0 whatever the robot's clock reads. When several accepted
+    messages wait, only the newest is stepped on (the others are `superseded`). Before the first
+    state the MPCs are warmed up (`warm_up`); `run` answers at real-time priority
+    (`config.real_time_priority`, wallbounce.hardware.scheduling).
 
     Watchdog: no state for `state_timeout` (counted from the later of the last state's arrival and the
     end of the last step, so a long solve is not mistaken for a silent robot) logs once and publishes
@@ -332,9 +335,9 @@ class MessageDrivenLoop:
         starts), stepped every WARM_UP_PERIOD of wall time with nothing published, until the
         controller would follow fresh plans (its plan age guard not degraded) and the workers are
         idle, or `timeout` s (default WARM_UP_TIMEOUT; a warning: the robot is then held until the
-        plans come). Counters and
-        session are then reset: the first state starts the real session, each MPC a new chain from
-        its initial memory (the workers keep only their compiled code and solver warm starts).
+        plans come). Counters and session are then reset: the first state starts the real session,
+        each MPC a new chain from its initial memory (the workers keep only their compiled code and
+        solver warm starts).
         Returns whether the plans came in time (True without asynchronous MPCs)."""
         if not self._async_executors:
             return True
@@ -355,10 +358,8 @@ class MessageDrivenLoop:
                 k += 1
                 self._command(codec.message(state, round(k * WARM_UP_PERIOD * 1e6)))
             # The ticks still in flight would delay the real session's first ones: their results are dropped.
-            while not all(w.idle for w in workers if w.alive) and self.clock() - start < timeout:
-                time.sleep(1e-3)
-                for w in workers:
-                    w.receive()
+            for w in workers:
+                w.wait_idle(max(0.0, timeout - (self.clock() - start)))
             _log.info("warm-up: the MPCs' plans after %.2f s", self.clock() - start)
             return True
         finally:
