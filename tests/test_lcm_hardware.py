@@ -10,7 +10,7 @@ from pydrake.common.value import AbstractValue
 
 from wallbounce.hardware.config import DEFAULT_HARDWARE_CONFIG, HardwareConfig, load_hardware_config
 from wallbounce.hardware.diagram import CommandEncoder, CommandLimiter, RobotStateDecoder, model_torque_limits
-from wallbounce.hardware.loop import MessageDrivenLoop, StopFlag
+from wallbounce.hardware.loop import EVENT_TIME_TOLERANCE, MessageDrivenLoop, StopFlag
 from wallbounce.hardware.messages import COMMAND_SIZE, LcmConnection, StateCodec, command_torque
 from wallbounce.lcmtypes import command_t, controller_status_t, robot_state_t
 from wallbounce.model.robot import NOMINAL_ARM_POSITIONS
@@ -36,6 +36,8 @@ def test_shipped_configuration_loads():
     ("limits: {max_torque: [1, 2]}", "limits.max_torque"),
     ("limits: {max_torque_rate: 3}", "limits.max_torque_rate"),
     ("scenario: missing.yaml", ""),
+    ("real_time_priority: 100", "real_time_priority"),
+    ("real_time_priority: -1", "real_time_priority"),
 ])
 def test_bad_configuration_names_file_and_key(tmp_path, text, key):
     path = tmp_path / "hw.yaml"
@@ -264,7 +266,8 @@ def test_watchdog_publishes_safe_commands_logs_once_and_resumes(caplog):
     assert commands[-1].mode == command_t.MODE_BALANCE and commands[-1].state_utime == 7_000_000
     assert loop.counters.sessions == 2 and not loop._watchdog_active
     assert any("back" in r.getMessage() for r in caplog.records)
-    assert loop.simulator.get_context().get_time() == 0.0
+    # A new session's clock from zero (the loop ends each state just past the events at its time).
+    assert 0.0 < loop.simulator.get_context().get_time() <= EVENT_TIME_TOLERANCE
 
 
 def test_run_stops_on_the_stop_flag_with_a_safe_command():

@@ -10,7 +10,7 @@ interface, driven by the robot's state messages (`wallbounce hardware wallbounce
 
 Drake's LcmDrivenLoop is not bound in Python, so `MessageDrivenLoop` is its equivalent: wait (with a
 timeout) for a state message, advance the diagram to the message's time, set the message as the
-diagram's input, latch and publish the command. It receives and publishes through one
+diagram's input, publish the command, then hand the MPCs' ticks over and latch it. It receives and publishes through one
 `LcmConnection` (the `lcm` module, whose subscription queues can be made to keep every message;
 DrakeLcm's keep one, so a busy loop would step on a stale state). The controller sees each state
 held until the next one, as a zero-order hold would give it; the MPCs' clocks (15 and 200 Hz) and
@@ -46,7 +46,7 @@ from wallbounce.hardware.messages import (
 from wallbounce.hardware.plausibility import StatePlausibility
 from wallbounce.lcmtypes import command_t, robot_state_t
 from wallbounce.model.robot import RobotIndices, add_shmoobot
-from wallbounce.sim.builder import build_controller, scene_of
+from wallbounce.sim.builder import build_controller, scene_of, set_initial_state
 from wallbounce.sim.scenario import Scenario
 
 
@@ -126,7 +126,7 @@ class CommandLimiter(LeafSystem):
         output.SetFromVector(self._limited(context))
 
     def _latch(self, context, discrete_state):
-        out = self._limited(context)
+        out = self._output.Eval(context)  # the command just published: its cached value
         discrete_state.get_mutable_vector(self._last).SetFromVector([*out, context.get_time(), 1.0])
 
     def forget(self, context) -> None:
@@ -189,6 +189,7 @@ class HardwareDiagram:
     encoder: CommandEncoder
     mode: int
     plausibility: StatePlausibility  # the check of each state message, for the robot's model
+    start_state: np.ndarray  # the scenario's initial plant state [q; v]: the MPCs' warm-up state (loop)
 
 
 def build_hardware_diagram(config: HardwareConfig, scenario: Scenario) -> HardwareDiagram:
@@ -219,5 +220,8 @@ def build_hardware_diagram(config: HardwareConfig, scenario: Scenario) -> Hardwa
     builder.ExportOutput(encoder.GetOutputPort("command"), "command")
     diagram = builder.Build()
     diagram.set_name("shmoobot_hardware")
+    plant_context = plant.CreateDefaultContext()
+    set_initial_state(plant, plant_context, instance, scenario)
     return HardwareDiagram(diagram, controller, decoder, limiter, encoder, mode,
-                           StatePlausibility(config.plausibility, plant, instance))
+                           StatePlausibility(config.plausibility, plant, instance),
+                           plant.GetPositionsAndVelocities(plant_context))

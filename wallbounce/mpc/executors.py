@@ -165,6 +165,7 @@ class AsyncExecutor(MpcExecutor):
         self.niceness = niceness
         self._worker: AsyncWorker | None = None
         self._newest: AsyncValue | None = None  # the newest value of the worker's current chain
+        self._held = False  # between hold() and release()
 
     def worker(self) -> AsyncWorker | None:
         """The worker (None before `start` or the first tick)."""
@@ -174,6 +175,18 @@ class AsyncExecutor(MpcExecutor):
         """Starts the worker process and waits (up to `timeout` s) until it has built its system;
         whether it has."""
         return self._live_worker().wait_ready(timeout)
+
+    def warm_up(self, inputs, timeout: float = 300.0) -> bool:
+        """Solves one tick of `inputs` (TickInputs: a representative state) to convergence from the
+        system's initial memory, in a chain of its own, and waits (up to `timeout` s) for it: a
+        worker's first tick loads or compiles its compiled code (seconds), which a run's first
+        ticks then need not wait for. The next tick of any context starts a new chain. Whether it
+        was solved in time."""
+        worker = self._live_worker()
+        if not worker.wait_ready(timeout):
+            return False
+        worker.submit(inputs, True, restart=self.system().initial_memory())
+        return worker.wait_idle(timeout)
 
     def close(self) -> None:
         """Stops the worker process; a later tick starts a new one."""
@@ -186,7 +199,22 @@ class AsyncExecutor(MpcExecutor):
             system = self.system()
             self._worker = AsyncWorker(system.worker_recipe(), system.get_name(), system.shared_values(),
                                        self.niceness)
+            if self._held:
+                self._worker.hold()
         return self._worker
+
+    def hold(self) -> None:
+        """Ticks submitted from now on are kept, not handed to the worker, until `release` (the
+        hardware loop: its command is published first, AsyncWorker.hold)."""
+        self._held = True
+        if self._worker is not None:
+            self._worker.hold()
+
+    def release(self) -> None:
+        """Hands the tick kept since `hold` to the worker (if it is free; else when it is)."""
+        self._held = False
+        if self._worker is not None:
+            self._worker.release()
 
     def submit(self, previous, inputs, converge: bool):
         worker = self._live_worker()
