@@ -136,6 +136,11 @@ def test_nan_state_never_reaches_an_actuator(shmoobot):
     body_context = body.GetMyContextFromRoot(context)
     Simulator(diagram, context).AdvanceTo(2.5 * body.params.update_period)
     np.testing.assert_array_equal(body_context.get_discrete_state_vector().get_value(), np.zeros(3))
+    # So do the CoM-offset observer's (the estimator refuses the state: the observer learns nothing).
+    observer = controller.observer
+    np.testing.assert_array_equal(
+        observer.GetMyContextFromRoot(context).get_discrete_state_vector().get_value(), np.zeros(5))
+    assert observer.guard.count >= 1
 
 
 def test_simulator_directly_on_the_diagram():

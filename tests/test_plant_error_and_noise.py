@@ -29,13 +29,22 @@ def test_plant_error_changes_the_simulated_body_only():
     assert body.CalcSpatialInertiaInBodyFrame(controller_context).get_mass() == nominal.get_mass()
 
 
-def test_a_forward_com_error_moves_where_the_robot_settles():
-    def final_x(offset):
-        text = f"{{duration: 2.0, visualization: {{meshcat: false}}, plant_error: {{body_com_offset: [{offset}, 0, 0]}}}}"
-        return ScenarioRun(parse_scenario(text)).run().final_position[0]
-
-    # The controller balances the CoM it believes in, so the true CoM ahead of it drags the ball forward.
-    assert final_x(0.02) > final_x(0.0) + 0.02
+@pytest.mark.parametrize("yaw_deg, com_offset", [(0.0, [0.02, 0.0]), (130.0, [-0.012, 0.016])])
+def test_a_heavier_body_with_its_com_off_holds_its_spot(yaw_deg, com_offset):
+    """Offset-free holding (control.offset_observer): 10 % heavier, the CoM 2 cm off in any direction of
+    the body, at any heading. The controllers balance the CoM they believe in, so the true one drags
+    the ball away at first; the observer's estimate then brings it back to the spot it holds (without
+    it the position integrator saturates and the robot settles 10 cm off)."""
+    text = (f"{{duration: 3.0, visualization: {{meshcat: false}}, initial: {{position: [0.3, -0.2], yaw_deg: {yaw_deg}}},"
+            f" plant_error: {{body_mass_offset: 0.1, body_com_offset: [{com_offset[0]}, {com_offset[1]}, 0.0]}}}}")
+    run = ScenarioRun(parse_scenario(text))
+    run.run()
+    signals = run.signals()
+    error = np.linalg.norm(signals["base_position"][:, :2] - [0.3, -0.2], axis=1)
+    late = signals["time"] >= 2.5
+    assert error.max() > 0.03  # the mismatch is felt
+    assert error[late].max() < 0.02  # without the observer: 9 and 12 cm
+    assert error[-1] < 0.2 * error.max()
 
 
 def test_a_noise_system_sits_before_the_controller_only_when_asked_for():

@@ -10,6 +10,7 @@ from wallbounce.contact.geometry import Environment
 from wallbounce.control.arm_controller import ArmController
 from wallbounce.control.body_controller import BodyController
 from wallbounce.control.estimator import SrbStateEstimator
+from wallbounce.control.offset_observer import ComOffsetObserver
 from wallbounce.control.plan_follower import PlanFollower
 from wallbounce.hardware.diagram import CommandEncoder, CommandLimiter, RobotStateDecoder
 from wallbounce.model import layout
@@ -29,6 +30,7 @@ FACTORIES = {
     "ArmController": lambda plant, instance: ArmController(plant, instance),
     "BodyController": lambda plant, instance: BodyController(plant, instance),
     "SrbStateEstimator": lambda plant, instance: SrbStateEstimator(plant, instance),
+    "ComOffsetObserver": lambda plant, instance: ComOffsetObserver(SrbParameters.from_plant(plant, instance)),
     "PlanFollower": lambda plant, instance: PlanFollower(SrbParameters.from_plant(plant, instance)),
     "ContactScheduleExtractor": lambda plant, instance: ContactScheduleExtractor(),
     "PushDisturbance": lambda plant, instance: PushDisturbance(plant, instance, []),

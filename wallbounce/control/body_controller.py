@@ -75,6 +75,8 @@ class BodyController(LeafSystem):
         (N m), added to the feedback (without it the loop only sees how far the robot is from a plan
         that started where it was a solve ago, and barely follows a plan's hard brake). Unconnected:
         none.
+      com_offset (2): the estimated error of the model's CoM, forward and left in the heading frame, m
+        (ComOffsetObserver), added to the CoM it balances. Unconnected: none.
     Output ports:
       ball_torque (2): drive torque on the ball about world x, y, N m (feeds MouseBallDrive).
       yaw_torque (1): torque of the yaw actuator, N m.
@@ -107,6 +109,7 @@ class BodyController(LeafSystem):
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._desired = self.DeclareVectorInputPort("desired_state", DESIRED_SIZE)
         self._drive_force = self.DeclareVectorInputPort("drive_force", 3)
+        self._com_offset = self.DeclareVectorInputPort("com_offset", 2)
         self._base_q = self._indices.base_q
         self._base_v = self._indices.nq + self._indices.base_v  # in the plant state
         self._integral = self.DeclareDiscreteState(3)
@@ -136,6 +139,10 @@ class BodyController(LeafSystem):
         """The `drive_force` input port: the plan's drive force and yaw torque, fed forward (3)."""
         return self.GetInputPort("drive_force")
 
+    def get_com_offset_input_port(self) -> InputPort:
+        """The `com_offset` input port: the estimated CoM error (forward, left; heading frame, m)."""
+        return self.GetInputPort("com_offset")
+
     def get_ball_torque_output_port(self) -> OutputPort:
         """The `ball_torque` output port: the ball drive's torque pair (2, N m)."""
         return self.GetOutputPort("ball_torque")
@@ -150,9 +157,11 @@ class BodyController(LeafSystem):
         return standing_still()
 
     def _finite_inputs(self, context):
-        """(plant state, desired state), or None when either is not finite."""
+        """(plant state, desired state, CoM offset), or None when any is not finite."""
         state, desired = self._state.Eval(context), self._desired_value(context)
-        return (state, desired) if self.guard.check(plant_state=state, desired=desired) else None
+        offset = self._com_offset.Eval(context) if self._com_offset.HasValue(context) else _NO_OFFSET
+        return ((state, desired, offset.tolist())
+                if self.guard.check(plant_state=state, desired=desired, com_offset=offset) else None)
 
     # Floats rather than numpy below: on 2-vectors numpy's per-call overhead would be most of this
     # controller's cost.
@@ -164,11 +173,13 @@ class BodyController(LeafSystem):
         return (c, s, to_heading(c, s, desired[D_POSITION.start] - x, desired[D_POSITION.start + 1] - y),
                 math.atan2(math.sin(yaw_error), math.cos(yaw_error)))
 
-    def _lean(self, state, c, s, x, y):
-        """The CoM's lean (forward, right; rad) about the ball centre, in the heading frame."""
+    def _lean(self, state, c, s, x, y, offset):
+        """The lean (forward, right; rad) about the ball centre, in the heading frame, of the model's CoM
+        moved by `offset` (forward, left; heading frame, m)."""
         com_x, com_y, com_z = self._plant.CalcCenterOfMassPositionInWorld(
             self._kinematics.at(state), [self._instance]).tolist()
-        return heading_frame_lean(*to_heading(c, s, com_x - x, com_y - y), com_z - self._indices.ball_radius)
+        forward, left = to_heading(c, s, com_x - x, com_y - y)
+        return heading_frame_lean(forward + offset[0], left + offset[1], com_z - self._indices.ball_radius)
 
     def _integrate(self, context, discrete_state):
         errors = self._command.Eval(context).errors
@@ -206,14 +217,14 @@ class BodyController(LeafSystem):
         if inputs is None:
             return
         p = self.params
-        state, desired = inputs
+        state, desired, offset = inputs
         q_b, desired = state[self._base_q].tolist(), desired.tolist()
         v_x, v_y, yaw_rate, pitch_rate, roll_rate = state[self._base_v].tolist()
         c, s, (forward_error, left_error), yaw_error = self._tracking_errors(q_b, desired)
         command.errors = np.array([forward_error, left_error, yaw_error])
         forward_velocity_error, left_velocity_error = to_heading(
             c, s, desired[D_VELOCITY.start] - v_x, desired[D_VELOCITY.start + 1] - v_y)
-        lean_forward, lean_right = self._lean(state, c, s, q_b[0], q_b[1])
+        lean_forward, lean_right = self._lean(state, c, s, q_b[0], q_b[1], offset)
         # Outer PID: forward lean (pitch) drives the ball forward; leaning left (-roll) drives it left.
         correction_forward = (p.position_gain * forward_error + p.velocity_gain * forward_velocity_error
                               + p.position_integral_gain * integral[0])
@@ -253,6 +264,9 @@ def heading_frame_lean(forward: float, left: float, up: float) -> tuple[float, f
 def to_heading(c: float, s: float, x: float, y: float) -> tuple[float, float]:
     """World (x, y) in the heading frame of the yaw with cosine c and sine s: R_WH^T (x, y)."""
     return c * x + s * y, -s * x + c * y
+
+
+_NO_OFFSET = np.zeros(2)
 
 
 def _clip(value: float, limit: float) -> float:

@@ -28,7 +28,9 @@ from wallbounce.control.body_controller import BodyController, standing_still
 from wallbounce.control.cache import PlantKinematics
 from wallbounce.control.command import ARM_TORQUE, BALL_TORQUE, YAW_TORQUE
 from wallbounce.control.estimator import SrbStateEstimator
+from wallbounce.control.offset_observer import ComOffsetObserver
 from wallbounce.model.robot import NOMINAL_ARM_POSITIONS, RobotIndices, add_shmoobot
+from wallbounce.model.srb import SrbParameters
 from wallbounce.sim.disturbance import PushDisturbance
 from wallbounce.sim.drive import MouseBallDrive, add_drive
 from wallbounce.sim.estimate_noise import StateNoise
@@ -155,6 +157,7 @@ class SimulationDiagram:
     hybrid_mpc: object = None
     plan_age_guard: object = None
     plan_follower: object = None
+    observer: ComOffsetObserver | None = None
 
 
 @dataclasses.dataclass
@@ -167,6 +170,7 @@ class Controller:
     arm_controller: ArmController
     desired_state: ConstantVectorSource | None
     stack: dict
+    observer: ComOffsetObserver
 
 
 def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenario: Scenario,
@@ -182,7 +186,10 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     planning against `scene` (default: the scenario's, `scene_of`). `per_command`: the body
     controller's integrators advance at each forced discrete update by the time since the last one
     (BodyController's `per_command` clock: a driver evaluating the command once per state, as the
-    hardware loop does) instead of every `update_period`. In a user's diagram:
+    hardware loop does) instead of every `update_period`, and so does the ComOffsetObserver's estimate of
+    the CoM error, which the body controller balances with and whose `corrected_x` the MPC stack
+    reads (offset-free holding under a CoM error; the exported `x` is the estimator's). In a user's
+    diagram:
 
         controller = builder.AddSystem(build_controller(plant, instance, scenario).diagram)
         builder.Connect(plant.get_state_output_port(), controller.GetInputPort("plant_state"))
@@ -195,6 +202,12 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     body = builder.AddNamedSystem("body_controller", BodyController(plant, instance, scenario.body_controller,
                                                                      kinematics, per_command))
     scene = scene_of(scenario) if scene is None else scene
+    observer = builder.AddNamedSystem("com_offset_observer", ComOffsetObserver(
+        SrbParameters.from_plant(plant, instance), scenario.observer, per_command, scene.environment))
+    builder.Connect(estimator.get_x_output_port(), observer.get_x_input_port())
+    builder.Connect(estimator.get_end_effector_positions_output_port(),
+                    observer.get_end_effector_positions_input_port())
+    builder.Connect(observer.get_com_offset_output_port(), body.get_com_offset_input_port())
     arms = builder.AddNamedSystem("arm_controller", ArmController(
         plant, instance, scenario.arm_controller, kinematics,
         scene.environment if scenario.arm_contacts and scenario.controller != "balance" else None))
@@ -215,10 +228,11 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
             standing_still(scenario.goal_position(), math.radians(scenario.goal.yaw_deg))))
         builder.Connect(desired.get_output_port(), body.GetInputPort("desired_state"))
     else:
-        stack = add_bilevel_controller(builder, plant, instance, scenario, estimator, body, arms, scene)
+        stack = add_bilevel_controller(builder, plant, instance, scenario, observer.get_corrected_x_output_port(),
+                                       body, arms, scene)
     diagram = builder.Build()
     diagram.set_name("shmoobot_controller")
-    return Controller(diagram, estimator, body, arms, desired, stack)
+    return Controller(diagram, estimator, body, arms, desired, stack, observer)
 
 
 def build_simulation_diagram(scenario: Scenario, meshcat: Meshcat | None = None) -> SimulationDiagram:
@@ -254,7 +268,7 @@ def build_simulation_diagram(scenario: Scenario, meshcat: Meshcat | None = None)
     diagram.set_name(f"wallbounce_{scenario.name}")
     return SimulationDiagram(diagram, world, controller.estimator, controller.body_controller,
                           controller.arm_controller, drive, push, controller.desired_state,
-                          visualizer, scenario.controller, **controller.stack)
+                          visualizer, scenario.controller, **controller.stack, observer=controller.observer)
 
 
 def add_estimate_noise(builder: DiagramBuilder, plant: MultibodyPlant, state, noise):
@@ -270,8 +284,9 @@ def add_estimate_noise(builder: DiagramBuilder, plant: MultibodyPlant, state, no
 
 
 def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, instance: ModelInstanceIndex, scenario: Scenario,
-                           estimator, body, arms, scene: Scene) -> dict:
-    """The paper's Fig. 4 between the estimator and the low-level controllers: ReferencePlanner ->
+                           x, body, arms, scene: Scene) -> dict:
+    """The paper's Fig. 4 between the state `x` (an output port of the MPC state: the
+    ComOffsetObserver's `corrected_x`) and the low-level controllers: ReferencePlanner ->
     ContactImplicitMpc (15 Hz) -> ContactScheduleExtractor -> HybridMpc (200 Hz) -> PlanFollower, each
     MPC's plan delayed by its measured solve time or the scenario's fixed latency (PlanLatency), each MPC
     solving in a worker process of its own with a fixed latency (`scenario.latency.worker_processes`);
@@ -285,7 +300,6 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
     left out)."""
     from wallbounce.control.plan_age import PlanAgeGuard
     from wallbounce.control.plan_follower import PlanFollower
-    from wallbounce.model.srb import SrbParameters
     from wallbounce.mpc.contact_implicit_mpc import ContactImplicitMpc
     from wallbounce.mpc.executors import AsyncExecutor, InlineExecutor, WorkerExecutor
     from wallbounce.mpc.hybrid_mpc import HybridMpc
@@ -327,7 +341,6 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
         executor=executor(scenario.latency.contact_implicit, poll_period=hybrid_period)))
     draft = delayed("draft_latency", ci, "draft_plan", scenario.contact_implicit_mpc, scenario.latency.contact_implicit)
     follower = builder.AddNamedSystem("plan_follower", PlanFollower(model))
-    x = estimator.GetOutputPort("x")
     for system in (planner, ci, follower):
         builder.Connect(x, system.GetInputPort("x"))
     builder.Connect(planner.GetOutputPort("reference"), ci.GetInputPort("reference"))

@@ -22,6 +22,7 @@ from wallbounce.contact.geometry import SHAPE_KINDS, BoxFootprint, ContactShape
 from wallbounce.contact.params import ContactParams
 from wallbounce.control.arm_controller import ArmControllerParams
 from wallbounce.control.body_controller import BodyControllerParams
+from wallbounce.control.offset_observer import ObserverParams
 from wallbounce.model.bounds import POSITIVE, Bound, bounded, non_negative, positive
 from wallbounce.mpc.reference_planner import PlannerParams
 from wallbounce.mpc.schedule import ScheduleParams
@@ -256,6 +257,7 @@ class Scenario:
     pushes: list[Push] = bounded(default_factory=list, max_items=MAX_ITEMS)
     goal: Goal = dataclasses.field(default_factory=Goal)
     body_controller: BodyControllerParams = dataclasses.field(default_factory=BodyControllerParams)
+    observer: ObserverParams = dataclasses.field(default_factory=ObserverParams)
     arm_controller: ArmControllerParams = dataclasses.field(default_factory=ArmControllerParams)
     contact: ContactParams = dataclasses.field(default_factory=ContactParams)
     schedule: ScheduleParams = dataclasses.field(default_factory=ScheduleParams)
