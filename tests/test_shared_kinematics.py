@@ -150,7 +150,7 @@ def test_controllers_sharing_the_context_match_the_reference_computation(shmoobo
 
         x = estimator.GetOutputPort("x").Eval(contexts[estimator]).copy()
         torque = arms.GetOutputPort("arm_torque").Eval(contexts[arms]).copy()
-        lean = body._lean(state, 1.0, 0.0, state[indices.base_q[0]], state[indices.base_q[1]])
+        lean = body._lean(state, 1.0, 0.0, state[indices.base_q[0]], state[indices.base_q[1]], (0.0, 0.0))
         command = _Command()
         body._calc_command(contexts[body], command)
 

@@ -225,7 +225,8 @@ def test_body_controller_ports(shmoobot):
     controller, _ = _body_controller(shmoobot)
     _, _, indices = shmoobot
     inputs, outputs = _port_sizes(controller)
-    assert inputs == {"plant_state": indices.nq + indices.nv, "desired_state": DESIRED_SIZE, "drive_force": 3}
+    assert inputs == {"plant_state": indices.nq + indices.nv, "desired_state": DESIRED_SIZE, "drive_force": 3,
+                      "com_offset": 2}
     assert outputs == {"ball_torque": 2, "yaw_torque": 1}
 
 
