@@ -14,7 +14,13 @@ from pydrake.systems.analysis import Simulator
 from wallbounce.contact.geometry import BoxFootprint, Environment
 from wallbounce.control.body_controller import BodyController, standing_still
 from wallbounce.control.cache import PlantKinematics
-from wallbounce.control.offset_observer import MAX_GAP, ComOffsetObserver, ObserverParams, corrected_state
+from wallbounce.control.offset_observer import (
+    MAX_GAP,
+    ComOffsetObserver,
+    ObserverParams,
+    contact_point_momentum,
+    corrected_state,
+)
 from wallbounce.control.plan_follower import com_lean
 from wallbounce.model import layout, srb
 from wallbounce.model.robot import NOMINAL_ARM_POSITIONS
@@ -37,7 +43,7 @@ def _pose(model, yaw=0.0, pitch=0.03, roll=-0.02):
 
 def _held_pose_run(observer, x, duration, dt):
     """Steps the observer on x held still (a robot at rest, held at its lean: its angular momentum
-    constant); returns the times and estimates (the observer starting from l_hat = l)."""
+    constant); returns the times and estimates (the observer starting from h_hat = l)."""
     state = np.concatenate([x[layout.ANGULAR_MOMENTUM][:2], np.zeros(3)])
     times, estimates = [0.0], [state[2:4].copy()]
     for k in range(1, int(round(duration / dt)) + 1):
@@ -58,7 +64,7 @@ def _balancing_offset(model, x):
 @pytest.mark.parametrize("yaw", [0.0, 2.3])
 def test_a_constant_offset_is_estimated_without_steady_state_error(model, yaw):
     """A robot at rest at a lean where the model says it falls: only a CoM error explains it, and the
-    observer finds the one that balances it. Error dynamics s^2 + 2 w s + w^2 from l_hat = l: the
+    observer finds the one that balances it. Error dynamics s^2 + 2 w s + w^2 from h_hat = l: the
     estimate's error is (1 + w t) e^(-w t) of the offset (hand-solved), then zero; in the heading
     frame, at any yaw (the world torque turns with the yaw, the heading-frame estimate does not)."""
     params = ObserverParams(bandwidth=4.0, update_period=0.001, gate=10.0)
@@ -96,7 +102,7 @@ def test_a_shove_is_not_learnt_and_the_estimate_is_bounded(model):
     # 30 N m would be a 15 cm CoM error).
     assert 1e-4 < np.abs(state[2:4] - offset).max() < 0.0025
     held = state[2:4].copy()
-    np.testing.assert_array_equal(state[:2], shoved[2:4])  # l_hat restarted from the measurement
+    np.testing.assert_array_equal(state[:2], shoved[2:4])  # h_hat restarted from the measurement
     # It holds for hold_time after the shove ends, then learns again.
     for _ in range(round(params.hold_time / dt) - 1):
         state = observer.step(x, state, dt)
@@ -134,6 +140,38 @@ def test_a_hand_at_a_wall_holds_the_estimate(model):
         simulator.AdvanceTo(0.05)
         estimate = observer.estimate(simulator.get_context())
         assert (np.abs(estimate).max() > 1e-5) == learns
+
+
+def test_a_drive_force_is_not_a_com_offset(model):
+    """Accelerating the ball, the floor's force f turns l about the ball centre by -r e_z x f; about
+    the contact point it adds nothing, so a robot that accelerates as the model says teaches nothing."""
+    params = ObserverParams(update_period=0.001, gate=10.0)
+    observer = ComOffsetObserver(model, params)
+    dt, force = params.update_period, np.array([12.0, -5.0])
+    x = _pose(model, pitch=math.atan2(-model.com_B[0], model.com_B[2]), roll=0.0)  # balanced
+    state = np.concatenate([contact_point_momentum(model, x), np.zeros(3)])
+    for _ in range(500):
+        state = observer.step(x, state, dt)
+        x[layout.MOMENTUM] += dt * force
+        x[layout.ANGULAR_MOMENTUM][:2] -= dt * model.ball_radius * np.array([-force[1], force[0]])
+    assert np.abs(x[layout.MOMENTUM]).max() < 0.3 * model.effective_mass  # slower than max_speed
+    np.testing.assert_allclose(state[2:4], [0.0, 0.0], atol=1e-9)
+
+
+def test_on_the_move_the_estimate_holds(model):
+    """Faster than max_speed the estimate holds and h_hat follows the measurement; slower, it learns."""
+    params = ObserverParams(update_period=0.001, max_speed=0.3)
+    observer = ComOffsetObserver(model, params)
+    x = _pose(model)  # at rest it would learn _balancing_offset
+    for speed, learns in ((0.4, False), (0.2, True)):
+        moving = x.copy()
+        moving[layout.MOMENTUM] = [speed * model.effective_mass * 0.6, -speed * model.effective_mass * 0.8]
+        state = np.concatenate([contact_point_momentum(model, moving), np.zeros(3)])
+        for _ in range(50):
+            state = observer.step(moving, state, params.update_period)
+        assert (np.abs(state[2:4]).max() > 1e-4) == learns
+        if not learns:
+            np.testing.assert_array_equal(state[:2], contact_point_momentum(model, moving))
 
 
 def test_ports_and_outputs(model):
@@ -180,7 +218,7 @@ def test_corrected_x_puts_the_models_com_where_the_estimate_does(model):
 
 def test_per_command_advances_by_the_robot_time_since_the_last_command(model):
     """Forced updates at irregular times integrate what the periodic clock does over the same time;
-    after a gap longer than MAX_GAP the estimate holds and l_hat restarts."""
+    after a gap longer than MAX_GAP the estimate holds and h_hat restarts."""
     params = ObserverParams(update_period=0.002)
     periodic = ComOffsetObserver(model, params)
     per_command = ComOffsetObserver(model, params, per_command=True)
@@ -210,7 +248,7 @@ def test_per_command_advances_by_the_robot_time_since_the_last_command(model):
     latch(t + 2 * MAX_GAP)
     after = context.get_discrete_state_vector().get_value()
     np.testing.assert_array_equal(after[2:4], before[2:4])
-    np.testing.assert_array_equal(after[:2], x[2:4])
+    np.testing.assert_array_equal(after[:2], contact_point_momentum(model, x))
     assert after[4] == ObserverParams().hold_time  # and holds on
     assert after[5] == t + 2 * MAX_GAP
 

@@ -5,32 +5,35 @@ The controllers' model puts the robot's CoM at `SrbParameters.com_B`; a real bod
 point: at rest the true CoM is above the ball, so the model sees a steady lean that the controllers
 fight with a steady position error (the integrators saturate first: a 2 cm error needs 2.5 degrees).
 
-The observer estimates that offset as a constant disturbance on the angular momentum about the ball
-centre, the one equation a CoM error enters at rest (paper eq. 16, wallbounce.model.srb.dynamics):
+The observer estimates that offset as a constant disturbance on the robot's angular momentum about
+the ball's contact point with the floor, h = l + r_ball e_z x (m v) (l about the ball centre, m v
+the momentum; horizontal components, world), the one balance a CoM error enters at rest. The
+floor's force on the ball, which the drive calls up, acts at that point and adds no torque about it
+(about the ball centre it adds -r_ball e_z x f, as much as a CoM error's on a hard start), so:
 
-    dl/dt = r x m g - m v_ball x (omega x r) + tau_b,   tau_b = delta_W x m g
+    dh/dt = r x m g - m v_ball x (omega x r) + tau_b,   tau_b = delta_W x m g
 
-with r the model's CoM offset and delta_W = R_z(yaw) (delta_H, 0) the CoM error, constant in the
-heading frame H (so the estimate is valid at any yaw and turns with the robot). The drive's force on
-the ball acts at the ball centre and adds no torque about it. The observer integrates its own
-angular momentum l_hat with the model and the current estimate, and corrects both from the
-innovation e = l - l_hat (horizontal components, world):
+(wallbounce.model.srb.dynamics's torque with no input) with r the model's CoM offset and
+delta_W = R_z(yaw) (delta_H, 0) the CoM error, constant in the heading frame H (so the estimate is
+valid at any yaw and turns with the robot). The observer integrates its own h_hat with the model and
+the current estimate, and corrects both from the innovation e = h - h_hat:
 
-    dl_hat/dt  = (model) + tau_b(delta_hat) + L1 e
+    dh_hat/dt  = (model) + tau_b(delta_hat) + L1 e
     dtau_b/dt  = L2 e                 (delta_hat from tau_b_hat: the map above inverted)
 
 so a constant error decays with s^2 + L1 s + L2: L1 = 2 w, L2 = w^2 (a critically damped pair at
 `bandwidth` w). A constant offset is estimated without steady-state error, at any pose.
 
-What a CoM offset cannot explain, the observer must not learn: a shove, a hand on a wall. While the
-innovation exceeds `gate` (a shove), or a hand's sphere is within `contact_margin` of a wall (the
-wall's force on it, unmeasured, balances any torque: a robot resting a hand on a wall would teach
-it that wall's force), and for `hold_time` after either, the estimate holds and l_hat restarts from
-the measurement (a reset on a shove: once l_hat has restarted, a shove's innovation grows from zero
-again and would pass below the gate until it trips it anew; what it learnt while a shove's innovation
-built up to the gate stays: a few millimetres for the default shove); the estimate is
-bounded by `max_offset` per axis (anti-windup: a bound on the plausible CoM error, beyond which an
-estimate is a symptom of something else).
+What a CoM offset cannot explain, the observer must not learn: a shove, a hand on a wall, the
+model's errors on the move. While the ball is faster than `max_speed` the estimate holds and h_hat
+restarts from the measurement. While the innovation exceeds `gate` (a shove), or a hand's sphere is
+within `contact_margin` of a wall (the wall's force on it, unmeasured, balances any torque: a robot
+resting a hand on a wall would teach it that wall's force), and for `hold_time` after either, the
+estimate holds and h_hat restarts (a reset on a shove: once h_hat has restarted, a shove's
+innovation grows from zero again and would pass below the gate until it trips it anew; what it
+learnt while a shove's innovation built up to the gate stays: a few millimetres for the default
+shove). The estimate is bounded by `max_offset` per axis (anti-windup: a bound on the plausible CoM
+error, beyond which an estimate is a symptom of something else).
 
 How the controllers use it (offset-free in the standard sense: the estimate enters the model):
 `com_offset` feeds BodyController, which adds it to the CoM it balances; `corrected_x` is x with the
@@ -69,6 +72,10 @@ class ObserverParams:
     gate: float = positive(0.4)
     # m: a hand's sphere this close to a wall holds the estimate (see the module docstring).
     contact_margin: float = non_negative(0.03)
+    # m/s: the estimate learns only while the ball is slower than this (|m v| / effective mass). A
+    # CoM error shows at rest and at a walk; on the move the SRB model's own errors (its arms at their
+    # nominal pose, no yaw torque here) enter the innovation too, and a drive would teach them.
+    max_speed: float = positive(0.3)
     # s: how long the estimate holds after the gate trips or a hand leaves a wall's margin: longer than
     # the default shove (0.3 s).
     hold_time: float = non_negative(0.4)
@@ -76,11 +83,11 @@ class ObserverParams:
     update_period: float = bounded(0.005, low=1e-4, high=0.05, note="s; the periodic clock's step")
 
 
-# Layout of the discrete state: l_hat (world x, y; kg m^2/s), delta_hat (heading forward, left; m),
+# Layout of the discrete state: h_hat (world x, y; kg m^2/s), delta_hat (heading forward, left; m),
 # the time the estimate still holds (s).
-_L_HAT, _DELTA, _HOLD = slice(0, 2), slice(2, 4), 4
+_H_HAT, _DELTA, _HOLD = slice(0, 2), slice(2, 4), 4
 STATE_SIZE = 5
-# per_command: the longest interval integrated; over a longer gap the estimate holds and l_hat restarts.
+# per_command: the longest interval integrated; over a longer gap the estimate holds and h_hat restarts.
 MAX_GAP = 0.5  # s
 
 
@@ -96,12 +103,12 @@ class ComOffsetObserver(LeafSystem):
       com_offset (2): the estimated CoM error, forward and left in the heading frame, m (BodyController's
         `com_offset`).
       corrected_x (16): x with pitch and roll shifted by the lean the estimate adds (the MPCs' x).
-    Discrete state (5): l_hat (world x, y, kg m^2/s), the estimate (2, m), the time it still holds (s).
-    Initial: zero (the model's CoM; l_hat zero: a robot starting at rest).
+    Discrete state (5): h_hat (world x, y, kg m^2/s), the estimate (2, m), the time it still holds (s).
+    Initial: zero (the model's CoM; h_hat zero: a robot starting at rest).
     Two clocks, as BodyController's: periodic (every `update_period`, the simulation's), or
     `per_command` (the hardware loop's): a forced discrete update advances the state by the robot time
     since the last one (its time is a sixth state entry), in steps of at most `update_period`; over a
-    gap longer than MAX_GAP the estimate holds and l_hat restarts from the measurement.
+    gap longer than MAX_GAP the estimate holds and h_hat restarts from the measurement.
     A non-finite x, or none (the estimator refuses a non-finite plant state): the state holds (logged,
     counted in `guard.count`); `corrected_x` is a non-finite x unchanged (the MPCs refuse it).
     """
@@ -202,11 +209,14 @@ class ComOffsetObserver(LeafSystem):
     def step(self, x: np.ndarray, state: np.ndarray, dt: float, hold: bool = False) -> np.ndarray:
         """The state (STATE_SIZE) after `dt` s (forward Euler) from `state` with the measurement x (16);
         `hold`: something other than a CoM error acts (a hand at a wall), as when the innovation passes
-        the gate: the estimate holds for `hold_time` from now and l_hat restarts from the measurement."""
+        the gate: the estimate holds for `hold_time` from now and h_hat restarts from the measurement."""
         p = self.params
-        l_hat, delta, held = state[_L_HAT], state[_DELTA], state[_HOLD]
-        measured = x[layout.ANGULAR_MOMENTUM][:2]
-        innovation = measured - l_hat
+        h_hat, delta, held = state[_H_HAT], state[_DELTA], state[_HOLD]
+        momentum = x[layout.MOMENTUM]
+        measured = contact_point_momentum(self._model, x)
+        innovation = measured - h_hat
+        if math.hypot(momentum[0], momentum[1]) > p.max_speed * self._model.effective_mass:
+            return np.concatenate([measured, delta, [state[_HOLD]]])  # on the move: hold, no timer
         if hold or np.hypot(*innovation) > p.gate:  # not a CoM offset
             return np.concatenate([measured, delta, [p.hold_time]])
         if held > 0.0:
@@ -214,19 +224,26 @@ class ComOffsetObserver(LeafSystem):
         c, s = math.cos(x[layout.YAW]), math.sin(x[layout.YAW])
         l_dot = srb.dynamics(self._model, x[None], _ZERO_INPUT)[0, layout.ANGULAR_MOMENTUM][:2]
         tau_b = self._torque(c, s, delta)
-        l_hat = l_hat + dt * (l_dot + tau_b + self._l1 * innovation)
+        h_hat = h_hat + dt * (l_dot + tau_b + self._l1 * innovation)
         # dtau_b = L2 e dt, as an increment of delta: tau_b = m g (-delta_y, delta_x) in world, so
         # d(delta_W) = (dtau_y, -dtau_x) / (m g), then into the heading frame.
         d_tau = dt * self._l2 * innovation
         d_forward, d_left = to_heading(c, s, d_tau[1] / self._weight, -d_tau[0] / self._weight)
         bound = p.max_offset
         delta = np.clip(delta + (d_forward, d_left), -bound, bound)
-        return np.concatenate([l_hat, delta, [0.0]])
+        return np.concatenate([h_hat, delta, [0.0]])
 
     def _torque(self, c, s, delta):
         """tau_b (world x, y; N m) of a CoM error delta (heading frame, m): delta_W x m g."""
         dx, dy = c * delta[0] - s * delta[1], s * delta[0] + c * delta[1]
         return np.array([-dy * self._weight, dx * self._weight])
+
+
+def contact_point_momentum(model: srb.SrbParameters, x: np.ndarray) -> np.ndarray:
+    """h (2): the horizontal angular momentum about the ball's contact point, l + r_ball e_z x (m v)
+    (world x, y; kg m^2/s) of the MPC state x (16)."""
+    about_centre, p, r = x[layout.ANGULAR_MOMENTUM], x[layout.MOMENTUM], model.ball_radius
+    return np.array([about_centre[0] - r * p[1], about_centre[1] + r * p[0]])
 
 
 def corrected_state(model: srb.SrbParameters, x: np.ndarray, com_offset) -> np.ndarray:
