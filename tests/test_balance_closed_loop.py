@@ -139,7 +139,7 @@ def test_nan_state_never_reaches_an_actuator(shmoobot):
     # So do the CoM-offset observer's (the estimator refuses the state: the observer learns nothing).
     observer = controller.observer
     np.testing.assert_array_equal(
-        observer.GetMyContextFromRoot(context).get_discrete_state_vector().get_value(), np.zeros(5))
+        observer.GetMyContextFromRoot(context).get_discrete_state_vector().get_value(), np.zeros(6))
     assert observer.guard.count >= 1
 
 

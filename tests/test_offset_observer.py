@@ -44,7 +44,7 @@ def _pose(model, yaw=0.0, pitch=0.03, roll=-0.02):
 def _held_pose_run(observer, x, duration, dt):
     """Steps the observer on x held still (a robot at rest, held at its lean: its angular momentum
     constant); returns the times and estimates (the observer starting from h_hat = l)."""
-    state = np.concatenate([x[layout.ANGULAR_MOMENTUM][:2], np.zeros(3)])
+    state = np.concatenate([x[layout.ANGULAR_MOMENTUM][:2], np.zeros(4)])
     times, estimates = [0.0], [state[2:4].copy()]
     for k in range(1, int(round(duration / dt)) + 1):
         state = observer.step(x, state, dt)
@@ -87,7 +87,7 @@ def test_a_shove_is_not_learnt_and_the_estimate_is_bounded(model):
     dt = params.update_period
     x = _pose(model)
     offset = _balancing_offset(model, x)
-    state = np.concatenate([x[layout.ANGULAR_MOMENTUM][:2], np.zeros(3)])
+    state = np.concatenate([x[layout.ANGULAR_MOMENTUM][:2], np.zeros(4)])
     for _ in range(4000):  # converged (the first test)
         state = observer.step(x, state, dt)
     np.testing.assert_allclose(state[2:4], offset, atol=1e-6)
@@ -103,8 +103,8 @@ def test_a_shove_is_not_learnt_and_the_estimate_is_bounded(model):
     assert 1e-4 < np.abs(state[2:4] - offset).max() < 0.0025
     held = state[2:4].copy()
     np.testing.assert_array_equal(state[:2], shoved[2:4])  # h_hat restarted from the measurement
-    # It holds for hold_time after the shove ends, then learns again.
-    for _ in range(round(params.hold_time / dt) - 1):
+    # It holds for hold_time after the last trip, then learns again.
+    for _ in range(int(state[4] / dt) - 1):
         state = observer.step(x, state, dt)
     np.testing.assert_array_equal(state[2:4], held)
     x_balanced = _pose(model, pitch=math.atan2(-model.com_B[0], model.com_B[2]), roll=0.0)  # zero offset
@@ -119,11 +119,38 @@ def test_a_shove_is_not_learnt_and_the_estimate_is_bounded(model):
     np.testing.assert_allclose(estimates[-1], [-0.04, -0.04])
     assert np.abs(estimates).max() <= 0.04
     # ... and comes off it as soon as the cause goes, as from a fresh start: no excess to unwind.
-    state = np.concatenate([x_balanced[layout.ANGULAR_MOMENTUM][:2], estimates[-1], [0.0]])
+    state = np.concatenate([x_balanced[layout.ANGULAR_MOMENTUM][:2], estimates[-1], [0.0, 0.0]])
     for _ in range(300):
         state = observer.step(x_balanced, state, params.update_period)
     w, t = params.bandwidth, 0.3
     np.testing.assert_allclose(state[2:4], estimates[-1] * (1.0 + w * t) * math.exp(-w * t), rtol=5e-3)
+
+
+def test_noise_on_the_state_does_not_trip_the_gate(model):
+    """A fresh sample of noise on h every update (std 0.1 kg m^2/s: the innovation passes the gate in
+    single samples now and then), the offset is learnt and the estimate never held; two samples in
+    a row past it trip it."""
+    params = ObserverParams(update_period=0.005)
+    observer = ComOffsetObserver(model, params)
+    x = _pose(model)
+    offset = _balancing_offset(model, x)
+    rng = np.random.default_rng(7)
+    state = np.concatenate([x[layout.ANGULAR_MOMENTUM][:2], np.zeros(4)])
+    outliers = 0
+    for _ in range(600):  # 3 s
+        noisy = x.copy()
+        noisy[2:4] += rng.normal(0.0, 0.1, 2)
+        state = observer.step(noisy, state, params.update_period)
+        assert state[4] == 0.0  # never held
+        outliers += int(state[5])
+    assert outliers > 0
+    np.testing.assert_allclose(state[2:4], offset, atol=1e-3)
+    jump = x.copy()
+    jump[2:4] += 2.0
+    state = observer.step(jump, state, params.update_period)
+    assert state[5] == 1.0 and state[4] == 0.0
+    state = observer.step(jump, state, params.update_period)
+    assert state[4] == params.hold_time
 
 
 def test_a_hand_at_a_wall_holds_the_estimate(model):
@@ -149,7 +176,7 @@ def test_a_drive_force_is_not_a_com_offset(model):
     observer = ComOffsetObserver(model, params)
     dt, force = params.update_period, np.array([12.0, -5.0])
     x = _pose(model, pitch=math.atan2(-model.com_B[0], model.com_B[2]), roll=0.0)  # balanced
-    state = np.concatenate([contact_point_momentum(model, x), np.zeros(3)])
+    state = np.concatenate([contact_point_momentum(model, x), np.zeros(4)])
     for _ in range(500):
         state = observer.step(x, state, dt)
         x[layout.MOMENTUM] += dt * force
@@ -166,7 +193,7 @@ def test_on_the_move_the_estimate_holds(model):
     for speed, learns in ((0.4, False), (0.2, True)):
         moving = x.copy()
         moving[layout.MOMENTUM] = [speed * model.effective_mass * 0.6, -speed * model.effective_mass * 0.8]
-        state = np.concatenate([contact_point_momentum(model, moving), np.zeros(3)])
+        state = np.concatenate([contact_point_momentum(model, moving), np.zeros(4)])
         for _ in range(50):
             state = observer.step(moving, state, params.update_period)
         assert (np.abs(state[2:4]).max() > 1e-4) == learns
@@ -182,8 +209,8 @@ def test_ports_and_outputs(model):
     assert observer.get_com_offset_output_port().size() == 2
     assert observer.get_corrected_x_output_port().size() == layout.STATE_SIZE
     context = observer.CreateDefaultContext()
-    assert context.get_discrete_state_vector().size() == 5
-    initial = [0.3, 0.1, 0.02, -0.01, 0.0]
+    assert context.get_discrete_state_vector().size() == 6
+    initial = [0.3, 0.1, 0.02, -0.01, 0.0, 0.0]
     context.get_mutable_discrete_state_vector().SetFromVector(initial)
     x = _pose(model, yaw=0.8)
     observer.get_x_input_port().FixValue(context, x)
@@ -223,7 +250,7 @@ def test_per_command_advances_by_the_robot_time_since_the_last_command(model):
     periodic = ComOffsetObserver(model, params)
     per_command = ComOffsetObserver(model, params, per_command=True)
     context = per_command.CreateDefaultContext()
-    assert context.get_discrete_state_vector().size() == 6
+    assert context.get_discrete_state_vector().size() == 7
     x = _pose(model)
     x[2:4] += [0.1, -0.05]
     per_command.get_x_input_port().FixValue(context, x)
@@ -235,14 +262,14 @@ def test_per_command_advances_by_the_robot_time_since_the_last_command(model):
         context.SetDiscreteState(values)
 
     latch(0.0)
-    reference = context.get_discrete_state_vector().get_value()[:5].copy()
+    reference = context.get_discrete_state_vector().get_value()[:6].copy()
     t = 0.0
     for interval in (0.004, 0.010, 0.002, 0.006):  # multiples of the period: the same Euler steps
         t += interval
         latch(t)
         for _ in range(round(interval / params.update_period)):
             reference = periodic.step(x, reference, params.update_period)
-        np.testing.assert_allclose(context.get_discrete_state_vector().get_value()[:5], reference, atol=1e-12)
+        np.testing.assert_allclose(context.get_discrete_state_vector().get_value()[:6], reference, atol=1e-12)
     assert np.abs(reference[2:]).max() > 1e-6
     before = context.get_discrete_state_vector().get_value().copy()
     latch(t + 2 * MAX_GAP)
@@ -250,7 +277,7 @@ def test_per_command_advances_by_the_robot_time_since_the_last_command(model):
     np.testing.assert_array_equal(after[2:4], before[2:4])
     np.testing.assert_array_equal(after[:2], contact_point_momentum(model, x))
     assert after[4] == ObserverParams().hold_time  # and holds on
-    assert after[5] == t + 2 * MAX_GAP
+    assert after[6] == t + 2 * MAX_GAP
 
 
 def test_parameters_are_checked(model):

@@ -26,7 +26,8 @@ so a constant error decays with s^2 + L1 s + L2: L1 = 2 w, L2 = w^2 (a criticall
 
 What a CoM offset cannot explain, the observer must not learn: a shove, a hand on a wall, the
 model's errors on the move. While the ball is faster than `max_speed` the estimate holds and h_hat
-restarts from the measurement. While the innovation exceeds `gate` (a shove), or a hand's sphere is
+restarts from the measurement. While the innovation exceeds `gate` (a shove: two updates in a row;
+a single one is an outlier, skipped), or a hand's sphere is
 within `contact_margin` of a wall (the wall's force on it, unmeasured, balances any torque: a robot
 resting a hand on a wall would teach it that wall's force), and for `hold_time` after either, the
 estimate holds and h_hat restarts (a reset on a shove: once h_hat has restarted, a shove's
@@ -68,7 +69,8 @@ class ObserverParams:
     # kg m^2/s: the innovation beyond which the estimate holds (a shove). A 2 cm CoM error on the 20 kg
     # robot is a 4 N m torque; its largest innovation while the estimate converges is 4 / (e w) = 0.15
     # (e: Euler's number, w: bandwidth). The default shove, 37 N m about the ball centre, passes
-    # 0.4 about 11 ms after it starts.
+    # 0.4 about 11 ms after it starts. It trips on two updates in a row past it: noise on the state
+    # estimate passes it in single samples (skipped), a shove's innovation grows for its whole length.
     gate: float = positive(0.4)
     # m: a hand's sphere this close to a wall holds the estimate (see the module docstring).
     contact_margin: float = non_negative(0.03)
@@ -84,9 +86,9 @@ class ObserverParams:
 
 
 # Layout of the discrete state: h_hat (world x, y; kg m^2/s), delta_hat (heading forward, left; m),
-# the time the estimate still holds (s).
-_H_HAT, _DELTA, _HOLD = slice(0, 2), slice(2, 4), 4
-STATE_SIZE = 5
+# the time the estimate still holds (s), 1 when the last update's innovation passed the gate (else 0).
+_H_HAT, _DELTA, _HOLD, _OVER = slice(0, 2), slice(2, 4), 4, 5
+STATE_SIZE = 6
 # per_command: the longest interval integrated; over a longer gap the estimate holds and h_hat restarts.
 MAX_GAP = 0.5  # s
 
@@ -103,11 +105,12 @@ class ComOffsetObserver(LeafSystem):
       com_offset (2): the estimated CoM error, forward and left in the heading frame, m (BodyController's
         `com_offset`).
       corrected_x (16): x with pitch and roll shifted by the lean the estimate adds (the MPCs' x).
-    Discrete state (5): h_hat (world x, y, kg m^2/s), the estimate (2, m), the time it still holds (s).
+    Discrete state (6): h_hat (world x, y, kg m^2/s), the estimate (2, m), the time it still holds (s),
+    whether the last update's innovation passed the gate (1 or 0).
     Initial: zero (the model's CoM; h_hat zero: a robot starting at rest).
     Two clocks, as BodyController's: periodic (every `update_period`, the simulation's), or
     `per_command` (the hardware loop's): a forced discrete update advances the state by the robot time
-    since the last one (its time is a sixth state entry), in steps of at most `update_period`; over a
+    since the last one (its time is a seventh state entry), in steps of at most `update_period`; over a
     gap longer than MAX_GAP the estimate holds and h_hat restarts from the measurement.
     A non-finite x, or none (the estimator refuses a non-finite plant state): the state holds (logged,
     counted in `guard.count`); `corrected_x` is a non-finite x unchanged (the MPCs refuse it).
@@ -216,11 +219,14 @@ class ComOffsetObserver(LeafSystem):
         measured = contact_point_momentum(self._model, x)
         innovation = measured - h_hat
         if math.hypot(momentum[0], momentum[1]) > p.max_speed * self._model.effective_mass:
-            return np.concatenate([measured, delta, [state[_HOLD]]])  # on the move: hold, no timer
-        if hold or np.hypot(*innovation) > p.gate:  # not a CoM offset
-            return np.concatenate([measured, delta, [p.hold_time]])
+            return np.concatenate([measured, delta, [held, 0.0]])  # on the move: hold, no timer
+        over = bool(np.hypot(*innovation) > p.gate)
+        if hold or (over and state[_OVER] > 0.0):  # not a CoM offset: past the gate twice in a row
+            return np.concatenate([measured, delta, [p.hold_time, 0.0]])
         if held > 0.0:
-            return np.concatenate([measured, delta, [max(held - dt, 0.0)]])
+            return np.concatenate([measured, delta, [max(held - dt, 0.0), 0.0]])
+        if over:  # once: an outlier sample, not learnt from; h_hat waits for the next
+            return np.concatenate([h_hat, delta, [0.0, 1.0]])
         c, s = math.cos(x[layout.YAW]), math.sin(x[layout.YAW])
         l_dot = srb.dynamics(self._model, x[None], _ZERO_INPUT)[0, layout.ANGULAR_MOMENTUM][:2]
         tau_b = self._torque(c, s, delta)
@@ -231,7 +237,7 @@ class ComOffsetObserver(LeafSystem):
         d_forward, d_left = to_heading(c, s, d_tau[1] / self._weight, -d_tau[0] / self._weight)
         bound = p.max_offset
         delta = np.clip(delta + (d_forward, d_left), -bound, bound)
-        return np.concatenate([h_hat, delta, [0.0]])
+        return np.concatenate([h_hat, delta, [0.0, 0.0]])
 
     def _torque(self, c, s, delta):
         """tau_b (world x, y; N m) of a CoM error delta (heading frame, m): delta_W x m g."""
