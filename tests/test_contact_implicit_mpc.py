@@ -309,10 +309,11 @@ def _assert_rows_close(analytic, reference, rtol=1e-9):
 
 def test_analytic_model_jacobians_match_the_complex_step(model):
     """The CI-MPC's analytic Jacobians equal the complex step of its model to 1e-9 of each row's scale,
-    wherever the hands are, with the penetration and friction branches active on some knots."""
+    wherever the hands are, with the penetration, friction and body clearance branches active on some
+    knots."""
     rng = np.random.default_rng(20)
     params = MpcParams()
-    active = {"penetrating": 0, "beyond friction": 0, "force slope": 0.0}
+    active = {"penetrating": 0, "beyond friction": 0, "force slope": 0.0, "body too near": 0}
     for name, environment, x in _jacobian_cases(model, rng):
         problem = ContactImplicitProblem(model, environment, CONTACT, params)
         u = _random_inputs(rng, len(x))
@@ -326,11 +327,12 @@ def test_analytic_model_jacobians_match_the_complex_step(model):
         penalties = value[:, nx:]
         active["penetrating"] += int(np.sum(penalties[:, soft.PENETRATION] < 0.0))
         active["beyond friction"] += int(np.sum(penalties[:, soft.FRICTION] > 0.0))
+        active["body too near"] += int(np.sum(penalties[:, soft.PENALTY_SIZE:] < 0.0))
         if name == "no walls":
             assert np.all(np.isinf(gap)) and np.abs(penalties[:, :soft.FRICTION.start]).max() == 0.0
             assert np.abs(Jx[:, nx:]).max() == 0.0  # no force, no gradient
         elif name != "far":
             # The normal force's slope reaches the momenta (d l_dot / d q_j through lambda_n).
             active["force slope"] = max(active["force slope"], np.abs(Jx[:, layout.MOMENTUM, layout.POSITION]).max())
-    assert active["penetrating"] >= 5 and active["beyond friction"] >= 20, active
+    assert active["penetrating"] >= 5 and active["beyond friction"] >= 20 and active["body too near"] >= 5, active
     assert active["force slope"] > 10.0, active

@@ -9,7 +9,7 @@ from derivative_checks import (
 )
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from wallbounce.contact import hybrid, soft
+from wallbounce.contact import clearance, hybrid, soft
 from wallbounce.contact.geometry import BoxFootprint, ContactShape, Environment
 from wallbounce.contact.params import ContactParams
 from wallbounce.model import layout, srb
@@ -285,7 +285,8 @@ def test_hybrid_row_jacobians_match_the_complex_step_beside_faces_edges_and_far_
 
 def test_hybrid_rows_chained_through_the_dynamics_match_the_direct_jacobian(model):
     # HybridProblem perturbs only the configuration of both ends and the forces and chains through
-    # the dynamics' Jacobians; that must equal differentiating constraint_values as a whole.
+    # the dynamics' Jacobians; that must equal differentiating constraint_values (and the body's
+    # clearance rows after them) as a whole.
     from wallbounce.mpc.hybrid_mpc import HybridProblem
     from wallbounce.mpc.tracking import MpcParams
 
@@ -296,12 +297,14 @@ def test_hybrid_rows_chained_through_the_dynamics_match_the_direct_jacobian(mode
     _, _, (g, Gx, Gu) = problem.linearize(x, u)
     dt = problem.dt
     g_direct, (Gx_direct, Gu_direct) = complex_step_jacobian(
-        lambda xx, uu: hybrid.constraint_values(model, PARAMS, environment, xx, uu, dt).reshape(len(xx), -1),
+        lambda xx, uu: np.concatenate([hybrid.constraint_values(model, PARAMS, environment, xx, uu, dt).reshape(
+            len(xx), -1), clearance.stage_gaps(model, environment, xx, uu, dt)], axis=1),
         x, u)
     np.testing.assert_allclose(g, g_direct, rtol=0, atol=1e-12)
     np.testing.assert_allclose(Gx, Gx_direct, rtol=0, atol=1e-9 * np.abs(Gx_direct).max())
     np.testing.assert_allclose(Gu, Gu_direct, rtol=0, atol=1e-9 * np.abs(Gu_direct).max())
     assert np.abs(Gx[:, :, layout.BASE_MOMENTUM]).max() > 0.1  # the momenta reach the rows via the dynamics
+    assert np.abs(Gx[:, -srb.NUM_BODY_SPHERES:, layout.EULER]).min() > 0.0  # the body's gaps turn with it
     stage = [3]
     g_stage, Gx_stage, _ = problem.path_constraints(x[stage], u[stage], stages=stage)
     np.testing.assert_allclose(Gx_stage[0], Gx[3], rtol=0, atol=1e-12)

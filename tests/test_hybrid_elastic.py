@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 from derivative_checks import complex_step_jacobian
 
-from wallbounce.contact import hybrid
+from wallbounce.contact import clearance, hybrid
 from wallbounce.contact.geometry import BoxFootprint, Environment
 from wallbounce.contact.params import ContactParams
 from wallbounce.model import layout, srb
@@ -92,8 +92,10 @@ def test_relaxed_rows_and_their_jacobians_match_the_complex_step(model):
     S = hybrid_slack.slack_matrix()
 
     def relaxed(xx, uu):
-        rows = hybrid.constraint_values(model, CONTACT, WALL, xx, uu[:, :HybridInput.SIZE], elastic.dt)
-        return rows.reshape(len(xx), -1) + uu[:, hybrid_slack.SLACKS] @ S.T
+        u_hybrid = uu[:, :HybridInput.SIZE]
+        rows = hybrid.constraint_values(model, CONTACT, WALL, xx, u_hybrid, elastic.dt).reshape(len(xx), -1)
+        body = clearance.stage_gaps(model, WALL, xx, u_hybrid, elastic.dt)
+        return np.concatenate([rows, body], axis=1) + uu[:, hybrid_slack.SLACKS] @ S.T
 
     expected, (E_x, E_u) = complex_step_jacobian(relaxed, x, u)
     np.testing.assert_allclose(g, expected, rtol=0, atol=1e-12)
@@ -103,6 +105,11 @@ def test_relaxed_rows_and_their_jacobians_match_the_complex_step(model):
     gap_plus = 2 * hybrid_slack.RELAXED_ROWS.index(hybrid.GAP)
     np.testing.assert_array_equal(G_u[:, hybrid.GAP, HybridInput.SIZE + gap_plus:HybridInput.SIZE + gap_plus + 2],
                                   np.tile([1.0, -1.0], (n, 1)))
+    # ... and each body slack one clearance row by +1 (one-sided: the slacks are non-negative).
+    body_rows = slice(hybrid_slack.NUM_ROWS - srb.NUM_BODY_SPHERES, hybrid_slack.NUM_ROWS)
+    np.testing.assert_array_equal(G_u[:, body_rows, HybridInput.SIZE + hybrid_slack.NUM_ARM_SLACKS:],
+                                  np.broadcast_to(np.eye(srb.NUM_BODY_SPHERES), (n, srb.NUM_BODY_SPHERES,
+                                                                                 srb.NUM_BODY_SPHERES)))
 
 
 def test_where_the_hard_rows_can_be_met_the_elastic_twin_gives_the_same_plan(model):

@@ -9,7 +9,8 @@ from wallbounce.model.bounds import bounded, non_negative, positive
 class ContactParams:
     """The soft model of the contact-implicit MPC (eq. 11: f_max N, alpha 1/m, beta m) with its penalty
     weights (VI-B.2), the hybrid MPC's closed-contact normal-force range (N), its touch-down speed
-    limit and the penalty of its relaxed rows, and the friction coefficient of both."""
+    limit and the penalty of its relaxed rows, the friction coefficient of both, and the body's
+    clearance from the walls in both."""
 
     mu: float = positive(0.6)
     f_max: float = positive(50.0)
@@ -39,3 +40,9 @@ class ContactParams:
     # magnitudes (0.1 m/s, 1 cm): an exact (L1) penalty, above the rows' multipliers, so that a
     # relaxation is used only where the hard rows have no solution (wallbounce.mpc.hybrid_slack).
     slack_penalty: float = positive(1.0e3)
+    # Whole-body clearance (wallbounce.contact.clearance): the ball and the column's spheres at least
+    # body_clearance (m) from every shape, a linearised row in the hybrid MPC and, in the
+    # contact-implicit MPC, a penalty 0.5 w d^2 per metre d nearer than that (clearance_weight: a
+    # centimetre costs what a position error of 17 cm does).
+    body_clearance: float = non_negative(0.03)
+    clearance_weight: float = non_negative(3.0e4)

@@ -100,3 +100,24 @@ def collision_sphere_radius(body_name: str) -> float:
     plant.Finalize()
     (geometry,) = plant.GetCollisionGeometriesForBody(plant.GetBodyByName(body_name, instance))
     return float(scene_graph.model_inspector().GetShape(geometry).radius())
+
+
+def column_collision() -> tuple[float, float, float]:
+    """(radius, bottom, top) (m) of the body's collision cylinder in the model file: its axis the body
+    frame's z through the ball centre (the body frame's origin), its ends `bottom` and `top` above the
+    ball centre along that axis. A cylinder whose axis is not the body's z is an error."""
+    from pydrake.geometry import Cylinder, SceneGraph
+
+    scene_graph = SceneGraph()
+    plant = MultibodyPlant(0.0)
+    plant.RegisterAsSourceForSceneGraph(scene_graph)
+    instance = add_shmoobot(plant)
+    plant.Finalize()
+    inspector = scene_graph.model_inspector()
+    (geometry,) = plant.GetCollisionGeometriesForBody(plant.GetBodyByName("body", instance))
+    shape, X_BG = inspector.GetShape(geometry), inspector.GetPoseInFrame(geometry)
+    p = X_BG.translation()
+    if not (isinstance(shape, Cylinder) and np.allclose(X_BG.rotation().matrix(), np.eye(3)) and np.allclose(p[:2], 0)):
+        raise ValueError("the body's collision geometry must be a cylinder along the body's z axis")
+    half = 0.5 * shape.length()
+    return float(shape.radius()), float(p[2] - half), float(p[2] + half)

@@ -33,6 +33,7 @@ from wallbounce.model.robot import (
     RobotIndices,
     add_shmoobot,
     collision_sphere_radius,
+    column_collision,
 )
 
 
@@ -90,6 +91,9 @@ class SrbParameters:
     upper_mass: mass of body and arms, kg. com_B: their CoM from the ball centre, body frame, m.
     inertia_B: their rotational inertia about the ball centre, body frame, kg m^2.
     gravity: signed z acceleration of gravity (negative), m/s^2.
+    body_spheres: (NUM_BODY_SPHERES, 4) the ball and the column as spheres for their clearance from
+    the walls (wallbounce.contact.clearance), rows [centre from the ball centre, body frame (3), radius],
+    m (`body_spheres`).
     """
 
     effective_mass: float
@@ -102,6 +106,7 @@ class SrbParameters:
     imbd_limit: np.ndarray  # (3,) |f_x|, |f_y| (N), |tau_z| (N m): the ball and yaw actuators' effort limits
     arm_velocity_limit: np.ndarray  # (6,) |v_j|, rad/s
     arm_position_limits: np.ndarray  # (6, 2) lower, upper q_j, rad
+    body_spheres: np.ndarray
 
     @staticmethod
     def from_plant(plant: MultibodyPlant, instance: ModelInstanceIndex) -> "SrbParameters":
@@ -131,6 +136,7 @@ class SrbParameters:
             arm_position_limits=np.array([[plant.GetJointByName(n, instance).position_lower_limits()[0],
                                            plant.GetJointByName(n, instance).position_upper_limits()[0]]
                                           for n in ARM_JOINTS]),
+            body_spheres=body_spheres(indices.ball_radius, *column_collision()),
         )
 
     @staticmethod
@@ -140,6 +146,30 @@ class SrbParameters:
         instance = add_shmoobot(plant)
         plant.Finalize()
         return SrbParameters.from_plant(plant, instance)
+
+
+# The column's spheres: the first just above the column's bottom, the last just below its top.
+COLUMN_SPHERES = 3
+NUM_BODY_SPHERES = 1 + COLUMN_SPHERES
+
+
+def body_spheres(ball_radius: float, column_radius: float, bottom: float, top: float) -> np.ndarray:
+    """(NUM_BODY_SPHERES, 4) rows [c_B (3), radius] (m, body frame from the ball centre): the ball, then
+    COLUMN_SPHERES spheres of the column's radius evenly along its axis from `bottom` + radius to
+    `top` - radius (the capsule inscribed in the column, which a flat surface at any angle meets at
+    the end spheres first: the distance of a plane is affine along the axis). They leave out the
+    column's rims: against a face toward which the body leans by theta, the top rim lies
+    radius (sin theta + cos theta - 1) nearer than the top sphere (2.7 cm for the shipped column at
+    15 degrees, within ContactParams.body_clearance), up to (sqrt(2) - 1) radius at 45 degrees or
+    where an edge meets a rim head on."""
+    if not (0.0 < column_radius and bottom + column_radius < top - column_radius):
+        raise ValueError(f"a column of radius {column_radius} m from {bottom} to {top} m holds no sphere")
+    heights = np.linspace(bottom + column_radius, top - column_radius, COLUMN_SPHERES)
+    spheres = np.zeros((NUM_BODY_SPHERES, 4))
+    spheres[0, 3] = ball_radius
+    spheres[1:, 2], spheres[1:, 3] = heights, column_radius
+    spheres.setflags(write=False)
+    return spheres
 
 
 def cross(a, b):

@@ -23,7 +23,7 @@ import functools
 import numba
 import numpy as np
 
-from wallbounce.contact import compiled_geometry
+from wallbounce.contact import clearance, compiled_geometry
 from wallbounce.contact.geometry import Environment
 from wallbounce.contact.hybrid import CONSTRAINT_ROWS
 from wallbounce.contact.params import ContactParams
@@ -35,6 +35,8 @@ from wallbounce.optim import compiled_algebra
 _jit = numba.njit(cache=True, error_model="numpy")
 
 NX, NU, ROWS = layout.STATE_SIZE, HybridInput.SIZE, CONSTRAINT_ROWS
+BODY = srb.NUM_BODY_SPHERES  # the body's clearance rows, after both arms' ROWS each
+FAR = clearance.FAR
 # The layout's offsets as plain ints, which numba folds as constants.
 _EULER = layout.EULER.start
 _POSITION = layout.POSITION.start
@@ -69,6 +71,7 @@ class CompiledModel:
     srb.SrbParameters and srb.ArmKinematics.
     shape_table, planes: `Environment.shape_table` and `Environment.planes` (compiled_geometry's view
     of the shapes, for the primitives' distance and every shape's gradient turn).
+    body_spheres (NUM_BODY_SPHERES, 4): srb.SrbParameters.body_spheres.
     """
 
     constants: np.ndarray
@@ -81,6 +84,7 @@ class CompiledModel:
     environment: Environment
     shape_table: np.ndarray
     planes: np.ndarray
+    body_spheres: np.ndarray
 
     @staticmethod
     def build(model: srb.SrbParameters, environment: Environment, contact: ContactParams) -> "CompiledModel":
@@ -90,7 +94,8 @@ class CompiledModel:
                                 arms.hand_radius, contact.mu], float),
             com_B=_floats(model.com_B), inertia_B=_floats(model.inertia_B), shoulder=_floats(arms.shoulder),
             axes=_floats(arms.axes), elbow=_floats(arms.elbow), wrist=_floats(arms.wrist),
-            environment=environment, shape_table=_floats(environment.shape_table), planes=_floats(environment.planes))
+            environment=environment, shape_table=_floats(environment.shape_table), planes=_floats(environment.planes),
+            body_spheres=_floats(model.body_spheres))
         # Compiled (or loaded from numba's cache) here, where the MPC is built, not at its first tick.
         linearize(compiled, np.zeros((1, NX)), np.zeros((1, NU)), np.ones(1))
         return compiled
@@ -99,29 +104,38 @@ class CompiledModel:
 def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndarray):
     """((F, dF/dx, dF/du), (g, dg/dx, dg/du)) of the stages from states x (n, 16), inputs u (n, 15)
     and durations dt (n,) s: F = x + dt f(x, u) (n, 16) with its Jacobians (n, 16, 16), (n, 16, 15),
-    and both arms' contact rows g (n, 24) with theirs (n, 24, 16), (n, 24, 15): what
-    `HybridProblem.dynamics` and `HybridProblem._chained_rows` give.
+    and the path rows g (n, 24 + BODY), both arms' contact rows then the body spheres' gaps at F,
+    with theirs (n, 24 + BODY, 16), (n, 24 + BODY, 15): what `HybridProblem.dynamics` and
+    `HybridProblem._chained_rows` give.
 
-    The compiled stages (dynamics, and the hands at x_k and at F with FK's Jacobians), the environment's
-    field at those 4 n hand centres (distance, gradient, nearest shape), and the compiled rows. For a
-    scene of primitives (`Environment.primitive`) the field is compiled_geometry's closed form and
-    all three run in one compiled call, with no Python call per point (the SceneGraph query through
-    the bindings cost about 1.9 us a point, 80 points a tick at N = 20); with a convex mesh the field
-    is the SceneGraph query between two compiled passes."""
+    The compiled stages (dynamics, and the hands at x_k and at F with FK's Jacobians, the body's
+    spheres at F with theirs), the environment's field at those 4 n hand centres and n BODY sphere
+    centres (distance, gradient, nearest shape), and the compiled rows. For a scene of primitives
+    (`Environment.primitive`) the field is compiled_geometry's closed form and all run in one
+    compiled call, with no Python call per point (the SceneGraph query through the bindings cost
+    about 1.9 us a point, 80 points a tick at N = 20 for the hands alone); with a convex mesh the
+    field is the SceneGraph query between two compiled passes."""
     n = x.shape[0]
     dynamics = np.empty((n, NX)), np.empty((n, NX, NX)), np.empty((n, NX, NU))
-    rows = np.empty((n, 2 * ROWS)), np.empty((n, 2 * ROWS, NX)), np.empty((n, 2 * ROWS, NU))
+    rows = np.empty((n, 2 * ROWS + BODY)), np.empty((n, 2 * ROWS + BODY, NX)), np.empty((n, 2 * ROWS + BODY, NU))
     hands, P_x = np.empty((2, n, 2, 3)), np.zeros((2, n, 2, 3, NX))  # [0]: at x_k, [1]: at F(x_k, u_k)
+    centres, C_x = np.empty((n, BODY, 3)), np.zeros((n, BODY, 3, NX))  # the body's spheres at F(x_k, u_k)
     c = compiled
     x, u, dt = _floats(x), _floats(u), _floats(dt).reshape(-1)
     if c.environment.primitive:
         _linearize_primitive(x, u, dt, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow, c.wrist,
-                             c.shape_table, c.planes, *dynamics, hands, P_x, *rows)
+                             c.shape_table, c.planes, c.body_spheres, *dynamics, hands, P_x, centres, C_x, *rows)
         return dynamics, rows
     _stages(x, u, dt, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow, c.wrist, *dynamics, hands, P_x)
-    distance, gradient, index = c.environment.scene_graph_query(hands.reshape(-1, 3))
-    _all_rows(u, dt, c.constants, c.shape_table, c.planes, hands, P_x, distance.reshape(2, n, 2),
-              gradient.reshape(2, n, 2, 3), index.reshape(2, n, 2), dynamics[1], dynamics[2], *rows)
+    _body_centres(dynamics[0], c.constants[2], c.body_spheres, centres, C_x)
+    distance, gradient, index = c.environment.scene_graph_query(np.concatenate([hands.reshape(-1, 3),
+                                                                                centres.reshape(-1, 3)]))
+    hand_points = 4 * n
+    _all_rows(u, dt, c.constants, c.shape_table, c.planes, hands, P_x, distance[:hand_points].reshape(2, n, 2),
+              gradient[:hand_points].reshape(2, n, 2, 3), index[:hand_points].reshape(2, n, 2), dynamics[1],
+              dynamics[2], *rows)
+    _body_rows(c.body_spheres, distance[hand_points:].reshape(n, BODY), gradient[hand_points:].reshape(n, BODY, 3),
+               C_x, dynamics[1], dynamics[2], *rows)
     return dynamics, rows
 
 
@@ -454,17 +468,72 @@ def _all_rows(u, dt, constants, table, planes, hands, P_x, distance, gradient, i
                     G_u_arm[i, _FORCE + 3 * arm + j] += R_f[i, j]
 
 
+# --- the body's clearance (contact.clearance) --------------------------------------------------------
+
 @_jit
-def _linearize_primitive(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wrist, table, planes, F, F_x,
-                         F_u, hands, P_x, g, G_x, G_u):
-    """`linearize` for a scene of primitives, in one compiled call: `_stages`, the closed-form field
-    at the hands (compiled_geometry.nearest_all) and `_all_rows`."""
+def _body_centres(F, ball_radius, spheres, centres, C_x):
+    """The body spheres' centres (n, BODY, 3) at the stages' ends F (n, 16) and their Jacobians dc/dx
+    (n, BODY, 3, 16) (clearance.sphere_centres and centre_jacobians), into the arrays given; C_x's
+    entries outside the position and Euler columns are left as they are (zero)."""
+    R, W_T, offset, t = np.empty((3, 3)), np.empty((3, 3)), np.empty(3), np.empty(3)
+    for k in range(F.shape[0]):
+        Fk = F[k]
+        _rotation(Fk[_EULER], Fk[_EULER + 1], Fk[_EULER + 2], R, W_T)
+        for b in range(spheres.shape[0]):
+            compiled_algebra.matrix_vector_into(R, spheres[b, 0:3], offset)
+            centres[k, b, 0] = Fk[_POSITION] + offset[0]
+            centres[k, b, 1] = Fk[_POSITION + 1] + offset[1]
+            centres[k, b, 2] = ball_radius + offset[2]
+            C_x[k, b, 0, _POSITION] = C_x[k, b, 1, _POSITION + 1] = 1.0
+            for j in range(3):
+                compiled_algebra.cross_into(W_T[j], offset, t)
+                for i in range(3):
+                    C_x[k, b, i, _EULER + j] = t[i]
+
+
+@_jit
+def _body_rows(spheres, distance, gradient, C_x, F_x, F_u, g, G_x, G_u):
+    """The body spheres' gap rows at the stages' ends (clearance.gaps_and_jacobians chained through the
+    step, as HybridProblem._chained_rows) from the field at their centres (distance (n, BODY), gradient
+    (n, BODY, 3)) and the centres' Jacobians C_x: into g, G_x, G_u's last BODY rows."""
+    first = 2 * ROWS
+    by_pose = np.empty(NX)
+    for k in range(distance.shape[0]):
+        for b in range(spheres.shape[0]):
+            d = distance[k, b]
+            g[k, first + b] = FAR if np.isinf(d) else d - spheres[b, 3]
+            for c in range(_POSITION, _EULER + 3):  # d gap / d x_{k+1}: the pose's columns only
+                by_pose[c] = (gradient[k, b, 0] * C_x[k, b, 0, c] + gradient[k, b, 1] * C_x[k, b, 1, c]
+                              + gradient[k, b, 2] * C_x[k, b, 2, c])
+            for j in range(NX):
+                total = 0.0
+                for c in range(_POSITION, _EULER + 3):
+                    total += by_pose[c] * F_x[k, c, j]
+                G_x[k, first + b, j] = total
+            for j in range(NU):
+                total = 0.0
+                for c in range(_POSITION, _EULER + 3):
+                    total += by_pose[c] * F_u[k, c, j]
+                G_u[k, first + b, j] = total
+
+
+@_jit
+def _linearize_primitive(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wrist, table, planes, spheres,
+                         F, F_x, F_u, hands, P_x, centres, C_x, g, G_x, G_u):
+    """`linearize` for a scene of primitives, in one compiled call: `_stages`, `_body_centres`, the
+    closed-form field at the hands and the body's spheres (compiled_geometry.nearest_all),
+    `_all_rows` and `_body_rows`."""
     n = x.shape[0]
     _stages(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wrist, F, F_x, F_u, hands, P_x)
     distance, gradient, index = np.empty(4 * n), np.empty((4 * n, 3)), np.empty(4 * n, np.int64)
     compiled_geometry.nearest_all(hands.reshape(4 * n, 3), table, distance, gradient, index)
     _all_rows(u, dt, constants, table, planes, hands, P_x, distance.reshape(2, n, 2), gradient.reshape(2, n, 2, 3),
               index.reshape(2, n, 2), F_x, F_u, g, G_x, G_u)
+    body = spheres.shape[0]
+    _body_centres(F, constants[2], spheres, centres, C_x)
+    distance, gradient, index = np.empty(n * body), np.empty((n * body, 3)), np.empty(n * body, np.int64)
+    compiled_geometry.nearest_all(centres.reshape(n * body, 3), table, distance, gradient, index)
+    _body_rows(spheres, distance.reshape(n, body), gradient.reshape(n, body, 3), C_x, F_x, F_u, g, G_x, G_u)
 
 
 @_jit

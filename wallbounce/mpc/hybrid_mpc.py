@@ -11,10 +11,13 @@ horizon slides), dt_k = t_{k+1} - t_k:
              gap row at the touch-down stage only: held still from there, the hand stays on the wall);
            open (eq. 15): no force, not inside the wall;
          open before a touch-down: the hand's normal speed bounded (hybrid.approach_speeds);
+         the ball's and the column's spheres at x_{k+1} at least ContactParams.body_clearance from
+           every shape (contact.clearance; free at stage 0, whose end x_1 the inputs cannot move);
          input limits, arm joint limits.
 A tick whose QP has no solution is solved by the problem's elastic twin (hybrid_slack: the rows that
 can conflict relaxed with an exact penalty), so that no tick fails for infeasibility; its plan carries
-its relaxation (Plan.relaxation), and the tick is counted as relaxed (MpcMemory.relaxed, status 3).
+its relaxation (Plan.relaxation, Plan.clearance_relaxation), and the tick is counted as relaxed
+(MpcMemory.relaxed, status 3).
 With the touch-down bound on, a tick first moves the start of each contact that the measured hand
 cannot reach in time under the bound to the earliest time it can (`reachable_schedule`): the
 schedule, drafted by the soft-contact MPC, may close a contact while the hand is still centimetres
@@ -31,7 +34,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import InputPort
 
-from wallbounce.contact import hybrid
+from wallbounce.contact import clearance, hybrid
 from wallbounce.contact.geometry import Environment
 from wallbounce.contact.params import ContactParams
 from wallbounce.model import layout, srb
@@ -51,17 +54,20 @@ STATE_SCALE = np.array([10, 10, 3, 3, 3, 0.5, 0.5, 0.5, 0.1, 0.1, *[0.5] * 6], f
 ROWS = hybrid.CONSTRAINT_ROWS
 # Typical magnitudes of the contact rows: hand velocity (m/s), gap (m), force combinations (N).
 ROW_SCALE = np.array([0.1, 0.1, 0.1, 0.01, 20, 20, 20, 20, 20, 20, 20, 20], float)
+CLEARANCE_SCALE = 0.01  # of a body sphere's gap row (m)
 INPUT_SCALE = np.array([50, 50, 3, *[20.0] * 6, *[2.0] * 6], float)
-SLACK_SCALE = hybrid_slack.slack_scale(ROW_SCALE)
+SLACK_SCALE = hybrid_slack.slack_scale(ROW_SCALE, CLEARANCE_SCALE)
+# The path rows: both arms' contact rows (ROWS each), then the body spheres' gaps (contact.clearance).
+BODY_ROWS = slice(layout.NUM_ARMS * ROWS, hybrid_slack.NUM_ROWS)
 
 
 class HybridProblem(TrackingProblem):
     """The hybrid MPC's optimal control problem (see the module docstring). `elastic`: its relaxed
     twin, the stage's inputs [u (15), slacks] (hybrid_slack)."""
 
-    num_path_constraints = layout.NUM_ARMS * ROWS
+    num_path_constraints = hybrid_slack.NUM_ROWS
     state_scale = STATE_SCALE
-    path_scale = np.tile(ROW_SCALE, layout.NUM_ARMS)
+    path_scale = np.concatenate([np.tile(ROW_SCALE, layout.NUM_ARMS), np.full(srb.NUM_BODY_SPHERES, CLEARANCE_SCALE)])
 
     def __init__(self, model: srb.SrbParameters, environment: Environment, contact: ContactParams,
                  params: MpcParams, elastic: bool = False):
@@ -142,9 +148,9 @@ class HybridProblem(TrackingProblem):
         return x + dt * srb.dynamics(self.model, x, u), self._tracking(x, u, stages)
 
     def _rows(self, x, u, dt):
-        """The hard rows (without the slacks) of the stages."""
-        return hybrid.constraint_values(self.model, self.contact, self.environment, x, u, dt).reshape(
-            x.shape[0], -1)
+        """The hard rows (without the slacks) of the stages: the arms', then the body's."""
+        arms = hybrid.constraint_values(self.model, self.contact, self.environment, x, u, dt).reshape(x.shape[0], -1)
+        return np.concatenate([arms, clearance.stage_gaps(self.model, self.environment, x, u, dt)], axis=1)
 
     def path_constraints(self, x, u, stages=None):
         """The contact rows; the elastic twin's relaxed by the slacks, g + S s (hybrid_slack)."""
@@ -165,9 +171,10 @@ class HybridProblem(TrackingProblem):
         return dynamics, self.stage_residuals(x, u), rows
 
     def _chained_rows(self, x, u, dynamics, stages, kinematics):
-        """The contact rows g(FK(x), FK(F(x, u)), f_c) and their Jacobians by the chain rule through
-        the forward kinematics' and the dynamics' (F, dF/dx, dF/du), all analytic
-        (srb.hand_jacobians, hybrid.rows_and_jacobians): the dynamics are not evaluated again."""
+        """The contact rows g(FK(x), FK(F(x, u)), f_c), then the body's clearance rows g(F(x, u)), and
+        their Jacobians by the chain rule through the forward kinematics' and the dynamics' (F, dF/dx,
+        dF/du), all analytic (srb.hand_jacobians, hybrid.rows_and_jacobians,
+        clearance.gaps_and_jacobians): the dynamics are not evaluated again."""
         F, A, B = dynamics
         n = x.shape[0]
         dt = self._dts[self.stage_rows(stages, n)]
@@ -175,12 +182,15 @@ class HybridProblem(TrackingProblem):
         P_next, P_next_x = srb.hand_jacobians(self.model, F)
         g, R_p, R_next, R_f = hybrid.rows_and_jacobians(
             self.model, self.contact, self.environment, P, P_next, u[:, HybridInput.CONTACT_FORCE], dt)
-        rows = self.num_path_constraints
+        rows = layout.NUM_ARMS * ROWS
         through_next = (R_next @ P_next_x).reshape(n, rows, -1)  # d rows / d x_{k+1}
         G_u = through_next @ B
         for arm in range(layout.NUM_ARMS):
             G_u[:, arm * ROWS:(arm + 1) * ROWS, HybridInput.contact_force(arm)] += R_f[:, arm]
-        return g.reshape(n, rows), (R_p @ P_x).reshape(n, rows, -1) + through_next @ A, G_u
+        body, body_next = clearance.gaps_and_jacobians(self.model, self.environment, F)
+        return (np.concatenate([g.reshape(n, rows), body], axis=1),
+                np.concatenate([(R_p @ P_x).reshape(n, rows, -1) + through_next @ A, body_next @ A], axis=1),
+                np.concatenate([G_u, body_next @ B], axis=1))
 
     def __getstate__(self):
         # Copies (a tick's deferred cost, which goes to and from a worker) go without the kept path bounds.
@@ -217,6 +227,9 @@ class HybridProblem(TrackingProblem):
             # Knot 0 is the measured state: its hands are where they are and may still be arriving.
             for row in range(hybrid.VELOCITY.start, hybrid.VELOCITY.stop):
                 lower[0, arm * ROWS + row], upper[0, arm * ROWS + row] = -np.inf, np.inf
+        # The body's clearance; stage 0's end x_1 = x_0 + dt f(x_0, u_0) has x_0's pose whatever u_0.
+        lower[:, BODY_ROWS], upper[:, BODY_ROWS] = self.contact.body_clearance, np.inf
+        lower[0, BODY_ROWS] = -np.inf
         lower.setflags(write=False)
         upper.setflags(write=False)
         return lower, upper
@@ -227,9 +240,16 @@ class HybridProblem(TrackingProblem):
     def violations(self, x, u) -> np.ndarray:
         """How far each knot's hard contact rows (without the slacks) are outside their bounds,
         (N, 2, ROWS), from inputs u with or without slacks."""
+        return self._violations(x, u)[:, :BODY_ROWS.start].reshape(-1, layout.NUM_ARMS, ROWS)
+
+    def clearance_violations(self, x, u) -> np.ndarray:
+        """How far each stage's body spheres are nearer than the clearance (without the slacks), (N,
+        NUM_BODY_SPHERES) m, from inputs u with or without slacks."""
+        return self._violations(x, u)[:, BODY_ROWS]
+
+    def _violations(self, x, u):
         lower, upper = self.path_bounds()
-        return hybrid.violation(self._rows(x[:-1], u, self._dts), lower, upper).reshape(
-            -1, layout.NUM_ARMS, ROWS)
+        return hybrid.violation(self._rows(x[:-1], u[:, :HybridInput.SIZE], self._dts), lower, upper)
 
 
 @dataclasses.dataclass
@@ -359,8 +379,10 @@ class HybridMpc(MpcSystem):
         else:
             x, u, info = sqp.step(x0, states, inputs, iterations=iterations)
         if info.success:
-            relaxed = np.abs(hybrid_slack.net_relaxation(u[:, hybrid_slack.SLACKS])).max()
-            _log.info("hybrid_mpc: contact rows infeasible; elastic solve relaxed them by up to %.3g", relaxed)
+            slacks = u[:, hybrid_slack.SLACKS]
+            _log.info("hybrid_mpc: rows infeasible; elastic solve relaxed the arms' by up to %.3g, the body's "
+                      "clearance by up to %.3g m", np.abs(hybrid_slack.net_relaxation(slacks)).max(),
+                      hybrid_slack.clearance_relaxation(slacks).max())
         return x, u, info
 
     def make_plan(self, times, states, inputs) -> Plan:
@@ -471,12 +493,15 @@ class HybridPlanGeometry:
 def make_hybrid_plan(problem: HybridProblem, times, states, inputs) -> Plan:
     """The plan of a hybrid solution: an open arm's force, zero by its rows (eq. 15) only to the QP's
     tolerance (a few mN), made exactly zero; its normal forces and hand positions derived when first read;
-    the hybrid inputs (15) without the slacks, which it keeps as its rows' relaxation."""
-    relaxation = hybrid_slack.net_relaxation(inputs[:, hybrid_slack.SLACKS]) \
-        if inputs.shape[1] > HybridInput.SIZE else None
+    the hybrid inputs (15) without the slacks, which it keeps as its rows' relaxation (the arms' and
+    the body's clearance)."""
+    elastic = inputs.shape[1] > HybridInput.SIZE
+    relaxation = hybrid_slack.net_relaxation(inputs[:, hybrid_slack.SLACKS]) if elastic else None
+    clearance_relaxation = hybrid_slack.clearance_relaxation(inputs[:, hybrid_slack.SLACKS]) if elastic else None
     inputs = inputs[:, :HybridInput.SIZE]
     held = np.vstack([inputs, inputs[-1:]])
     forces = held[:, HybridInput.CONTACT_FORCE].reshape(-1, layout.NUM_ARMS, 3)  # a view into held
     forces[~np.vstack([problem.modes, problem.modes[-1:]])] = 0.0
     return Plan(times=times, states=states, inputs=held, contact_forces=forces, normal_forces=None,
-                hand_positions=None, geometry=problem.geometry, relaxation=relaxation)
+                hand_positions=None, geometry=problem.geometry, relaxation=relaxation,
+                clearance_relaxation=clearance_relaxation)

@@ -16,41 +16,58 @@ The penalty as a least-squares residual (TrajectoryProblem's costs are halved sq
 r = P + s / scale, whose half square is P^2 / 2 + P s / scale + (s / scale)^2 / 2, the L1 penalty
 plus a constant and a quadratic term of one per scale, small beside P on any slack the solver uses.
 `COST_OFFSET_PER_SLACK` (P^2 / 2 per slack and stage) is subtracted from the cost the MPC reports.
+
+The body's clearance rows (contact.clearance: gap_j >= clearance, after both arms' rows) can conflict
+too (a measured state already nearer a wall than the clearance and moving toward it): each has one
+slack s_j >= 0, g_j + s_j >= clearance, costed as the arms' are, after the arms' slacks.
 """
 
 import numpy as np
 
 from wallbounce.contact import hybrid
-from wallbounce.model import layout
+from wallbounce.model import layout, srb
 from wallbounce.model.layout import HybridInput
 
 RELAXED_ROWS = (hybrid.VELOCITY.start, hybrid.VELOCITY.start + 1, hybrid.VELOCITY.start + 2, hybrid.GAP)
 NUM_RELAXED = len(RELAXED_ROWS)
-NUM_SLACKS = 2 * layout.NUM_ARMS * NUM_RELAXED  # per arm, row: s+ then s-
+NUM_ARM_SLACKS = 2 * layout.NUM_ARMS * NUM_RELAXED  # per arm, row: s+ then s-
+NUM_BODY_SLACKS = srb.NUM_BODY_SPHERES  # one per clearance row
+NUM_SLACKS = NUM_ARM_SLACKS + NUM_BODY_SLACKS
 SLACKS = slice(HybridInput.SIZE, HybridInput.SIZE + NUM_SLACKS)  # their columns in the stage's inputs
+NUM_ROWS = layout.NUM_ARMS * hybrid.CONSTRAINT_ROWS + srb.NUM_BODY_SPHERES  # the hybrid problem's path rows
 
 
 def slack_matrix() -> np.ndarray:
-    """S (2 CONSTRAINT_ROWS, NUM_SLACKS): the rows' change with the slacks (g + S s)."""
-    S = np.zeros((layout.NUM_ARMS * hybrid.CONSTRAINT_ROWS, NUM_SLACKS))
+    """S (NUM_ROWS, NUM_SLACKS): the rows' change with the slacks (g + S s)."""
+    S = np.zeros((NUM_ROWS, NUM_SLACKS))
     for arm in range(layout.NUM_ARMS):
         for j, row in enumerate(RELAXED_ROWS):
             column = 2 * (arm * NUM_RELAXED + j)
             S[arm * hybrid.CONSTRAINT_ROWS + row, column:column + 2] = (1.0, -1.0)
+    first_body = layout.NUM_ARMS * hybrid.CONSTRAINT_ROWS
+    S[first_body:, NUM_ARM_SLACKS:] = np.eye(NUM_BODY_SLACKS)
     S.setflags(write=False)
     return S
 
 
-def slack_scale(row_scale: np.ndarray) -> np.ndarray:
-    """(NUM_SLACKS,) each slack's typical magnitude: its row's (row_scale: one arm's, (CONSTRAINT_ROWS,))."""
-    return np.repeat(np.tile(row_scale[list(RELAXED_ROWS)], layout.NUM_ARMS), 2)
+def slack_scale(row_scale: np.ndarray, clearance_scale: float) -> np.ndarray:
+    """(NUM_SLACKS,) each slack's typical magnitude: its row's (row_scale: one arm's, (CONSTRAINT_ROWS,);
+    clearance_scale: a clearance row's, m)."""
+    return np.concatenate([np.repeat(np.tile(row_scale[list(RELAXED_ROWS)], layout.NUM_ARMS), 2),
+                           np.full(NUM_BODY_SLACKS, clearance_scale)])
 
 
 def net_relaxation(slacks: np.ndarray) -> np.ndarray:
-    """How far each relaxed row was moved, s+ - s-: (n, NUM_ARMS, NUM_RELAXED) from slacks (n, NUM_SLACKS)
-    (m/s for the velocity rows, m for the gap row)."""
-    pairs = np.asarray(slacks).reshape(-1, layout.NUM_ARMS, NUM_RELAXED, 2)
+    """How far each relaxed arm row was moved, s+ - s-: (n, NUM_ARMS, NUM_RELAXED) from slacks (n,
+    NUM_SLACKS) (m/s for the velocity rows, m for the gap row)."""
+    pairs = np.asarray(slacks)[:, :NUM_ARM_SLACKS].reshape(-1, layout.NUM_ARMS, NUM_RELAXED, 2)
     return pairs[..., 0] - pairs[..., 1]
+
+
+def clearance_relaxation(slacks: np.ndarray) -> np.ndarray:
+    """How far each body sphere was let nearer than the clearance (m): (n, NUM_BODY_SLACKS) from slacks
+    (n, NUM_SLACKS)."""
+    return np.asarray(slacks)[:, NUM_ARM_SLACKS:]
 
 
 def with_slacks(dynamics, rows, slacks: np.ndarray, S: np.ndarray):

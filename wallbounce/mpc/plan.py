@@ -71,7 +71,9 @@ class Plan:
     `pending` and `start_time` only.
 
     `relaxation` (K - 1, 2, n) or None: a hybrid plan's per-stage relaxation of its contact rows that
-    can conflict (wallbounce.mpc.hybrid_slack: hand velocity m/s, gap m), zero where the hard rows held.
+    can conflict (wallbounce.mpc.hybrid_slack: hand velocity m/s, gap m), zero where the hard rows held;
+    `clearance_relaxation` (K - 1, NUM_BODY_SPHERES) or None: how far (m) it let each body sphere nearer
+    a shape than the clearance (wallbounce.contact.clearance), zero where the clearance held.
     """
 
     pending: ClassVar[bool] = False
@@ -84,6 +86,7 @@ class Plan:
     hand_positions: np.ndarray | None
     geometry: object = None
     relaxation: np.ndarray | None = None
+    clearance_relaxation: np.ndarray | None = None
 
     def __post_init__(self):
         derived = self.normal_forces is None and self.hand_positions is None

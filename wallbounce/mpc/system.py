@@ -30,7 +30,8 @@ STAT_TICK, STAT_SOLVE_TIME, STAT_ITERATIONS, STAT_QP_ITERATIONS, STAT_STATUS, ST
     STAT_REJECTED = range(STATISTICS_SIZE)
 
 
-# STATUS_RELAXED: solved with rows relaxed (an elastic solve, whose plan carries Plan.relaxation).
+# STATUS_RELAXED: solved with rows relaxed (an elastic solve, whose plan carries Plan.relaxation or
+# Plan.clearance_relaxation).
 STATUS_SOLVED, STATUS_FAILED, STATUS_REJECTED, STATUS_RELAXED = 0, 1, 2, 3
 
 
@@ -46,7 +47,7 @@ class MpcMemory:
     total_solve_time: float = 0.0  # wall time of all solves so far, s
     failures: int = 0
     rejected: int = 0
-    relaxed: int = 0  # ticks whose plan relaxed its rows (Plan.relaxation), solved nonetheless
+    relaxed: int = 0  # ticks whose plan relaxed its rows (Plan.relaxation, clearance_relaxation), solved nonetheless
     max_relaxation: float = 0.0  # the largest |relaxation| of any such plan so far (the rows' units)
     last_info: StepInfo | None = None
     last_x0: np.ndarray | None = None  # the state the last solve started from
@@ -253,10 +254,11 @@ class MpcSystem(LeafSystem):
             x, u, info = self.solve(x0, guess_x, guess_u, memory, converge)
             if info.success and np.all(np.isfinite(x)) and np.all(np.isfinite(u)):
                 memory.plan = self.make_plan(times, x, u)
-                relaxation = memory.plan.relaxation
-                if relaxation is not None and np.any(relaxation):
+                relaxations = [r for r in (memory.plan.relaxation, memory.plan.clearance_relaxation)
+                               if r is not None and np.any(r)]
+                if relaxations:
                     memory.relaxed += 1
-                    memory.max_relaxation = max(memory.max_relaxation, float(np.abs(relaxation).max()))
+                    memory.max_relaxation = max(memory.max_relaxation, *(float(np.abs(r).max()) for r in relaxations))
                     status = STATUS_RELAXED
             else:
                 memory.failures += 1

@@ -5,7 +5,7 @@ import dataclasses
 
 import numpy as np
 
-from wallbounce.contact import soft
+from wallbounce.contact import clearance, soft
 from wallbounce.model import layout, srb
 from wallbounce.model.bounds import bounded, non_negative, positive
 from wallbounce.mpc.plan import Plan, interpolate
@@ -138,9 +138,11 @@ def reference_states(reference: Reference, times: np.ndarray, current_yaw: float
 def warm_start(previous: Plan | None, times: np.ndarray, x0: np.ndarray, num_inputs: int,
                problem=None):
     """(states (N+1, 16), inputs (N, nu)): the previous plan at the new knot times or, with none, a
-    cold start from x0: given the `problem` (its model and environment), x0 coasting at its ball
-    velocity until a hand would meet a wall (a cold start that already sees where the robot is heading,
-    without passing through anything), else x0 held; inputs zero."""
+    cold start from x0: given the `problem` (its model, environment and contact parameters), x0
+    coasting at its ball velocity until a hand would meet a wall or the body come nearer one than its
+    clearance (contact.clearance; a cold start that already sees where the robot is heading, without
+    passing through anything: linearised inside a shape, the clearance rows can point out of its far
+    side), else x0 held; inputs zero."""
     if previous is not None and previous.num_knots:
         # Inputs interpolated linearly, not held: on a shifted grid a held input applies one stage's
         # joint rates over another stage's body motion, and a hand held on a wall would slip.
@@ -151,7 +153,8 @@ def warm_start(previous: Plan | None, times: np.ndarray, x0: np.ndarray, num_inp
         coasting = states.copy()
         coasting[:, layout.POSITION] += np.outer(times - times[0], velocity)
         gaps, *_ = soft.hand_gaps(problem.model, problem.environment, coasting)
-        clear = np.all(gaps > 0.0, axis=1)
+        body = clearance.gaps(problem.model, problem.environment, coasting)
+        clear = np.all(gaps > 0.0, axis=1) & np.all(body > problem.contact.body_clearance, axis=1)
         last_clear = len(times) - 1 if clear.all() else max(int(np.argmin(clear)) - 1, 0)
         states[:, layout.POSITION] = coasting[np.minimum(np.arange(len(times)), last_clear), layout.POSITION]
     return states, np.zeros((len(times) - 1, num_inputs))

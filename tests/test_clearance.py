@@ -1,0 +1,221 @@
+"""Whole-body clearance (contact.clearance): the body's spheres against the plant's collision geometry
+and SceneGraph's distances, their gaps' Jacobians against the complex step, and both MPCs keeping the
+column clear of a wall they are asked to drive it into."""
+
+import numpy as np
+import pytest
+from derivative_checks import random_states
+from pydrake.geometry import Box
+from pydrake.math import RigidTransform, RotationMatrix
+from pydrake.multibody.plant import AddMultibodyPlantSceneGraph, CoulombFriction
+from pydrake.systems.framework import DiagramBuilder
+
+from wallbounce.contact import clearance
+from wallbounce.contact.geometry import BoxFootprint, ContactShape, Environment
+from wallbounce.contact.params import ContactParams
+from wallbounce.model import layout, srb
+from wallbounce.model.derivatives import complex_step_jacobian
+from wallbounce.model.robot import NOMINAL_ARM_POSITIONS, RobotIndices, add_shmoobot
+from wallbounce.mpc.contact_implicit_mpc import ContactImplicitProblem
+from wallbounce.mpc.hybrid_mpc import HybridMpc
+from wallbounce.mpc.reference import hold_position
+from wallbounce.mpc.schedule import ContactSchedule
+from wallbounce.mpc.system import STATUS_RELAXED, STATUS_SOLVED, TickInputs
+from wallbounce.mpc.tracking import contact_implicit_mpc_params, reference_states, warm_start
+from wallbounce.optim.sqp import RealTimeSqp
+
+FACE_X = 0.5  # the wall's face, x = 0.5 (a box 0.1 thick behind it)
+WALL_BOX = BoxFootprint.from_segment((FACE_X + 0.05, -1.5), (FACE_X + 0.05, 1.5), 0.1, 2.0)
+WALL = Environment([WALL_BOX])
+
+
+@pytest.fixture(scope="module")
+def model():
+    return srb.SrbParameters.from_model()
+
+
+@pytest.fixture(scope="module")
+def plant_with_wall():
+    """(plant, scene graph, context, indices, column geometry, ball geometry, wall geometry): the robot's
+    own collision geometry and WALL_BOX's box in one SceneGraph."""
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, 0.0)
+    instance = add_shmoobot(plant)
+    wall = plant.RegisterCollisionGeometry(plant.world_body(), WALL_BOX.pose(),
+                                           Box(*(2 * np.array(WALL_BOX.half_extents))), "wall",
+                                           CoulombFriction(0.6, 0.6))
+    plant.Finalize()
+    diagram = builder.Build()
+    context = diagram.CreateDefaultContext()
+    (column,) = plant.GetCollisionGeometriesForBody(plant.GetBodyByName("body", instance))
+    (ball,) = plant.GetCollisionGeometriesForBody(plant.GetBodyByName("ball", instance))
+    return (plant, scene_graph, diagram, context, RobotIndices.from_plant(plant, instance), column, ball, wall)
+
+
+def _set_pose(plant_with_wall, x):
+    plant, scene_graph, diagram, context, indices, *_ = plant_with_wall
+    q = np.zeros(indices.nq)
+    q[indices.base_q], q[indices.arm_q] = x[layout.BASE_POSE], x[layout.ARM_POSITIONS]
+    plant.SetPositions(plant.GetMyMutableContextFromRoot(context), q)
+    return scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(context))
+
+
+def _states(rng, n, lean):
+    """States at random yaw, leaning up to `lean` rad, the arms nominal."""
+    x = random_states(rng, n)
+    x[:, layout.EULER] = np.column_stack([rng.uniform(-3, 3, n), rng.uniform(-lean, lean, (n, 2))])
+    x[:, layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
+    return x
+
+
+def test_the_spheres_are_the_ball_and_the_capsule_inscribed_in_the_plants_column(model, plant_with_wall):
+    _, scene_graph, _, _, _, column, ball, _ = plant_with_wall
+    inspector = scene_graph.model_inspector()
+    cylinder = inspector.GetShape(column)
+    assert model.body_spheres.shape == (srb.NUM_BODY_SPHERES, 4)
+    assert model.body_spheres[0, 3] == inspector.GetShape(ball).radius() == model.ball_radius
+    assert np.all(model.body_spheres[1:, 3] == cylinder.radius())
+    rng = np.random.default_rng(1)
+    for x in _states(rng, 10, 0.4):
+        query = _set_pose(plant_with_wall, x)
+        centres = clearance.sphere_centres(model, x[None])[0]
+        np.testing.assert_allclose(centres[0], query.GetPoseInWorld(ball).translation(), rtol=0, atol=1e-12)
+        # The column's spheres on the cylinder's axis, their ends at its ends less its radius.
+        X_WG = query.GetPoseInWorld(column)
+        local = X_WG.inverse() @ centres[1:].T
+        np.testing.assert_allclose(local[:2], 0.0, rtol=0, atol=1e-12)
+        half = 0.5 * cylinder.length() - cylinder.radius()
+        np.testing.assert_allclose(local[2], np.linspace(-half, half, srb.COLUMN_SPHERES), rtol=0, atol=1e-12)
+
+
+def test_gaps_are_scene_graphs_distances_upright_and_bound_them_leaning(model, plant_with_wall):
+    # Upright beside a vertical face the column's distance is its spheres' least gap, exactly; leaning
+    # by theta toward it, the top rim comes nearer by at most radius (sin theta + cos theta - 1)
+    # (srb.body_spheres).
+    *_, column, ball, wall = plant_with_wall
+    rng = np.random.default_rng(2)
+    radius = model.body_spheres[1, 3]
+    for lean in (0.0, 0.15, 0.3):
+        x = _states(rng, 20, 0.0)
+        # The ball centre 0.45 to 0.7 m from the face: clear of it at any of these leans.
+        x[:, layout.POSITION] = np.column_stack([rng.uniform(-0.2, 0.05, 20), rng.uniform(-1, 1, 20)])
+        x[:, layout.PITCH] = lean  # about the body's y: toward +x (the wall) at yaw 0
+        x[:, layout.YAW] = 0.0
+        gaps = clearance.gaps(model, WALL, x)
+        for xk, gap in zip(x, gaps):
+            query = _set_pose(plant_with_wall, xk)
+            column_distance = query.ComputeSignedDistancePairClosestPoints(column, wall).distance
+            ball_distance = query.ComputeSignedDistancePairClosestPoints(ball, wall).distance
+            assert gap[0] == pytest.approx(ball_distance, abs=1e-9)
+            if lean == 0.0:
+                assert gap[1:].min() == pytest.approx(column_distance, abs=1e-4)  # FCL's cylinder-box: GJK's
+            else:
+                excess = radius * (np.sin(lean) + np.cos(lean) - 1.0)
+                assert gap[1:].min() - excess - 1e-4 <= column_distance < gap[1:].min()
+
+
+def _cases(model, rng):
+    """(name, environment, states): the body beside a box's face and its vertical edge, a pillar, a
+    sphere and a capsule at the column's height, a box at any pose, and no shapes."""
+    tilted = RigidTransform(RotationMatrix.MakeXRotation(0.4) @ RotationMatrix.MakeZRotation(0.3), [0.0, 0.4, 0.9])
+    scenes = {
+        "face": (Environment([WALL_BOX]), (0.3, 0.0)),
+        "edge": (Environment([BoxFootprint.from_segment((0.55, -1.5), (0.55, 0.0), 0.1, 2.0)]), (0.3, 0.12)),
+        "pillar": (Environment([ContactShape.at("cylinder", (0.1, 2.0), RigidTransform([0.3, 0.0, 1.0]))]),
+                   (0.0, 0.0)),
+        "sphere": (Environment([ContactShape.at("sphere", (0.1,), RigidTransform([0.3, 0.0, 0.9]))]), (0.0, 0.0)),
+        "capsule": (Environment([ContactShape.at("capsule", (0.05, 0.6), RigidTransform(
+            RotationMatrix.MakeYRotation(1.2), [0.3, 0.0, 0.6]))]), (0.0, 0.0)),
+        "tilted box": (Environment([ContactShape.at("box", (0.6, 0.1, 0.4), tilted)]), (0.0, 0.0)),
+        "no shapes": (Environment([]), (0.0, 0.0)),
+    }
+    for name, (environment, centre) in scenes.items():
+        x = _states(rng, 30, 0.3)
+        x[:, layout.POSITION] = np.asarray(centre) + rng.uniform(-0.08, 0.08, (30, 2))
+        yield name, environment, x
+
+
+def test_gap_jacobians_match_the_complex_step(model):
+    rng = np.random.default_rng(3)
+    near = 0
+    for name, environment, x in _cases(model, rng):
+        gaps, jacobian = clearance.gaps_and_jacobians(model, environment, x)
+        expected, (E_x,) = complex_step_jacobian(lambda xx: clearance.gaps(model, environment, xx), x)
+        np.testing.assert_allclose(gaps, expected, rtol=0, atol=1e-12, err_msg=name)
+        np.testing.assert_allclose(jacobian, E_x, rtol=0, atol=1e-9, err_msg=name)
+        if name == "no shapes":
+            assert np.all(gaps == clearance.FAR) and np.all(jacobian == 0.0)
+        else:
+            # Only the pose moves a sphere; the column's spheres turn with the lean.
+            assert np.all(np.delete(jacobian, np.r_[layout.POSITION, layout.EULER], axis=2) == 0.0)
+            assert np.abs(jacobian[:, 1:, layout.PITCH]).max() > 0.1, name
+            near += int(np.sum(gaps < 0.03))
+    assert near >= 20  # many spheres within the clearance or inside a shape
+
+
+def _heading_for_the_wall(model):
+    """The robot 0.25 m from the wall's face (its column 0.13 m clear), at 0.1 m/s toward it, asked to
+    hold 0.1 m from the face, where the column would be 2 cm inside the wall. Without the clearance
+    both MPCs' plans end with the column less than the clearance from the wall."""
+    return srb.upright_states(model, [FACE_X - 0.25, 0.0], [0.1, 0.0])[0], hold_position([FACE_X - 0.1, 0.0])
+
+
+def test_the_hybrid_plan_keeps_the_column_clear_of_the_wall(model):
+    x0, reference = _heading_for_the_wall(model)
+    mpc = HybridMpc(model, WALL, ContactParams())
+    problem = mpc.problem
+    times = problem.params.dt * np.arange(problem.num_intervals + 1)
+    problem.set_reference(reference_states(reference, times, 0.0))
+    problem.set_schedule(ContactSchedule(), times)
+    guess = warm_start(None, times, x0, problem.num_inputs, problem)
+    x, u, info = RealTimeSqp(problem, mpc.params.sqp, mpc.params.solver).solve_to_convergence(x0, *guess, 1e-6, 200)
+    assert info.success, info.status
+    gaps = clearance.gaps(model, WALL, x)
+    clear = ContactParams().body_clearance
+    assert gaps[1:].min() >= clear - 1e-6  # every knot after the measurement
+    assert gaps[-1].min() < clear + 0.01  # it drove up to the clearance: the row is what stopped it
+    assert problem.clearance_violations(x, u).max() < 1e-6
+    assert np.all(np.isfinite(problem.violations(x, u)))
+
+
+def test_a_tick_already_too_near_is_solved_elastically(model):
+    # 2 cm from the wall (1 cm inside the clearance), backing into it at 5 cm/s (its hands away from
+    # the wall): to move its column away a ball-balancing robot must first roll its ball toward the
+    # wall (to lean away), so the next knots come nearer still whatever the drive does and the hard QP
+    # has no solution. The tick is solved by the elastic twin and reports how far it let the body in.
+    clear = ContactParams().body_clearance
+    x0 = srb.upright_states(model, [FACE_X - model.body_spheres[1, 3] - 0.02, 0.0], [0.05, 0.0], yaw=np.pi)[0]
+    mpc = HybridMpc(model, WALL, ContactParams())
+    inputs = TickInputs(0.0, x0, hold_position([FACE_X - 0.3, 0.0], yaw=np.pi),
+                        {"schedule": ContactSchedule(), "draft": None})
+    memory = mpc.advance(mpc.initial_memory(), inputs, converge=True)  # as the first tick of a run
+    assert (memory.status, memory.failures, memory.relaxed) == (STATUS_RELAXED, 0, 1)
+    relaxation = memory.plan.clearance_relaxation
+    assert relaxation.shape == (mpc.problem.num_intervals, srb.NUM_BODY_SPHERES) and relaxation.min() > -1e-9
+    assert memory.max_relaxation == pytest.approx(relaxation.max()) and relaxation.max() > 0.01
+    assert np.abs(memory.plan.relaxation).max() < 1e-6  # the arms' rows held
+    # The relaxation is what the plan's gaps lack: the gap plus its slack meets the clearance.
+    gaps = clearance.gaps(model, WALL, memory.plan.states[1:])
+    assert np.all(gaps[1:] + relaxation[1:] >= clear - 1e-4)
+    # Standing still 10 cm clear, the next tick is solved hard.
+    still = srb.upright_states(model, [FACE_X - model.body_spheres[1, 3] - 0.1, 0.0], [0.0, 0.0], yaw=np.pi)[0]
+    memory = mpc.advance(memory, TickInputs(0.005, still, hold_position([FACE_X - 0.3, 0.0], yaw=np.pi),
+                                            {"schedule": ContactSchedule(), "draft": None}))
+    assert (memory.status, memory.plan.clearance_relaxation) == (STATUS_SOLVED, None)
+
+
+def test_the_contact_implicit_draft_keeps_the_column_clear_by_its_penalty(model):
+    x0, reference = _heading_for_the_wall(model)
+    params = contact_implicit_mpc_params()
+    times = params.dt * np.arange(params.num_intervals + 1)
+    least = {}
+    for weight in (0.0, ContactParams().clearance_weight):
+        problem = ContactImplicitProblem(model, WALL, ContactParams(clearance_weight=weight), params)
+        problem.set_reference(reference_states(reference, times, 0.0))
+        guess = warm_start(None, times, x0, problem.num_inputs, problem)
+        x, u, info = RealTimeSqp(problem, params.sqp, params.solver).solve_to_convergence(x0, *guess, 1e-5, 300)
+        assert info.success, info.status
+        least[weight] = clearance.gaps(model, WALL, x)[:, 1:].min()
+    clear = ContactParams().body_clearance
+    assert least[0.0] < 0.0  # unpenalised, the draft drives the column into the wall, ...
+    assert least[ContactParams().clearance_weight] > clear - 0.015  # ... penalised, it stops short
