@@ -4,8 +4,10 @@ The hands have contact rows (contact.hybrid, contact.soft); the rest of the robo
 column, as spheres (srb.SrbParameters.body_spheres, rows [c_B (3), radius]: the ball and spheres along
 the column's axis). Sphere j of state x is centred at
     c_j(x) = [p_x, p_y, r_ball] + R_WB(psi, theta, phi) c_B,j          (world, m)
-and its gap is D(c_j) - radius_j (geometry.Environment's signed distance: every shape it holds, walls
-and obstacles alike; the floor is not one of them, the ball rolls on it by its joints). Both MPCs ask
+and its gap is D(c_j) - radius_j (geometry.Environment's signed distance to every shape it holds; the
+floor is not one of them, the ball rolls on it by its joints). In a scenario that is the MPCs'
+environment, `Scene.environment`: the walls and surfaces, none with arm contacts off; obstacles that
+appear later reach only the reference planner, whose footprints route the path round them. Both MPCs ask
 gap_j >= ContactParams.body_clearance: the hybrid MPC as linearised rows at the end of each stage,
 x_{k+1} = x_k + dt f(x_k, u_k) (where its gap row is taken), relaxed only by its elastic twin
 (mpc.hybrid_slack); the contact-implicit MPC as a penalty on the gaps below the clearance
