@@ -13,7 +13,8 @@ from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario
 from wallbounce.sweep import LocalExecutor, apply_parameters, load_sweep, read_rows, run_sweep, summarize
 
 FAMILIES = ("obstacle_appearing", "shove_directions", "wall_braking", "corridor", "wall_angles")
-FILES = [f"{family}{twin}" for family in FAMILIES for twin in ("", "_mismatch")]
+# The obstacle family narrowed to where the arms help (Fig. 7), without twins.
+FILES = [f"{family}{twin}" for family in FAMILIES for twin in ("", "_mismatch")] + ["obstacle_appearing_close", "obstacle_appearing_edge"]
 
 
 @pytest.mark.slow
