@@ -8,6 +8,7 @@ import numpy as np
 import pytest
 from pydrake.common.value import AbstractValue
 
+from wallbounce.control.offset_observer import corrected_state
 from wallbounce.hardware.config import DEFAULT_HARDWARE_CONFIG, HardwareConfig, load_hardware_config
 from wallbounce.hardware.diagram import CommandEncoder, CommandLimiter, RobotStateDecoder, model_torque_limits
 from wallbounce.hardware.loop import EVENT_TIME_TOLERANCE, MessageDrivenLoop, StopFlag
@@ -335,16 +336,21 @@ def test_each_state_evaluates_the_state_to_command_chain_once(monkeypatch):
 
 def test_the_mpcs_tick_at_a_states_time_solves_from_that_state():
     """The hybrid MPC ticks at each state's time (200 Hz, as the states come): from the state just
-    received, as in simulation the updates at t see the plant's state at t."""
+    received, corrected by the CoM-offset observer's estimate before its update at that time (the
+    MPCs' x), as in simulation the updates at t see the plant's state at t."""
     h = Harness(parse_scenario(WALL_SCENARIO), real_time=False)
     idx = h.codec.indices
     hybrid = h.loop.system.controller.stack["hybrid_mpc"]
-    estimator = h.loop.system.controller.estimator
+    estimator, observer = h.loop.system.controller.estimator, h.loop.system.controller.observer
     for k in range(3):
         h.state[idx.base_q[0]] = 0.01 * k
+        # The tick at the state's time, like the observer's update then, sees the estimate before it.
+        offset = np.zeros(2) if h.loop.simulator is None else (  # a session starts at no offset
+            observer.estimate(observer.GetMyContextFromRoot(h.loop.simulator.get_context())))
         h.send(h.message(5000 * k))
         root = h.loop.simulator.get_context()
-        x = estimator.get_x_output_port().Eval(estimator.GetMyContextFromRoot(root))
+        x = corrected_state(observer.model, estimator.get_x_output_port().Eval(
+            estimator.GetMyContextFromRoot(root)), offset)
         memory = hybrid.memory(hybrid.GetMyContextFromRoot(root))
         assert memory.ticks == k + 1
         np.testing.assert_array_equal(memory.last_x0, x)

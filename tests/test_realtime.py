@@ -18,6 +18,7 @@ from pydrake.systems.analysis import Simulator
 
 from wallbounce.contact.geometry import BoxFootprint, Environment
 from wallbounce.contact.params import ContactParams
+from wallbounce.control.offset_observer import corrected_state
 from wallbounce.control.plan_age import DEGRADATIONS, DEGRADED, PlanAgeGuard
 from wallbounce.hardware.config import HardwareConfig
 from wallbounce.hardware.loop import MessageDrivenLoop
@@ -336,12 +337,16 @@ def test_the_command_goes_out_before_the_mpcs_hand_overs_which_take_the_state_ju
     assert events and all(kind == "hand-over" for kind, *_ in events)  # the warm-up's, published nothing
     del events[:]
     sim = RobotSimulation(scenario)
-    estimator = loop.system.controller.estimator
+    estimator, observer = loop.system.controller.estimator, loop.system.controller.observer
     try:
         for k in range(1, 31):
             utime = sim.utime()
+            # The MPCs' x: the state corrected by the observer's estimate before its update at this time.
+            offset = np.zeros(2) if loop.simulator is None else (  # a session starts at no offset
+                observer.estimate(observer.GetMyContextFromRoot(loop.simulator.get_context())))
             _step(loop, sim, k)
-            x = estimator.get_x_output_port().Eval(estimator.GetMyContextFromRoot(loop.simulator.get_context()))
+            x = corrected_state(observer.model, estimator.get_x_output_port().Eval(
+                estimator.GetMyContextFromRoot(loop.simulator.get_context())), offset)
             published = [i for i, e in enumerate(events) if e[0] == "publish" and e[2] == utime]
             assert len(published) == 1
             before, after = events[:published[0]], events[published[0] + 1:]

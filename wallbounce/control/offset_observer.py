@@ -157,6 +157,11 @@ class ComOffsetObserver(LeafSystem):
         """The `corrected_x` output port: x with the estimate's lean in its pitch and roll (16)."""
         return self.GetOutputPort("corrected_x")
 
+    @property
+    def model(self) -> srb.SrbParameters:
+        """The SRB model whose CoM the estimate corrects (`corrected_state`'s model)."""
+        return self._model
+
     def estimate(self, context) -> np.ndarray:
         """The current estimate (forward, left; heading frame, m)."""
         return context.get_discrete_state(self._state).get_value()[_DELTA].copy()

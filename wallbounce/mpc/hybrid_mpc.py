@@ -309,9 +309,12 @@ class HybridMpc(MpcSystem):
 
     def advance(self, previous, inputs, converge=False):
         """MpcSystem.advance, on the schedule made reachable from the measured state
-        (`reachable_schedule`); the extracted schedule stays in the ports as "extracted_schedule"."""
+        (`reachable_schedule`); the extracted schedule stays in the ports as "extracted_schedule".
+        Inputs that are not a schedule and a finite state pass unchanged, for MpcSystem.advance to
+        reject (counted, the plan kept)."""
         schedule = inputs.ports["schedule"]
-        if self.contact.touch_down_speed is not None and np.all(np.isfinite(inputs.x0)):
+        if (self.contact.touch_down_speed is not None and isinstance(schedule, ContactSchedule)
+                and np.all(np.isfinite(inputs.x0))):
             hands = srb.hand_positions(self.problem.model, inputs.x0[None])[0]
             gaps, _, _ = self.problem.environment.sphere_contact(hands, self.problem.model.arms.hand_radius)
             reachable = reachable_schedule(schedule, inputs.time, gaps, self.contact)
