@@ -20,7 +20,7 @@ MASS, RADIUS, STIFFNESS = 0.5, 0.03, 1.0e4  # kg, m, N/m
 
 
 def _world(gravity: bool, wall_face_x: float | None = None, floor_top_z: float | None = None,
-           dissipation: float = 0.0):
+           dissipation: float = 0.0, force_limit: float = np.inf):
     """A free sphere ("hand") and a welded box, point contact of STIFFNESS (Hunt-Crossley
     `dissipation`, s/m) without friction."""
     builder = DiagramBuilder()
@@ -43,7 +43,7 @@ def _world(gravity: bool, wall_face_x: float | None = None, floor_top_z: float |
     diagram = builder.Build()
     simulator = Simulator(diagram)
     inspector = scene_graph.model_inspector()
-    monitor = ContactMonitor(plant, {hand: ("hand", body)}, inspector.GetName)
+    monitor = ContactMonitor(plant, {hand: ("hand", body)}, inspector.GetName, force_limit)
     simulator.set_monitor(monitor)
     return plant, body, simulator, monitor
 
@@ -64,6 +64,27 @@ def test_a_sphere_meeting_a_wall_reports_its_speed_and_the_spring_s_peak_force()
     assert monitor.max_forces["box|hand_collision"] == max(forces) > 1.0
     assert monitor.max_hand_force() == monitor.max_forces["box|hand_collision"]
     assert monitor.max_touch_down_speed() == touch_down["normal_speed"]
+
+
+def test_the_first_step_over_the_force_limit_is_recorded_once():
+    speed, start, face = 0.15, 0.3, 0.5
+    plant, body, simulator, monitor = _world(gravity=False, wall_face_x=face)
+    context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    plant.SetFreeBodyPose(context, body, RigidTransform([start, 0.0, 0.0]))
+    plant.SetFreeBodySpatialVelocity(context, body, SpatialVelocity(np.zeros(3), np.array([speed, 0.0, 0.0])))
+    forces = _step_by_step(plant, simulator, 1.5)
+    limit = 0.5 * max(forces)
+    first = next(k for k, f in enumerate(forces) if f > limit)  # forces[k]: after the step to k ms
+    plant, body, simulator, monitor = _world(gravity=False, wall_face_x=face, force_limit=limit)
+    context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
+    plant.SetFreeBodyPose(context, body, RigidTransform([start, 0.0, 0.0]))
+    plant.SetFreeBodySpatialVelocity(context, body, SpatialVelocity(np.zeros(3), np.array([speed, 0.0, 0.0])))
+    _step_by_step(plant, simulator, 1.5)
+    over = monitor.first_over_limit
+    assert over["pair"] == "box|hand_collision" and over["force"] == forces[first]
+    assert over["time"] == pytest.approx(first * 1e-3)
+    _, _, simulator, unlimited = _world(gravity=False, wall_face_x=face)
+    assert unlimited.first_over_limit is None
 
 
 def test_a_sphere_resting_at_its_static_penetration_reports_its_weight():

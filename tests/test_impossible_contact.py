@@ -40,7 +40,8 @@ def test_a_box_appearing_on_the_robot_fails_the_run(tmp_path, capsys):
 
 
 def test_a_500_newton_shove_into_the_wall_under_the_balance_controller_fails(tmp_path):
-    """The balance controller leans 16 degrees (no fall) but drives the column into the wall."""
+    """The balance controller leans 16 degrees (no fall) but drives the column into the wall: an
+    impact of a plant step or two, which the 5 ms samples miss and the per-step monitor catches."""
     text = (DIAGRAMS_DIR / "disturbance_rejection.yaml").read_text()
     text = text.replace("controller: bilevel", "controller: balance").replace("magnitude: 60.0", "magnitude: 500.0")
     status, summary = _run(tmp_path, text.replace("duration: 4.0", "duration: 1.0"))
@@ -71,3 +72,24 @@ def test_the_first_sample_beyond_either_bound_names_its_pair():
     assert strong["bound"].startswith("contact force")
     deep = first_impossible_contact(_signals([10.0, 10.0], [0.0, 2 * PENETRATION_LIMIT]))
     assert deep["pair"] == ["a", "b"] and deep["bound"].startswith("penetration")
+
+
+class _Steps:
+    """A ContactMonitor's record of the first step over the force limit, as summarize reads it."""
+
+    def __init__(self, first_over_limit):
+        self.first_over_limit = first_over_limit
+
+
+def test_a_step_over_the_force_limit_between_samples_is_impossible_too():
+    calm = _signals([10.0, 10.0, 10.0], [0.0, 0.0, 0.0])
+    step = {"time": 0.0063, "pair": "c|d", "force": 3 * CONTACT_FORCE_LIMIT}
+    impossible = first_impossible_contact(calm, _Steps(step))
+    assert impossible["time"] == 0.0063 and impossible["pair"] == ["c", "d"]
+    assert impossible["force"] == 3 * CONTACT_FORCE_LIMIT and np.isnan(impossible["penetration"])
+    assert first_impossible_contact(calm, _Steps(None)) is None
+    # Whichever comes first: a sample over a bound before the step's impact is the one named.
+    deep = _signals([10.0, 10.0, 10.0], [0.0, 2 * PENETRATION_LIMIT, 0.0])
+    assert first_impossible_contact(deep, _Steps(step))["bound"].startswith("penetration")
+    late = _signals([10.0, 10.0, 10.0, 10.0], [0.0, 0.0, 0.0, 2 * PENETRATION_LIMIT])
+    assert first_impossible_contact(late, _Steps(step))["time"] == 0.0063

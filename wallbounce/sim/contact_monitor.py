@@ -26,9 +26,11 @@ class ContactMonitor:
     GeometryId's name (SceneGraphInspector.GetName).
 
     After a run: `max_forces` {"A|B" (the pair's geometry names, sorted): the largest force of any
-    step, N}, `touch_downs` [{"time" (s), "hand", "pair", "normal_speed" (m/s)}], in time order."""
+    step, N}, `touch_downs` [{"time" (s), "hand", "pair", "normal_speed" (m/s)}], in time order, and
+    `first_over_limit`: the first step's contact whose force exceeded `force_limit` (N),
+    {"time" (s), "pair" ("A|B"), "force" (N)}, or None."""
 
-    def __init__(self, plant: MultibodyPlant, hands: dict, names):
+    def __init__(self, plant: MultibodyPlant, hands: dict, names, force_limit: float = np.inf):
         if plant.has_sampled_output_ports():
             raise ValueError("ContactMonitor needs a plant without sampled output ports (see the module docstring)")
         self._plant = plant
@@ -39,6 +41,8 @@ class ContactMonitor:
         self._touching: set = set()  # the hand pairs (GeometryId, GeometryId) in contact at the last step
         self.max_forces: dict[str, float] = {}
         self.touch_downs: list[dict] = []
+        self._force_limit = float(force_limit)
+        self.first_over_limit: dict | None = None
 
     def _name(self, a, b) -> str:
         key = (a, b)
@@ -58,6 +62,8 @@ class ContactMonitor:
             force = float(np.linalg.norm(info.contact_force()))
             if force > self.max_forces.get(name, -1.0):
                 self.max_forces[name] = force
+            if force > self._force_limit and self.first_over_limit is None:
+                self.first_over_limit = {"time": root_context.get_time(), "pair": name, "force": force}
             hand = self._hand_of.get(a, self._hand_of.get(b))
             if hand is not None:
                 touching.add((a, b))

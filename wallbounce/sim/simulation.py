@@ -33,7 +33,7 @@ from wallbounce.sim.builder import (
 from wallbounce.sim.contact_monitor import ContactMonitor
 from wallbounce.sim.scenario import Scenario
 from wallbounce.sim.signals import SAMPLE_PERIOD, SIGNALS_FILE, SignalRecorder, lean_angle, save_signals
-from wallbounce.sim.summary import RunSummary, summarize, write_summary
+from wallbounce.sim.summary import CONTACT_FORCE_LIMIT, RunSummary, summarize, write_summary
 
 _log = logging.getLogger("wallbounce.simulation")
 
@@ -75,7 +75,7 @@ class ScenarioRun:
         # Every plant step's contacts (the largest force of each pair, the hands' touch-downs), for the summary.
         self.contact_monitor = ContactMonitor(
             self.plant, {g: (END_EFFECTOR_BODIES[arm], self._probes[1 + arm]) for g, arm in self._hand_of.items()},
-            self._inspector.GetName)
+            self._inspector.GetName, CONTACT_FORCE_LIMIT)
         self._mpcs = [(name, getattr(self.system, name)) for name in ("contact_implicit_mpc", "hybrid_mpc")
                       if getattr(self.system, name) is not None]
         self.recorder = SignalRecorder(name for name, _ in self._mpcs)

@@ -71,20 +71,28 @@ class RunSummary:
     html: str = ""
 
 
-def first_impossible_contact(signals: dict[str, np.ndarray]) -> dict | None:
-    """The first sample's contact beyond PENETRATION_LIMIT or CONTACT_FORCE_LIMIT, or None."""
+def first_impossible_contact(signals: dict[str, np.ndarray], contacts=None) -> dict | None:
+    """The first contact beyond PENETRATION_LIMIT or CONTACT_FORCE_LIMIT, or None: of the sampled
+    signals, and of every plant step when `contacts` (a ContactMonitor made with CONTACT_FORCE_LIMIT
+    as its force_limit) is given; an impact of a step or two between samples is caught only there.
+    A step's contact carries no penetration (nan)."""
     too_deep = signals["max_penetration"] > PENETRATION_LIMIT
     too_strong = signals["max_contact_force"] > CONTACT_FORCE_LIMIT
     bad = np.flatnonzero(too_deep | too_strong)
-    if not len(bad):
-        return None
-    k = int(bad[0])
-    pair_index = signals["deepest_pair"][k] if too_deep[k] else signals["max_force_pair"][k]
-    bound = (f"penetration above {PENETRATION_LIMIT} m" if too_deep[k] else
-             f"contact force above {CONTACT_FORCE_LIMIT:.0f} N")
-    return {"time": float(signals["time"][k]), "pair": _pair(signals, pair_index),
-            "force": float(signals["max_contact_force"][k]), "penetration": float(signals["max_penetration"][k]),
-            "bound": bound}
+    sampled = None
+    if len(bad):
+        k = int(bad[0])
+        pair_index = signals["deepest_pair"][k] if too_deep[k] else signals["max_force_pair"][k]
+        bound = (f"penetration above {PENETRATION_LIMIT} m" if too_deep[k] else
+                 f"contact force above {CONTACT_FORCE_LIMIT:.0f} N")
+        sampled = {"time": float(signals["time"][k]), "pair": _pair(signals, pair_index),
+                   "force": float(signals["max_contact_force"][k]),
+                   "penetration": float(signals["max_penetration"][k]), "bound": bound}
+    step = None if contacts is None else contacts.first_over_limit
+    if step is None or (sampled is not None and sampled["time"] <= step["time"]):
+        return sampled
+    return {"time": float(step["time"]), "pair": step["pair"].split("|"), "force": float(step["force"]),
+            "penetration": math.nan, "bound": f"contact force above {CONTACT_FORCE_LIMIT:.0f} N"}
 
 
 def summarize(scenario, signals: dict[str, np.ndarray], wall_time: float, stopped_at: float | None,
@@ -95,7 +103,7 @@ def summarize(scenario, signals: dict[str, np.ndarray], wall_time: float, stoppe
     k = int(np.argmax(signals["max_contact_force"]))
     distances = signals["wall_distance"].min(axis=0)
     fell = bool(signals["lean"].max() > FALL_LEAN)
-    impossible = first_impossible_contact(signals)
+    impossible = first_impossible_contact(signals, contacts)
     mpc = {}
     for j, name in enumerate(signals["mpc_names"]):
         ticks = int(signals["mpc_ticks"][-1, j])
