@@ -149,9 +149,10 @@ def test_a_hard_shove_away_from_any_wall_is_a_fall():
 
 
 def test_the_column_meeting_the_wall_is_hit_wall_at_zero_tolerance():
-    # The balance controller takes a 150 N shove on the column against the wall (it leans on it);
-    # with no penetration tolerated that is a hit, and it comes before any fall.
-    vary = "  push_start: {value: 0.1}\n  push_magnitude: {value: 150}\n"
+    # The balance controller takes a 120 N shove on the column against the wall (it leans on it);
+    # with no penetration tolerated that is a hit, and it comes before any fall. (At 150 N the
+    # column strikes the wall: 58 kN in a plant step, an impossible contact.)
+    vary = "  push_start: {value: 0.1}\n  push_magnitude: {value: 120}\n"
     strict = short_trial(vary, max_wall_penetration=0.0)
     assert strict["body_touched_wall"] and strict["max_body_penetration"] > 0
     assert strict["failure"] == "hit_wall" and strict["hit_wall_at"] > 0.1
