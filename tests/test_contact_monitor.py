@@ -48,12 +48,17 @@ def _world(gravity: bool, wall_face_x: float | None = None, floor_top_z: float |
     return plant, body, simulator, monitor
 
 
-def test_a_sphere_meeting_a_wall_reports_its_speed_and_the_spring_s_peak_force():
-    speed, start, face = 0.15, 0.3, 0.5
-    plant, body, simulator, monitor = _world(gravity=False, wall_face_x=face)
+def _launch(plant, body, simulator, start: float, speed: float) -> None:
+    """Puts the sphere at x = start (m) moving along +x at speed (m/s)."""
     context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
     plant.SetFreeBodyPose(context, body, RigidTransform([start, 0.0, 0.0]))
     plant.SetFreeBodySpatialVelocity(context, body, SpatialVelocity(np.zeros(3), np.array([speed, 0.0, 0.0])))
+
+
+def test_a_sphere_meeting_a_wall_reports_its_speed_and_the_spring_s_peak_force():
+    speed, start, face = 0.15, 0.3, 0.5
+    plant, body, simulator, monitor = _world(gravity=False, wall_face_x=face)
+    _launch(plant, body, simulator, start, speed)
     forces = _step_by_step(plant, simulator, 1.5)
     (touch_down,) = monitor.touch_downs
     # No force before the contact: it arrives at exactly its speed, when its centre reaches face - R.
@@ -69,16 +74,12 @@ def test_a_sphere_meeting_a_wall_reports_its_speed_and_the_spring_s_peak_force()
 def test_the_first_step_over_the_force_limit_is_recorded_once():
     speed, start, face = 0.15, 0.3, 0.5
     plant, body, simulator, monitor = _world(gravity=False, wall_face_x=face)
-    context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
-    plant.SetFreeBodyPose(context, body, RigidTransform([start, 0.0, 0.0]))
-    plant.SetFreeBodySpatialVelocity(context, body, SpatialVelocity(np.zeros(3), np.array([speed, 0.0, 0.0])))
+    _launch(plant, body, simulator, start, speed)
     forces = _step_by_step(plant, simulator, 1.5)
     limit = 0.5 * max(forces)
     first = next(k for k, f in enumerate(forces) if f > limit)  # forces[k]: after the step to k ms
     plant, body, simulator, monitor = _world(gravity=False, wall_face_x=face, force_limit=limit)
-    context = plant.GetMyMutableContextFromRoot(simulator.get_mutable_context())
-    plant.SetFreeBodyPose(context, body, RigidTransform([start, 0.0, 0.0]))
-    plant.SetFreeBodySpatialVelocity(context, body, SpatialVelocity(np.zeros(3), np.array([speed, 0.0, 0.0])))
+    _launch(plant, body, simulator, start, speed)
     _step_by_step(plant, simulator, 1.5)
     over = monitor.first_over_limit
     assert over["pair"] == "box|hand_collision" and over["force"] == forces[first]
