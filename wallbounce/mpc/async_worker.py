@@ -129,20 +129,21 @@ class AsyncWorker:
 
     def wait_ready(self, timeout: float) -> bool:
         """Waits until the worker has built its system (up to `timeout` s); whether it has."""
-        deadline = time.monotonic() + timeout
-        while self.alive and not self.ready and time.monotonic() < deadline:
-            self._channel.poll(0.05)
-            self.receive()
+        self._poll_until(lambda: self.ready, timeout)
         return self.ready
 
     def wait_idle(self, timeout: float) -> bool:
         """Receives (and drops) results until no tick is in flight or waiting (up to `timeout` s);
         whether it is idle."""
+        self._poll_until(lambda: self.idle, timeout)
+        return self.alive and self.idle
+
+    def _poll_until(self, done, timeout: float) -> None:
+        """Receives while the worker is alive, `done()` is false and `timeout` s have not passed."""
         deadline = time.monotonic() + timeout
-        while self.alive and not self.idle and time.monotonic() < deadline:
+        while self.alive and not done() and time.monotonic() < deadline:
             self._channel.poll(0.05)
             self.receive()
-        return self.alive and self.idle
 
     def _send_waiting(self) -> None:
         if self._held or not self.alive or self._in_flight is not None or self._waiting is None:
