@@ -406,7 +406,7 @@ def test_a_warm_up_without_plans_gives_up_with_a_warning_and_the_robot_is_held(m
     from wallbounce.mpc import executors
 
     monkeypatch.setattr(executors, "AsyncWorker", SilentAsyncWorker)
-    monkeypatch.setattr(loop_module, "WARM_UP_TIMEOUT", 0.2)
+    monkeypatch.setattr(loop_module, "WORKER_TIMEOUT", 0.2)
     scenario = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
     loop = MessageDrivenLoop(HardwareConfig(), scenario, lcm=LcmConnection("memq://"))
     try:

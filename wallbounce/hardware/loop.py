@@ -23,6 +23,7 @@ from wallbounce.hardware.messages import (
 )
 from wallbounce.hardware.scheduling import real_time_priority
 from wallbounce.lcmtypes import command_t, robot_state_t
+from wallbounce.mpc.executors import WORKER_TIMEOUT
 from wallbounce.sim.scenario import Scenario
 
 _log = logging.getLogger("wallbounce.hardware")
@@ -36,10 +37,9 @@ SAFE_ANSWERED = ("non_finite", "implausible")
 # below the utime's microsecond.
 EVENT_TIME_TOLERANCE = 1e-8
 
-# MessageDrivenLoop.warm_up: the throwaway session's state period (s, the robot's 200 Hz) and how long
-# it may take (s: a first compilation of the MPCs' compiled code takes tens of seconds on a busy host).
+# MessageDrivenLoop.warm_up: the throwaway session's state period (s, the robot's 200 Hz); it may take
+# as long as a worker's first tick may (mpc.executors.WORKER_TIMEOUT).
 WARM_UP_PERIOD = 0.005
-WARM_UP_TIMEOUT = 300.0
 
 
 class StopFlag:
@@ -334,14 +334,14 @@ class MessageDrivenLoop:
         on the scenario's initial state (HardwareDiagram.start_state, at rest where the robot
         starts), stepped every WARM_UP_PERIOD of wall time with nothing published, until the
         controller would follow fresh plans (its plan age guard not degraded) and the workers are
-        idle, or `timeout` s (default WARM_UP_TIMEOUT; a warning: the robot is then held until the
+        idle, or `timeout` s (default WORKER_TIMEOUT; a warning: the robot is then held until the
         plans come). Counters and session are then reset: the first state starts the real session,
         each MPC a new chain from its initial memory (the workers keep only their compiled code and
         solver warm starts).
         Returns whether the plans came in time (True without asynchronous MPCs)."""
         if not self._async_executors:
             return True
-        timeout = WARM_UP_TIMEOUT if timeout is None else timeout
+        timeout = WORKER_TIMEOUT if timeout is None else timeout
         start = self.clock()
         codec, state = self.system.decoder.codec, self.system.start_state
         guard = self.system.controller.stack["plan_age_guard"]

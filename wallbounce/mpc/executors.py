@@ -22,6 +22,11 @@ import weakref
 from wallbounce.mpc.async_worker import AsyncWorker
 from wallbounce.mpc.worker import MemoryFuture, MpcWorker, PendingPlan, check_niceness, resolved
 
+# s: how long an asynchronous worker may take to start (a new interpreter builds its system) or to
+# solve its first tick (it loads, or on a cold cache compiles, the compiled code: tens of seconds on a
+# busy host).
+WORKER_TIMEOUT = 300.0
+
 
 class MpcExecutor:
     """The interface: a tick submitted with the state value it continues from gives the state value
@@ -171,12 +176,12 @@ class AsyncExecutor(MpcExecutor):
         """The worker (None before `start` or the first tick)."""
         return self._worker
 
-    def start(self, timeout: float = 300.0) -> bool:
+    def start(self, timeout: float = WORKER_TIMEOUT) -> bool:
         """Starts the worker process and waits (up to `timeout` s) until it has built its system;
         whether it has."""
         return self._live_worker().wait_ready(timeout)
 
-    def warm_up(self, inputs, timeout: float = 300.0) -> bool:
+    def warm_up(self, inputs, timeout: float = WORKER_TIMEOUT) -> bool:
         """Solves one tick of `inputs` (TickInputs: a representative state) to convergence from the
         system's initial memory, in a chain of its own, and waits (up to `timeout` s) for it: a
         worker's first tick loads or compiles its compiled code (seconds), which a run's first
