@@ -11,7 +11,9 @@ import pytest
 from pydrake.multibody.tree import SpatialInertia
 from pydrake.systems.analysis import Simulator
 
+from wallbounce.contact import clearance
 from wallbounce.contact.geometry import BoxFootprint, Environment
+from wallbounce.contact.scene import Scene, SceneBox
 from wallbounce.control.body_controller import BodyController, standing_still
 from wallbounce.control.cache import PlantKinematics
 from wallbounce.control.offset_observer import (
@@ -153,20 +155,85 @@ def test_noise_on_the_state_does_not_trip_the_gate(model):
     assert state[4] == params.hold_time
 
 
-def test_a_hand_at_a_wall_holds_the_estimate(model):
-    wall = Environment([BoxFootprint.from_segment([1.0, -1.0], [1.0, 1.0], 0.1, 2.0)])  # face at x = 0.95
-    params = ObserverParams(update_period=0.001)
-    observer = ComOffsetObserver(model, params, environment=wall)
+def _context_at(observer, x, hands, start):
+    """A fresh context at time `start` (s), x and the hands (6) fixed (a per-command clock's last
+    command at `start` too)."""
     context = observer.CreateDefaultContext()
+    context.SetTime(start)
+    if observer.per_command:
+        context.get_mutable_discrete_state_vector()[6] = start
+    observer.get_x_input_port().FixValue(context, x)
+    observer.get_end_effector_positions_input_port().FixValue(context, hands)
+    return context
+
+
+def _advance(observer, context, until):
+    """Advances the observer's context to `until` (s) on its clock: periodic, or per command (a
+    forced update every millisecond)."""
+    if not observer.per_command:
+        Simulator(observer, context).AdvanceTo(until)
+        return
+    for k in range(1, int(round((until - context.get_time()) / 0.001)) + 1):
+        context.SetTime(context.get_time() + 0.001)
+        values = observer.AllocateDiscreteVariables()
+        observer.CalcForcedDiscreteVariableUpdate(context, values)
+        context.SetDiscreteState(values)
+
+
+def _learns(observer, x, hands, start, duration=0.05):
+    """Whether the observer, from a fresh state at time `start` (s) on x held still (an innovation
+    below the gate) with the hands at `hands` (6), moves its estimate within `duration`."""
+    context = _context_at(observer, x, hands, start)
+    _advance(observer, context, start + duration)
+    return bool(np.abs(observer.estimate(context)).max() > 1e-5)
+
+
+FAR_HANDS = [-5.0, 5.0, 0.9, -5.0, 5.2, 0.9]  # metres from anything
+
+
+@pytest.mark.parametrize("per_command", [False, True])
+def test_a_hand_at_a_wall_holds_the_estimate(model, per_command):
+    wall = BoxFootprint.from_segment([1.0, -1.0], [1.0, 1.0], 0.1, 2.0)  # face at x = 0.95
+    observer = ComOffsetObserver(model, ObserverParams(update_period=0.001), per_command,
+                                 Scene(walls=(SceneBox("wall", wall),)))
     x = _pose(model)
     x[2:4] += 0.2  # an innovation below the gate
-    observer.get_x_input_port().FixValue(context, x)
     for hand_x, learns in ((0.95 - model.arms.hand_radius - 0.01, False), (0.5, True)):
-        observer.get_end_effector_positions_input_port().FixValue(context, [hand_x, 0.2, 0.9, 0.3, -0.2, 0.9])
-        simulator = Simulator(observer, context.Clone())
-        simulator.AdvanceTo(0.05)
-        estimate = observer.estimate(simulator.get_context())
-        assert (np.abs(estimate).max() > 1e-5) == learns
+        hands = [hand_x, 0.2, 0.9, 0.3, -0.2, 0.9]
+        assert _learns(observer, x, hands, 0.0) == learns
+
+
+@pytest.mark.parametrize("per_command", [False, True])
+def test_the_body_near_an_obstacle_holds_the_estimate_once_it_is_there(model, per_command):
+    """The column or the ball within contact_margin of an obstacle (its force on the body unmeasured)
+    holds the estimate, from the obstacle's appear time on; before it, and far from it (the ball on
+    the floor, which is no shape of the scene), the estimate learns."""
+    params = ObserverParams(update_period=0.001)
+    x = _pose(model)
+    x[2:4] += 0.2  # an innovation below the gate
+
+    def box_at(face_x):  # a box whose -x face is at face_x, beside the robot (ball at x = 0.2)
+        return BoxFootprint((face_x + 0.15, -0.1), 0.0, (0.15, 0.3, 0.4))
+
+    far = box_at(1.5)
+    gap = clearance.gaps(model, Environment([far]), x[None])[0].min()  # to the face: falls as it nears
+    near = box_at(1.5 - gap + 0.01)  # the body's nearest sphere 1 cm off its face
+    np.testing.assert_allclose(clearance.gaps(model, Environment([near]), x[None])[0].min(), 0.01, atol=1e-9)
+    assert params.contact_margin > 0.01
+    appears = 1.0
+    for box, start, learns in ((near, appears + 0.1, False), (near, appears - 0.2, True), (far, appears + 0.1, True)):
+        scene = Scene(obstacles=(SceneBox("box", box, appears),))
+        observer = ComOffsetObserver(model, params, per_command, scene)
+        assert _learns(observer, x, FAR_HANDS, start) == learns
+    # The hold outlasts the contact by hold_time: an obstacle that appears mid-run stops the learning.
+    observer = ComOffsetObserver(model, params, per_command, Scene(obstacles=(SceneBox("box", near, appears),)))
+    context = _context_at(observer, x, FAR_HANDS, appears - 0.05)
+    _advance(observer, context, appears + 0.2)
+    assert context.get_discrete_state_vector().get_value()[4] > 0.0  # holding
+    learnt = observer.estimate(context)
+    assert np.abs(learnt).max() > 1e-5  # before it appeared
+    _advance(observer, context, appears + 0.3)
+    np.testing.assert_array_equal(observer.estimate(context), learnt)
 
 
 def test_a_drive_force_is_not_a_com_offset(model):
@@ -186,7 +253,8 @@ def test_a_drive_force_is_not_a_com_offset(model):
 
 
 def test_on_the_move_the_estimate_holds(model):
-    """Faster than max_speed the estimate holds and h_hat follows the measurement; slower, it learns."""
+    """Faster than max_speed the estimate holds and h_hat follows the measurement; slower, it learns,
+    from hold_time after it was last faster."""
     params = ObserverParams(update_period=0.001, max_speed=0.3)
     observer = ComOffsetObserver(model, params)
     x = _pose(model)  # at rest it would learn _balancing_offset
@@ -199,6 +267,17 @@ def test_on_the_move_the_estimate_holds(model):
         assert (np.abs(state[2:4]).max() > 1e-4) == learns
         if not learns:
             np.testing.assert_array_equal(state[:2], contact_point_momentum(model, moving))
+            fast = state
+    # Slowed down from the move: a drive's model errors linger, so it holds for hold_time, then learns.
+    slow = x.copy()
+    slow[layout.MOMENTUM] = [0.2 * model.effective_mass * 0.6, -0.2 * model.effective_mass * 0.8]
+    state = fast
+    for _ in range(int(round(params.hold_time / params.update_period)) - 1):
+        state = observer.step(slow, state, params.update_period)
+    np.testing.assert_array_equal(state[2:4], fast[2:4])
+    for _ in range(50):
+        state = observer.step(slow, state, params.update_period)
+    assert np.abs(state[2:4] - fast[2:4]).max() > 1e-4
 
 
 def test_ports_and_outputs(model):

@@ -131,6 +131,16 @@ class Scene:
         shares it)."""
         return Environment([w.wall() for w in self.walls])
 
+    @functools.cached_property
+    def timed_environments(self) -> tuple[tuple[float, Environment], ...]:
+        """Every shape of the scene, walls and obstacles, as distance fields by appear time: (appear
+        time (s), the Environment of the shapes that appear then), in order of appear time. What is
+        present at time t is the fields with appear time <= t (the MPCs' `environment` is the walls
+        only; this is for whatever must know all that is there, e.g. the ComOffsetObserver)."""
+        elements = (*self.walls, *self.obstacles)
+        times = sorted({float(e.appear_time) for e in elements})
+        return tuple((t, Environment([e.wall() for e in elements if e.appear_time == t])) for t in times)
+
     def wall_footprints(self) -> list[BoxFootprint]:
         """The walls' footprints, for the planner (always avoided)."""
         return [w.footprint for w in self.walls]

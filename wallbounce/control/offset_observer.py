@@ -24,13 +24,17 @@ the current estimate, and corrects both from the innovation e = h - h_hat:
 so a constant error decays with s^2 + L1 s + L2: L1 = 2 w, L2 = w^2 (a critically damped pair at
 `bandwidth` w). A constant offset is estimated without steady-state error, at any pose.
 
-What a CoM offset cannot explain, the observer must not learn: a shove, a hand on a wall, the
-model's errors on the move. While the ball is faster than `max_speed` the estimate holds and h_hat
-restarts from the measurement. While the innovation exceeds `gate` (a shove: two updates in a row;
-a single one is an outlier, skipped), or a hand's sphere is
-within `contact_margin` of a wall (the wall's force on it, unmeasured, balances any torque: a robot
-resting a hand on a wall would teach it that wall's force), and for `hold_time` after either, the
-estimate holds and h_hat restarts (a reset on a shove: once h_hat has restarted, a shove's
+What a CoM offset cannot explain, the observer must not learn: a shove, a hand on a wall, the body
+against an obstacle, the model's errors on the move. While the ball is faster than `max_speed`,
+while the innovation exceeds `gate` (a shove: two updates in a row; a single one is an outlier,
+skipped), or while any sphere of the robot (either hand's, the ball's and the column's,
+`srb.SrbParameters.body_spheres`) is within `contact_margin` of a shape of the scene present at
+that time (walls, surfaces, obstacles from their appear time; not the floor, which is no shape of
+the scene: the force of any shape on the robot, unmeasured, balances any torque: a robot resting a
+hand on a wall, or its column on a box, would teach it that force), and for `hold_time` after
+each, the estimate holds and h_hat restarts. After a move too: a ball slowing down from a drive
+below `max_speed` carries the drive's model errors for a while (a robot braking round an obstacle's
+corner learnt them as a CoM error of centimetres). (A reset on a shove: once h_hat has restarted, a shove's
 innovation grows from zero again and would pass below the gate until it trips it anew; what it
 learnt while a shove's innovation built up to the gate stays: a few millimetres for the default
 shove). The estimate is bounded by `max_offset` per axis (anti-windup: a bound on the plausible CoM
@@ -49,7 +53,8 @@ import math
 import numpy as np
 from pydrake.systems.framework import InputPort, LeafSystem, OutputPort
 
-from wallbounce.contact.geometry import Environment
+from wallbounce.contact import clearance
+from wallbounce.contact.scene import Scene
 from wallbounce.control.body_controller import heading_frame_lean, to_heading
 from wallbounce.control.safety import NonFiniteGuard
 from wallbounce.model import layout, srb
@@ -72,14 +77,16 @@ class ObserverParams:
     # 0.4 about 11 ms after it starts. It trips on two updates in a row past it: noise on the state
     # estimate passes it in single samples (skipped), a shove's innovation grows for its whole length.
     gate: float = positive(0.4)
-    # m: a hand's sphere this close to a wall holds the estimate (see the module docstring).
+    # m: a sphere of the robot (hand, ball, column) this close to a shape of the scene holds the
+    # estimate (see the module docstring).
     contact_margin: float = non_negative(0.03)
-    # m/s: the estimate learns only while the ball is slower than this (|m v| / effective mass). A
-    # CoM error shows at rest and at a walk; on the move the SRB model's own errors (its arms at their
-    # nominal pose, no yaw torque here) enter the innovation too, and a drive would teach them.
+    # m/s: the estimate learns only while the ball is slower than this (|m v| / effective mass), and
+    # from `hold_time` after it was last faster. A CoM error shows at rest and at a walk; on the move
+    # the SRB model's own errors (its arms at their nominal pose, no yaw torque here) enter the
+    # innovation too, and a drive would teach them.
     max_speed: float = positive(0.3)
-    # s: how long the estimate holds after the gate trips or a hand leaves a wall's margin: longer than
-    # the default shove (0.3 s).
+    # s: how long the estimate holds after the gate trips, the robot leaves a shape's margin or the ball
+    # slows below max_speed: longer than the default shove (0.3 s).
     hold_time: float = non_negative(0.4)
     max_offset: float = non_negative(0.05)  # m, bound on each heading-frame component (anti-windup)
     update_period: float = bounded(0.005, low=1e-4, high=0.05, note="s; the periodic clock's step")
@@ -99,8 +106,11 @@ class ComOffsetObserver(LeafSystem):
     Input ports:
       x (16): the MPC state (wallbounce.layout), from SrbStateEstimator.
       end_effector_positions (6): both hands' sphere centres, world, m (SrbStateEstimator's); read
-        only with an `environment`: a hand within `contact_margin` of its walls holds the estimate.
-        Unconnected: no hand is near a wall.
+        only with a `scene` that has shapes. Unconnected: the hands are near no shape.
+    `scene`: the world (contact.scene.Scene); at time t (the context's, s) the shapes with appear
+    time <= t (`Scene.timed_environments`) hold the estimate while a hand's sphere, or the ball's or
+    the column's (from x), is within `contact_margin` of one. None: nothing holds it but the gate and
+    the speed.
     Output ports:
       com_offset (2): the estimated CoM error, forward and left in the heading frame, m (BodyController's
         `com_offset`).
@@ -117,7 +127,7 @@ class ComOffsetObserver(LeafSystem):
     """
 
     def __init__(self, model: srb.SrbParameters, params: ObserverParams | None = None, per_command: bool = False,
-                 environment: Environment | None = None):
+                 scene: Scene | None = None):
         super().__init__()
         self.params = params or ObserverParams()
         if self.params.bandwidth * self.params.update_period > 0.1:
@@ -129,7 +139,9 @@ class ComOffsetObserver(LeafSystem):
         w = self.params.bandwidth
         self._l1, self._l2 = 2.0 * w, w * w
         self._weight = model.upper_mass * -model.gravity  # N: m g (SrbParameters.gravity is negative: along -z)
-        self._environment = environment if environment is not None and environment.walls else None
+        # (appear time, distance field) of the scene's shapes; the spheres' radii: body, then hands.
+        self._fields = tuple((t, env) for t, env in scene.timed_environments if env.walls) if scene else ()
+        self._radii = np.concatenate([model.body_spheres[:, 3], np.full(layout.NUM_ARMS, model.arms.hand_radius)])
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
         self._hands = self.DeclareVectorInputPort("end_effector_positions", 6)
         self._state = self.DeclareDiscreteState(STATE_SIZE + (1 if per_command else 0))
@@ -189,7 +201,7 @@ class ComOffsetObserver(LeafSystem):
         x = self._measurement(context)
         if x is not None:
             value = discrete_state.get_mutable_value(self._state)
-            value[:] = self.step(x, value, self.params.update_period, self._hand_at_wall(context))
+            value[:] = self.step(x, value, self.params.update_period, self._near_shape(context, x))
 
     def _advance_per_command(self, context, discrete_state):
         value = discrete_state.get_mutable_value(self._state)
@@ -199,34 +211,43 @@ class ComOffsetObserver(LeafSystem):
         if x is None or dt <= 0.0:
             return
         state = value[:STATE_SIZE].copy()
-        hold = dt > MAX_GAP or self._hand_at_wall(context)
+        hold = dt > MAX_GAP or self._near_shape(context, x)
         steps = 1 if hold else math.ceil(dt / self.params.update_period - 1e-9)
         for _ in range(steps):
             state = self.step(x, state, dt / steps, hold)
         value[:STATE_SIZE] = state
 
-    def _hand_at_wall(self, context) -> bool:
-        if self._environment is None or not self._hands.HasValue(context):
+    def _near_shape(self, context, x: np.ndarray) -> bool:
+        """Whether a sphere of the robot at x (finite), or a hand's (when connected), is within
+        `contact_margin` of a shape present at the context's time."""
+        now = context.get_time()
+        present = [env for appear_time, env in self._fields if appear_time <= now]
+        if not present:
             return False
-        centres = self._hands.Eval(context).reshape(2, 3)
-        if not np.all(np.isfinite(centres)):
-            return True  # nothing known about the hands: learn nothing
-        gap = self._environment.sphere_contact(centres, self._model.arms.hand_radius)[0]
-        return bool(np.min(gap) < self.params.contact_margin)
+        centres = clearance.sphere_centres(self._model, x[None])[0]
+        radii = self._radii[:len(centres)]
+        if self._hands.HasValue(context):
+            hands = self._hands.Eval(context).reshape(layout.NUM_ARMS, 3)
+            if not np.all(np.isfinite(hands)):
+                return True  # nothing known about the hands: learn nothing
+            centres, radii = np.vstack([centres, hands]), self._radii
+        margin = self.params.contact_margin
+        return any(np.min(env.signed_distance(centres) - radii) < margin for env in present)
 
     def step(self, x: np.ndarray, state: np.ndarray, dt: float, hold: bool = False) -> np.ndarray:
         """The state (STATE_SIZE) after `dt` s (forward Euler) from `state` with the measurement x (16);
-        `hold`: something other than a CoM error acts (a hand at a wall), as when the innovation passes
-        the gate: the estimate holds for `hold_time` from now and h_hat restarts from the measurement."""
+        `hold`: something other than a CoM error acts (the robot at a shape), as when the innovation
+        passes the gate or the ball is faster than `max_speed`: the estimate holds for `hold_time` from
+        now and h_hat restarts from the measurement."""
         p = self.params
         h_hat, delta, held = state[_H_HAT], state[_DELTA], state[_HOLD]
         momentum = x[layout.MOMENTUM]
         measured = contact_point_momentum(self._model, x)
         innovation = measured - h_hat
-        if math.hypot(momentum[0], momentum[1]) > p.max_speed * self._model.effective_mass:
-            return np.concatenate([measured, delta, [held, 0.0]])  # on the move: hold, no timer
+        moving = math.hypot(momentum[0], momentum[1]) > p.max_speed * self._model.effective_mass
         over = bool(np.hypot(*innovation) > p.gate)
-        if hold or (over and state[_OVER] > 0.0):  # not a CoM offset: past the gate twice in a row
+        # Not a CoM offset: on the move, at a shape, or past the gate twice in a row.
+        if moving or hold or (over and state[_OVER] > 0.0):
             return np.concatenate([measured, delta, [p.hold_time, 0.0]])
         if held > 0.0:
             return np.concatenate([measured, delta, [max(held - dt, 0.0), 0.0]])

@@ -207,7 +207,7 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
                                                                      kinematics, per_command))
     scene = scene_of(scenario) if scene is None else scene
     observer = builder.AddNamedSystem("com_offset_observer", ComOffsetObserver(
-        SrbParameters.from_plant(plant, instance), scenario.observer, per_command, scene.environment))
+        SrbParameters.from_plant(plant, instance), scenario.observer, per_command, scene))
     builder.Connect(estimator.get_x_output_port(), observer.get_x_input_port())
     builder.Connect(estimator.get_end_effector_positions_output_port(),
                     observer.get_end_effector_positions_input_port())
