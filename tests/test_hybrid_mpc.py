@@ -1,6 +1,7 @@
 """The hybrid MPC: hard contact constraints on a fixed schedule, real-time vs exact, the LeafSystem."""
 
 import pickle
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -10,13 +11,13 @@ from pydrake.systems.analysis import Simulator
 from wallbounce.contact import hybrid
 from wallbounce.contact.geometry import BoxFootprint, Environment
 from wallbounce.contact.params import ContactParams
-from wallbounce.model import srb
+from wallbounce.model import layout, srb
 from wallbounce.model.layout import HybridInput
-from wallbounce.mpc.hybrid_mpc import HybridMpc, HybridProblem, knots_with_events, make_hybrid_plan
+from wallbounce.mpc.hybrid_mpc import HybridMemory, HybridMpc, HybridProblem, knots_with_events, make_hybrid_plan
 from wallbounce.mpc.plan import Plan
-from wallbounce.mpc.reference import hold_position
+from wallbounce.mpc.reference import Reference, hold_position
 from wallbounce.mpc.schedule import ContactSchedule
-from wallbounce.mpc.system import STAT_REJECTED, STAT_STATUS, STATUS_REJECTED, STATUS_SOLVED
+from wallbounce.mpc.system import STAT_REJECTED, STAT_STATUS, STATUS_REJECTED, STATUS_SOLVED, TickInputs
 from wallbounce.mpc.tracking import MpcParams, TrackingWeights, hybrid_mpc_params, reference_states, warm_start
 from wallbounce.optim.active_set_qp import ActiveSetQp
 from wallbounce.optim.exact import solve_exact
@@ -325,3 +326,25 @@ def test_memory_copies_share_values_and_a_tick_leaves_earlier_copies_alone(model
     assert mpc.memory(clone).ticks == before.ticks and mpc.memory(clone).plan is plan
     np.testing.assert_array_equal(before.statistics, statistics)
     assert copy.deepcopy(after) is not after and copy.deepcopy(after).plan is after.plan
+
+
+def test_a_tick_whose_warm_start_ran_away_is_solved_from_a_cold_start(model):
+    """A tick recorded in closed loop (the ball drive alone, no shapes: the robot falling, its plans'
+    real-time steps growing tick by tick): the previous plan's states ran away (Euler angles of tens
+    to a hundred radians), and the QP linearised about it has dynamics of order 1e4 per stage, on
+    which the Riccati recursion loses positive definiteness and PIQP its iteration limit. Every later
+    tick would start from it again; a cold start from x0 solves the tick."""
+    data = np.load(Path(__file__).parent / "data" / "runaway_hybrid_warm_start.npz")
+    mpc = HybridMpc(model, Environment([]))
+    stages = len(data["plan_times"]) - 1
+    previous = HybridMemory(plan=mpc.make_plan(data["plan_times"], data["plan_states"], data["plan_inputs"][:stages]),
+                            schedule=ContactSchedule())
+    assert np.abs(previous.plan.states[:, layout.EULER]).max() > 50.0  # ran away
+    inputs = TickInputs(float(data["time"]), data["x0"], Reference(data["reference_times"], data["reference_states"]),
+                        {"schedule": ContactSchedule(), "draft": None})
+    memory = mpc.advance(previous, inputs)
+    assert memory.failures == 0 and memory.last_info.success
+    plan = memory.plan
+    np.testing.assert_allclose(plan.states[0], data["x0"], atol=1e-9)
+    # A plan, not a runaway: its lean stays below 0.5 rad (x0's roll is 0.26 rad; the runaway's 109).
+    assert np.abs(plan.states[:, [layout.PITCH, layout.ROLL]]).max() < 0.5

@@ -252,6 +252,15 @@ class MpcSystem(LeafSystem):
             self.prepare(inputs, times)
             guess_x, guess_u = self.warm_start(inputs, memory, times)
             x, u, info = self.solve(x0, guess_x, guess_u, memory, converge)
+            if not info.success and memory.plan is not None and memory.plan.num_knots:
+                # The warm start can be what fails: a plan whose states ran away (full real-time
+                # steps on a falling robot's QPs) linearises into dynamics too large for any QP
+                # solver in double precision, and every later tick would start from it again.
+                # A cold start from x0 linearises where the robot is.
+                _log.warning("%s: solve failed at t = %.3f s (%s); retried from a cold start",
+                             self.get_name(), inputs.time, info.status)
+                cold_x, cold_u = warm_start(None, times, x0, self.problem.num_inputs, self.problem)
+                x, u, info = self.solve(x0, cold_x, cold_u, memory, converge)
             if info.success and np.all(np.isfinite(x)) and np.all(np.isfinite(u)):
                 memory.plan = self.make_plan(times, x, u)
                 relaxations = [r for r in (memory.plan.relaxation, memory.plan.clearance_relaxation)
