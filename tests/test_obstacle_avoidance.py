@@ -61,3 +61,21 @@ def test_ball_drive_alone_touches_the_box_or_needs_a_longer_run_up(with_arms):
     baseline, _, clearance, distance = _avoid(arm_contacts=False)
     assert baseline.max_commanded_hand_force < 1.0
     assert clearance <= 0.0 or distance > arms_distance + 0.03, (clearance, distance, arms_distance)
+
+
+def test_braking_round_an_early_box_teaches_the_com_observer_nothing():
+    """scripts/robust_mpc_checks.py's early_obstacle_ball_only for its first 4 s: the box nearer and
+    sooner, the drive faster, the ball drive alone. Rounding the box's corner the ball brakes below
+    the observer's max_speed far from any shape; the drive's model errors are no CoM error, so the
+    estimate stays within a few millimetres of the model's CoM (the plant's is the model's)."""
+    scenario = load_scenario(DIAGRAMS_DIR / "obstacle_avoidance.yaml")
+    scenario.visualization.meshcat = False
+    scenario.obstacles[0].center, scenario.obstacles[0].appear_time = [1.3, 0.0], 1.5
+    scenario.planner.speed, scenario.duration, scenario.arm_contacts = 0.6, 4.0, False
+    run = ScenarioRun(scenario)
+    observer = run.system.observer
+    estimates = []
+    run.observers.append(lambda: estimates.append(observer.estimate(observer.GetMyContextFromRoot(run.context))))
+    summary = run.run()
+    assert not summary.fell and summary.mpc["hybrid_mpc"]["failures"] == 0
+    assert np.abs(estimates).max() < 0.003

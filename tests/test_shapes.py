@@ -241,6 +241,23 @@ def test_a_scene_gives_the_plant_the_shapes_the_controllers_query(shapes):
         assert np.all(_analytic_distance(box, inside) <= 1e-12)
 
 
+
+def test_a_scenes_timed_environments_hold_every_shape_by_its_appear_time(shapes):
+    """Walls and obstacles, grouped by appear time in order; at each point the nearest of the groups
+    present is the field of the shapes present, built directly (here: SceneGraph's on them)."""
+    elements = [SceneShape(kind, shape, appear) for (kind, shape), appear in
+                zip(((k, v) for k, v in shapes.items() if k != "convex"), (0.0, 2.0, 0.0, 1.0))]
+    scene = Scene(walls=tuple(e for e in elements if e.appear_time == 0.0),
+                  obstacles=tuple(e for e in elements if e.appear_time > 0.0))
+    timed = scene.timed_environments
+    assert [t for t, _ in timed] == sorted({e.appear_time for e in elements})
+    assert sum(len(env.walls) for _, env in timed) == len(elements)
+    points = np.random.default_rng(10).uniform(-1.5, 2.0, (40, 3))
+    for now in (0.0, 1.5, 2.0):
+        present = Environment([e.contact_shape for e in elements if e.appear_time <= now])
+        nearest = np.min([env.signed_distance(points) for t, env in timed if t <= now], axis=0)
+        np.testing.assert_allclose(nearest, present.scene_graph_query(points)[0], atol=1e-12)
+
 # --- surfaces at any angle -------------------------------------------------------------------------
 
 LEAN = np.radians(20.0)

@@ -6,7 +6,9 @@ cannot disagree:
  - the controllers' signed distance field `D(p)` (`Scene.environment`: the walls only, since the
    hands push on walls and never on obstacles; a SceneGraph of their shapes that the environment
    owns, queried by both MPCs and the compiled linearisation),
- - the reference planner's footprints (`Scene.wall_footprints`, `Scene.timed_obstacles`).
+ - the reference planner's footprints (`Scene.wall_footprints`, `Scene.timed_obstacles`),
+ - the distance fields of every shape by appear time (`Scene.timed_environments`: what is there at
+   any time, for the ComOffsetObserver's hold).
 It depends on no plant: on the robot the controllers take it without a MultibodyPlant of the world.
 
 Each element is a `SceneBox` (a name, a box standing on the floor (`BoxFootprint`) and the time it

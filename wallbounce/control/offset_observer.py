@@ -24,21 +24,22 @@ the current estimate, and corrects both from the innovation e = h - h_hat:
 so a constant error decays with s^2 + L1 s + L2: L1 = 2 w, L2 = w^2 (a critically damped pair at
 `bandwidth` w). A constant offset is estimated without steady-state error, at any pose.
 
-What a CoM offset cannot explain, the observer must not learn: a shove, a hand on a wall, the body
-against an obstacle, the model's errors on the move. While the ball is faster than `max_speed`,
-while the innovation exceeds `gate` (a shove: two updates in a row; a single one is an outlier,
-skipped), or while any sphere of the robot (either hand's, the ball's and the column's,
-`srb.SrbParameters.body_spheres`) is within `contact_margin` of a shape of the scene present at
-that time (walls, surfaces, obstacles from their appear time; not the floor, which is no shape of
-the scene: the force of any shape on the robot, unmeasured, balances any torque: a robot resting a
-hand on a wall, or its column on a box, would teach it that force), and for `hold_time` after
-each, the estimate holds and h_hat restarts. After a move too: a ball slowing down from a drive
-below `max_speed` carries the drive's model errors for a while (a robot braking round an obstacle's
-corner learnt them as a CoM error of centimetres). (A reset on a shove: once h_hat has restarted, a shove's
-innovation grows from zero again and would pass below the gate until it trips it anew; what it
-learnt while a shove's innovation built up to the gate stays: a few millimetres for the default
-shove). The estimate is bounded by `max_offset` per axis (anti-windup: a bound on the plausible CoM
-error, beyond which an estimate is a symptom of something else).
+What a CoM offset cannot explain, the observer must not learn: a shove, a shape's force on the
+robot, the model's errors on the move. The estimate holds, and h_hat restarts from the measurement,
+while any of these lasts and for `hold_time` after it:
+ - the ball is faster than `max_speed` (a drive's model errors linger in the momentum as the ball
+   slows down, so the hold outlasts the move);
+ - the innovation exceeds `gate` two updates in a row (a shove; a single one is an outlier, skipped);
+ - a sphere of the robot (either hand's, the ball's or the column's, `srb.SrbParameters.body_spheres`)
+   is within `contact_margin` of a shape of the scene present at that time (walls, surfaces,
+   obstacles from their appear time; the floor is no shape of the scene): that shape's force,
+   unmeasured, balances any torque, so a hand resting on a wall or the column on a box would teach
+   it that force.
+A reset on a shove: once h_hat has restarted, a shove's innovation grows from zero again and would
+pass below the gate until it trips it anew; what it learnt while a shove's innovation built up to
+the gate stays (a few millimetres for the default shove). The estimate is bounded by `max_offset`
+per axis (anti-windup: a bound on the plausible CoM error, beyond which an estimate is a symptom of
+something else).
 
 How the controllers use it (offset-free in the standard sense: the estimate enters the model):
 `com_offset` feeds BodyController, which adds it to the CoM it balances; `corrected_x` is x with the
