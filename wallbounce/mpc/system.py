@@ -87,8 +87,10 @@ class MpcSystem(LeafSystem):
     Output ports: `plan_port_name` (abstract Plan); statistics (8): [tick index, solve time (s),
     SQP iterations, QP iterations, status (0 solved, 1 failed: previous plan kept, 2 input rejected,
     3 solved with relaxed rows), cost, failures so far, rejected inputs so far].
-    A failed solve keeps the previous plan (plans are in absolute time, so it is shifted by being read
-    later) and is counted; a non-finite state is rejected the same way and never solved from.
+    A solve that fails from its warm start (the previous plan, or a subclass's) is retried once from a
+    cold start from x0 (`tracking.warm_start` without a plan); one that fails from that too keeps
+    the previous plan (plans are in absolute time, so it is shifted by being read later) and is
+    counted; a non-finite state is rejected the same way and never solved from.
 
     Each tick (`advance`) is solved by the system's executor (wallbounce.mpc.executors; default
     InlineExecutor: here, at the tick), which decides what the abstract state holds: the MpcMemory, or
