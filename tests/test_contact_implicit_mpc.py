@@ -1,5 +1,7 @@
 """The contact-implicit MPC: its plans (pushing walls), real-time vs exact path, and the LeafSystem."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from derivative_checks import random_states
@@ -27,6 +29,7 @@ from wallbounce.mpc.system import (
     STATUS_FAILED,
     STATUS_REJECTED,
     STATUS_SOLVED,
+    TickInputs,
 )
 from wallbounce.mpc.tracking import MpcParams, reference_states, warm_start
 from wallbounce.optim.exact import solve_exact
@@ -229,6 +232,27 @@ def test_nan_state_is_rejected_and_failures_are_counted(model):
     assert statistics[STAT_STATUS] == STATUS_FAILED
     assert statistics[STAT_FAILURES] == 1
     assert mpc.memory(context).plan == plan
+
+
+def test_a_plan_that_no_longer_fits_the_state_is_replaced_by_the_cold_start(model):
+    # A strike moved the robot: the plan kept from before it (a robot leaning 0.06 rad more and 3 m/s
+    # faster, at another place) is this tick's warm start. Linearised there the QP is infeasible
+    # (measured without the retry: PIQP primal infeasible, the tick failed); the tick is solved again
+    # from the cold start at the measured state.
+    mpc = ContactImplicitMpc(model, wall_ahead(0.7))
+    reference = hold_position([0.1, 0.0])
+    x0 = srb.upright_states(model, [0.1, 0.0], [0.0, 0.0])[0]
+    memory = mpc.advance(mpc.initial_memory(), TickInputs(0.0, x0, reference, {}), converge=True)
+    assert memory.status == STATUS_SOLVED
+    states = memory.plan.states.copy()
+    states[:, layout.MOMENTUM] += 3.0 * model.effective_mass
+    states[:, layout.PITCH] += 0.06
+    stale = dataclasses.replace(memory, plan=dataclasses.replace(memory.plan, states=states))
+    x1 = x0.copy()
+    x1[layout.POSITION] = [0.3, 0.2]
+    after = mpc.advance(stale, TickInputs(0.005, x1, reference, {}))
+    assert (after.status, after.failures) == (STATUS_SOLVED, 0), after.last_info.status
+    np.testing.assert_allclose(after.plan.states[0], x1)
 
 
 @pytest.mark.parametrize("solver", ["osqp", "clarabel", "piqp"])

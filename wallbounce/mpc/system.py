@@ -254,16 +254,19 @@ class MpcSystem(LeafSystem):
             self.prepare(inputs, times)
             guess_x, guess_u = self.warm_start(inputs, memory, times)
             x, u, info = self.solve(x0, guess_x, guess_u, memory, converge)
-            if not info.success and memory.plan is not None and memory.plan.num_knots:
+            if not _solved(info, x, u) and memory.plan is not None and memory.plan.num_knots:
                 # The warm start can be what fails: a plan whose states ran away (full real-time
                 # steps on a falling robot's QPs) linearises into dynamics too large for any QP
-                # solver in double precision, and every later tick would start from it again.
-                # A cold start from x0 linearises where the robot is.
+                # solver in double precision; a plan made before a strike moved the robot no longer
+                # fits the state. Every later tick would start from the same plan again (it is kept).
+                # A cold start from x0 linearises where the robot is; the tick's time counts both.
                 _log.warning("%s: solve failed at t = %.3f s (%s); retried from a cold start",
                              self.get_name(), inputs.time, info.status)
                 cold_x, cold_u = warm_start(None, times, x0, self.problem.num_inputs, self.problem)
+                spent = info.solve_time
                 x, u, info = self.solve(x0, cold_x, cold_u, memory, converge)
-            if info.success and np.all(np.isfinite(x)) and np.all(np.isfinite(u)):
+                info.solve_time += spent
+            if _solved(info, x, u):
                 memory.plan = self.make_plan(times, x, u)
                 relaxations = [r for r in (memory.plan.relaxation, memory.plan.clearance_relaxation)
                                if r is not None and np.any(r)]
@@ -279,6 +282,11 @@ class MpcSystem(LeafSystem):
         memory.last_info, memory.last_x0, memory.status = info, x0.copy(), status
         memory.total_solve_time += info.solve_time if info else 0.0
         return memory
+
+
+def _solved(info, x, u) -> bool:
+    """A solve that succeeded with a finite trajectory."""
+    return bool(info.success and np.all(np.isfinite(x)) and np.all(np.isfinite(u)))
 
 
 def _members(*groups) -> list:
