@@ -486,8 +486,10 @@ def test_arm_controller_nan_gives_zero_torque(shmoobot):
     assert controller.guard.count == 1
 
 
-# Soft touch-downs on (off by default): engaged within 1 cm, hands faster than 0.1 m/s within 5 cm damped.
-SOFT = ArmControllerParams(compensate_gravity=False, engage_distance=0.01, approach_damping=60.0)
+# Soft touch-downs with the defaults' braking (0.02 m/s at the wall, 4 m/s^2, 300 N s/m) and 30 ms ramp.
+SOFT = ArmControllerParams(compensate_gravity=False)
+# The hand-solved torques of a 20 N feed-forward on the left hand, arms straight down (above).
+FULL_FEED_FORWARD = np.array([-11.2, 0.0, -5.6, 0, 0, 0])
 
 
 def _wall_ahead_of_left_hand(shmoobot, gap):
@@ -501,38 +503,122 @@ def _wall_ahead_of_left_hand(shmoobot, gap):
     return Environment([BoxFootprint.from_segment((face + 0.05, -2.0), (face + 0.05, 2.0), 0.1, 2.0)])
 
 
-@pytest.mark.parametrize("gap, engaged", [(0.02, 0.0), (0.005, 0.5), (-0.001, 1.0)])
-def test_arm_controller_feeds_the_force_forward_only_once_the_hand_arrives(shmoobot, gap, engaged):
-    """The hand-solved 20 N feed-forward above, scaled by the hand's engagement: none 2 cm off the
-    wall, half at 5 mm (engage_distance 1 cm), in full in contact; the hand at rest: no approach damping.
-    Without an environment (or by default, engage_distance None) it is always in full (the test above)."""
+def _soft_arm_controller(shmoobot, gap, per_command=False, base_v=(0, 0, 0, 0, 0)):
+    """A soft-touch-down ArmController with the wall `gap` ahead of the left hand, arms straight down,
+    the robot moving at `base_v`, the left hand's planned wall force -20 N along x; with its context."""
     plant, instance, indices = shmoobot
-    controller = ArmController(plant, instance, SOFT, environment=_wall_ahead_of_left_hand(shmoobot, gap))
+    controller = ArmController(plant, instance, SOFT, environment=_wall_ahead_of_left_hand(shmoobot, gap),
+                               per_command=per_command)
     context = controller.CreateDefaultContext()
-    controller.GetInputPort("plant_state").FixValue(context, _state(indices, arm_q=np.zeros(6)))
-    controller.GetInputPort("desired_arm_positions").FixValue(context, np.zeros(6))
-    controller.GetInputPort("contact_force").FixValue(context, [-20.0, 0, 0, 0, 0, 0])
-    np.testing.assert_allclose(controller.GetOutputPort("arm_torque").Eval(context),
-                               engaged * np.array([-11.2, 0.0, -5.6, 0, 0, 0]), atol=1e-9)
+    controller.get_plant_state_input_port().FixValue(context, _state(indices, arm_q=np.zeros(6), base_v=base_v))
+    controller.get_desired_arm_positions_input_port().FixValue(context, np.zeros(6))
+    controller.get_contact_force_input_port().FixValue(context, [-20.0, 0, 0, 0, 0, 0])
+    return controller, context
 
 
-def test_arm_controller_holds_back_a_hand_approaching_a_wall_fast(shmoobot):
-    """The robot rolling at 0.3 m/s towards a wall 2 cm ahead of the left hand (within approach_distance):
-    the arm pulls the hand back with approach_damping (0.3 - approach_speed) = 60 * 0.2 = 12 N, the
-    hand-solved J^T (-12, 0, 0) = (6.72, 0, 3.36); the right hand, as far ahead of the body, the same.
-    At rest, the same hands are left alone (the test above)."""
+def test_arm_controller_touch_down_state(shmoobot):
+    """Soft touch-downs declare the hands' touch-down times (2, s) as discrete state, inf (no touch) by
+    default, updated by a periodic event (per_command: a forced one); the ports are the same."""
+    periodic, context = _soft_arm_controller(shmoobot, 0.02)
+    per_command, command_context = _soft_arm_controller(shmoobot, 0.02, per_command=True)
+    for system, c in ((periodic, context), (per_command, command_context)):
+        assert _port_sizes(system) == _port_sizes(_arm_controller(shmoobot)[0])
+        assert c.num_discrete_state_groups() == 1
+        np.testing.assert_array_equal(system.get_touch_down_time(c), [np.inf, np.inf])
+    event = periodic.GetUniquePeriodicDiscreteUpdateAttribute()
+    assert (event.period_sec(), event.offset_sec()) == (0.001, 0.0)
+    assert per_command.GetUniquePeriodicDiscreteUpdateAttribute() is None
+
+
+def test_arm_controller_touch_down_times_hand_solved(shmoobot):
+    """A hand within touch_gap (3 mm) starts a touch-down now, or keeps the one it has; beyond
+    release_gap (1 cm) it has none; between, it keeps what it had."""
+    controller, _ = _soft_arm_controller(shmoobot, 0.02)
+    gap = np.array([0.002, 0.002, 0.005, 0.005, 0.02, 0.02])
+    previous = np.array([np.inf, 0.3, np.inf, 0.3, np.inf, 0.3])
+    np.testing.assert_array_equal(controller.touch_down_times(gap, previous, 0.5),
+                                  [0.5, 0.3, np.inf, 0.3, np.inf, np.inf])
+
+
+def test_arm_controller_ramps_the_force_in_from_the_touch_down(shmoobot):
+    """The hand touching (1 mm in) and at rest: the simulator's first update (t = 0) records its
+    touch-down at 0 (the right hand's too, as far ahead of the body; its planned force is zero);
+    the hand-solved 20 N feed-forward is then fed forward by (t - 0) / 30 ms: a third at 10 ms, two
+    thirds at 20 ms, in full from 30 ms. Before any update (a touch-down time of inf) none of it."""
+    controller, context = _soft_arm_controller(shmoobot, -0.001)
+    torque = controller.get_arm_torque_output_port()
+    np.testing.assert_allclose(torque.Eval(context), np.zeros(6), atol=1e-9)
+    simulator = Simulator(controller, context)
+    for t, share in ((0.01, 1 / 3), (0.02, 2 / 3), (0.03, 1.0), (0.05, 1.0)):
+        simulator.AdvanceTo(t)
+        np.testing.assert_array_equal(controller.get_touch_down_time(context), [0.0, 0.0])
+        np.testing.assert_allclose(torque.Eval(context), share * FULL_FEED_FORWARD, atol=1e-9)
+
+
+def test_arm_controller_feeds_no_force_before_the_hand_touches(shmoobot):
+    """2 cm off the wall (per_command clock: a latched command records no touch-down) the planned force
+    is not fed forward, however late; touching, the latch records the touch-down at its time (0.2 s)
+    and 15 ms later half of it is."""
+    controller, context = _soft_arm_controller(shmoobot, 0.02, per_command=True)
+    context.SetTime(0.2)
+    _latch(controller, context)
+    np.testing.assert_array_equal(controller.get_touch_down_time(context), [np.inf, np.inf])
+    np.testing.assert_allclose(controller.get_arm_torque_output_port().Eval(context), np.zeros(6), atol=1e-9)
+    touching, touching_context = _soft_arm_controller(shmoobot, -0.001, per_command=True)
+    touching_context.SetTime(0.2)
+    _latch(touching, touching_context)
+    np.testing.assert_array_equal(touching.get_touch_down_time(touching_context), [0.2, 0.2])
+    touching_context.SetTime(0.215)
+    np.testing.assert_allclose(touching.get_arm_torque_output_port().Eval(touching_context),
+                               0.5 * FULL_FEED_FORWARD, atol=1e-9)
+
+
+def test_arm_controller_force_ramp_of_none_is_eq_24(shmoobot):
+    """force_ramp_time None: the planned force in full with the hand 2 cm off the wall (no touch)."""
     plant, instance, indices = shmoobot
-    controller = ArmController(plant, instance, SOFT, environment=_wall_ahead_of_left_hand(shmoobot, 0.02))
+    params = dataclasses.replace(SOFT, force_ramp_time=None)
+    controller = ArmController(plant, instance, params, environment=_wall_ahead_of_left_hand(shmoobot, 0.02))
     context = controller.CreateDefaultContext()
-    state = _state(indices, arm_q=np.zeros(6), base_v=(0.3, 0, 0, 0, 0))
-    controller.GetInputPort("plant_state").FixValue(context, state)
-    controller.GetInputPort("desired_arm_positions").FixValue(context, np.zeros(6))
-    gap, e_n, v_n = controller.hand_gaps(state)
-    np.testing.assert_allclose(gap[0], 0.02, atol=1e-12)
+    controller.get_plant_state_input_port().FixValue(context, _state(indices, arm_q=np.zeros(6)))
+    controller.get_desired_arm_positions_input_port().FixValue(context, np.zeros(6))
+    controller.get_contact_force_input_port().FixValue(context, [-20.0, 0, 0, 0, 0, 0])
+    np.testing.assert_allclose(controller.get_arm_torque_output_port().Eval(context), FULL_FEED_FORWARD, atol=1e-9)
+
+
+@pytest.mark.parametrize("gap, speed, brake", [(0.005, 0.3, 24.0), (0.02, 0.5, 24.0), (0.045, 0.7, 24.0),
+                                               (0.02, 0.3, 0.0), (-0.001, 0.12, 30.0)])
+def test_arm_controller_brakes_a_hand_faster_than_the_profile(shmoobot, gap, speed, brake):
+    """The robot rolling at `speed` towards a wall `gap` ahead of the left hand: the braking profile
+    allows 0.02 + sqrt(2 * 4 * max(gap, 0)) m/s (0.22 at 5 mm, 0.42 at 2 cm, 0.62 at 4.5 cm, 0.02 in
+    contact), and the arm pulls the hand back with 300 N s/m times the excess: 24 N (0.3 at 5 mm, 0.5
+    at 2 cm, 0.7 at 4.5 cm), none (0.3 at 2 cm), 30 N (0.12 in contact); the hand-solved J^T (-F, 0, 0)
+    = F (0.56, 0, 0.28), within the effort limits. The right hand, as far ahead of the body, the same.
+    No touch-down recorded: no force fed forward."""
+    controller, context = _soft_arm_controller(shmoobot, gap, base_v=(speed, 0, 0, 0, 0))
+    state = controller.get_plant_state_input_port().Eval(context)
+    got_gap, e_n, v_n = controller.hand_gaps(state)
+    np.testing.assert_allclose(got_gap, gap, atol=1e-12)
     np.testing.assert_allclose(e_n[0], [-1.0, 0.0, 0.0], atol=1e-12)
-    np.testing.assert_allclose(v_n[0], -0.3, atol=1e-12)
-    np.testing.assert_allclose(controller.GetOutputPort("arm_torque").Eval(context),
-                               [0.56 * 12, 0.0, 0.28 * 12] * 2, atol=1e-9)
+    np.testing.assert_allclose(v_n, -speed, atol=1e-12)
+    np.testing.assert_allclose(controller.get_arm_torque_output_port().Eval(context),
+                               [0.56 * brake, 0.0, 0.28 * brake] * 2, atol=1e-9)
+
+
+def test_arm_controller_impedance_does_not_push_a_braking_hand_towards_the_wall(shmoobot):
+    """The left hand's reference 0.28 sin 0.1 = 2.8 cm nearer the wall (elbow -0.1 rad, the hand-solved
+    case above): at rest its impedance pulls it there, J^T K delta; moving at 0.3 m/s 5 mm off the
+    wall (braking) the impedance's component towards the wall is dropped and what is left of it
+    (0.28 (1 - cos 0.1) upwards, 0.56 N) gives no torque on the straight arm: the torque is the
+    braking alone, 24 N (the case above), on both arms."""
+    delta = np.array([0.28 * math.sin(0.1), 0.0, 0.28 * (1 - math.cos(0.1))])
+    desired = np.zeros(6)
+    desired[2] = -0.1
+    for speed, expected in ((0.0, np.concatenate([400.0 * delta[0] * np.array([-0.56, 0.0, -0.28]), np.zeros(3)])),
+                            (0.3, np.array([0.56 * 24.0, 0.0, 0.28 * 24.0] * 2))):
+        controller, context = _soft_arm_controller(shmoobot, 0.005, base_v=(speed, 0, 0, 0, 0))
+        controller.get_desired_arm_positions_input_port().FixValue(context, desired)
+        controller.get_contact_force_input_port().FixValue(context, np.zeros(6))
+        np.testing.assert_allclose(controller.get_arm_torque_output_port().Eval(context), expected, atol=1e-9)
 
 
 # --- PushDisturbance ------------------------------------------------------------------------------

@@ -31,10 +31,8 @@ class ContactParams:
     # A hand's speed along the wall normal over a stage whose midpoint is s before it touches down, at
     # most touch_down_speed + touch_down_deceleration s (m/s, m/s^2), and a contact the measured hand
     # cannot reach so soon postponed until it can (mpc.hybrid_mpc.reachable_schedule): a soft
-    # touch-down. Off (None) by default: on, the shipped scenarios' touch-downs were slower and
-    # lighter but obstacle_avoidance.yaml's hand touched the box, whose swerve the hard impact's
-    # kick had helped (docs/benchmarks/robust_mpc_checks.json).
-    touch_down_speed: float | None = bounded(None, low=0.0, note="m/s; null: no bound")
+    # touch-down, with the arm controller's braking and force ramp (control.arm_controller).
+    touch_down_speed: float | None = bounded(0.1, low=0.0, note="m/s; null: no bound")
     touch_down_deceleration: float = non_negative(4.0)
     # Cost of relaxing a hybrid row that can conflict (hand velocity, gap) by one of its typical
     # magnitudes (0.1 m/s, 1 cm): an exact (L1) penalty, above the rows' multipliers, so that a

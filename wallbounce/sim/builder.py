@@ -214,7 +214,7 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     builder.Connect(observer.get_com_offset_output_port(), body.get_com_offset_input_port())
     arms = builder.AddNamedSystem("arm_controller", ArmController(
         plant, instance, scenario.arm_controller, kinematics,
-        scene.environment if scenario.arm_contacts and scenario.controller != "balance" else None))
+        scene.environment if scenario.arm_contacts and scenario.controller != "balance" else None, per_command))
     sizes = [BALL_TORQUE.stop - BALL_TORQUE.start, YAW_TORQUE.stop - YAW_TORQUE.start,
              ARM_TORQUE.stop - ARM_TORQUE.start]
     command = builder.AddNamedSystem("command", Multiplexer(sizes))  # the control.command layout
