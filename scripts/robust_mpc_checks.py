@@ -12,13 +12,10 @@ whose centre of mass is 2 cm off (its distance from the start 3 s after the shov
 appears earlier and nearer than in obstacle_avoidance.yaml, driving a little faster, with arm contacts
 and with the ball drive alone (arm_contacts: false).
 
-`--soft-touch-downs`: the cases with the soft touch-downs on (off by default): the hybrid MPC's
-touch-down bound of 0.2 m/s (contact.touch_down_speed, with its postponed contacts) and the arm
-controller's force feed-forward within 1 cm of the wall only, hands faster than 0.1 m/s within 5 cm
-of it damped by 60 N s/m (arm_controller.engage_distance, approach_damping).
+The soft touch-downs are the defaults (docs/architecture.md): the cases run as shipped.
 
 Prints one JSON row a case and adds them, under --label, to docs/benchmarks/robust_mpc_checks.json.
-Usage: python3 scripts/robust_mpc_checks.py [--cases NAME ...] [--soft-touch-downs] [--label NAME] [--output FILE]
+Usage: python3 scripts/robust_mpc_checks.py [--cases NAME ...] [--label NAME] [--output FILE]
 """
 
 import argparse
@@ -72,18 +69,14 @@ CASES = {
     "disturbance_rejection": _shipped("disturbance_rejection"),
     "contact_model": _shipped("contact_model"),
     "obstacle_avoidance": _shipped("obstacle_avoidance"),
+    "pillar_turn": _shipped("pillar_turn"),
+    "leaning_wall": _shipped("leaning_wall"),
+    "table_edge": _shipped("table_edge"),
     "heavy_com_forward": _heavy,
     "heavy_com_sideways": _heavy_lateral,
     "early_obstacle_arms": _early_obstacle(True),
     "early_obstacle_ball_only": _early_obstacle(False),
 }
-
-
-def soften(scenario) -> None:
-    """The soft touch-downs on in `scenario` (see the module docstring)."""
-    scenario.contact.touch_down_speed = 0.2
-    scenario.arm_controller.engage_distance = 0.01
-    scenario.arm_controller.approach_damping = 60.0
 
 
 def measure(name, scenario) -> dict:
@@ -151,14 +144,10 @@ def main():
     parser.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks" / "robust_mpc_checks.json")
     parser.add_argument("--label", default="current", help="the key the rows go under (e.g. the commit measured)")
-    parser.add_argument("--soft-touch-downs", action="store_true", help="the soft touch-downs on (see above)")
     args = parser.parse_args()
     rows = []
     for name in args.cases:
-        scenario = CASES[name]()
-        if args.soft_touch_downs:
-            soften(scenario)
-        row = measure(name, scenario)
+        row = measure(name, CASES[name]())
         rows.append(row)
         print(json.dumps(row), flush=True)
     existing = json.loads(args.output.read_text()) if args.output.exists() else {}

@@ -177,7 +177,9 @@ def test_a_short_bilevel_trial_reports_solve_times_and_counters():
     # The initialization solve and one every 5 ms from 5 ms to 295 ms (the one at 0.3 s would take
     # effect in the step after the run ends).
     assert hybrid["ticks"] == 60
-    assert 0 <= hybrid["failures"] <= hybrid["ticks"]
+    assert 0 <= hybrid["failures"] <= hybrid["ticks"] and 0 <= hybrid["relaxed"] <= hybrid["ticks"]
+    # Every plant step's hand contact maxima (sim.contact_monitor): no wall reached in 0.3 s.
+    assert row["max_step_hand_force"] == 0.0 and row["max_touch_down_speed"] == 0.0
     times = row["run"]["solve_time"]["hybrid_mpc"]
     assert times["count"] == hybrid["ticks"] and 0 < times["median"] <= times["max"]
 

@@ -234,6 +234,9 @@ def _simulate(scenario: Scenario, success: SuccessCriteria, run_info: dict) -> d
         "min_wall_distance": summary.min_wall_distance,  # None without walls
         "max_commanded_hand_force": summary.max_commanded_hand_force,
         "max_contact_force": summary.max_contact_force,
+        # every plant step's (sim.contact_monitor), not the 5 ms samples'
+        "max_step_hand_force": summary.max_step_hand_force,
+        "max_touch_down_speed": summary.max_touch_down_speed,
         "impossible_contact": summary.impossible_contact,  # time, pair, force, penetration, bound; or None
         "final_position": summary.final_position,
         "stopped_at": summary.stopped_at,
@@ -309,7 +312,8 @@ class _Observer:
         return next((t for d, t in self._depth_times if d > depth), None)
 
     def counters(self) -> dict:
-        return {name: {"ticks": int(m.ticks), "failures": int(m.failures), "rejected": int(m.rejected)}
+        return {name: {"ticks": int(m.ticks), "failures": int(m.failures), "rejected": int(m.rejected),
+                       "relaxed": int(m.relaxed)}
                 for name, m in self._memories.items()}
 
     def solve_time_statistics(self) -> dict:
