@@ -530,6 +530,12 @@ def test_arm_controller_touch_down_state(shmoobot):
     assert per_command.GetUniquePeriodicDiscreteUpdateAttribute() is None
 
 
+def test_arm_controller_params_refuse_a_release_nearer_than_the_touch():
+    assert list(ArmControllerParams(touch_gap=0.01, release_gap=0.01).problems()) == []
+    ((key, _),) = ArmControllerParams(touch_gap=0.02, release_gap=0.01).problems()
+    assert key == "release_gap"
+
+
 def test_arm_controller_touch_down_times_hand_solved(shmoobot):
     """A hand within touch_gap (3 mm) starts a touch-down now, or keeps the one it has; beyond
     release_gap (1 cm) it has none; between, it keeps what it had."""

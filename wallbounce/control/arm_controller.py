@@ -30,9 +30,9 @@ class ArmControllerParams:
     # Soft touch-downs (with walls given; each part off on its own). Braking: a hand whose normal speed
     # towards a wall exceeds the braking profile v_b(g) = braking_speed + sqrt(2 braking_deceleration g)
     # at its sphere's gap g is held back along the normal by braking_damping times the excess, so that
-    # it slows at about braking_deceleration to meet the wall at braking_speed, whatever its impedance
-    # target does (the plan's hand, which the impedance pulls towards, reaches the wall at the
-    # contact's start wherever the measured hand is). 0 damping: off.
+    # it slows at about braking_deceleration to meet the wall at braking_speed, and its impedance's
+    # push towards the wall is dropped meanwhile (the plan's hand, which the impedance pulls towards,
+    # reaches the wall at the contact's start wherever the measured hand is). 0 damping: off.
     braking_speed: float = non_negative(0.02)  # m/s
     braking_deceleration: float = positive(4.0)  # m/s^2
     braking_damping: float = non_negative(300.0)  # N s/m
@@ -49,6 +49,7 @@ class ArmControllerParams:
     def problems(self):
         if self.release_gap < self.touch_gap:
             yield "release_gap", f"must not be less than touch_gap ({self.touch_gap})"
+
 
 class ArmController(LeafSystem):
     """Joint torques tau_i = J_i^T (f_imp,i - f_c,i) (+ the arm's gravity torques), for both arms.
