@@ -12,10 +12,13 @@ whose centre of mass is 2 cm off (its distance from the start 3 s after the shov
 appears earlier and nearer than in obstacle_avoidance.yaml, driving a little faster, with arm contacts
 and with the ball drive alone (arm_contacts: false).
 
-The soft touch-downs are the defaults (docs/architecture.md): the cases run as shipped.
+`--soft-touch-downs`: the cases with the soft touch-downs on (off by default, contact.params): the
+hybrid MPC's touch-down bound at 0.1 m/s (contact.touch_down_speed, with its postponed contacts), the
+arm controller's braking (braking_damping 300 N s/m) and its force ramp over 30 ms from the touch-down
+(force_ramp_time).
 
 Prints one JSON row a case and adds them, under --label, to docs/benchmarks/robust_mpc_checks.json.
-Usage: python3 scripts/robust_mpc_checks.py [--cases NAME ...] [--label NAME] [--output FILE]
+Usage: python3 scripts/robust_mpc_checks.py [--cases NAME ...] [--soft-touch-downs] [--label NAME] [--output FILE]
 """
 
 import argparse
@@ -77,6 +80,13 @@ CASES = {
     "early_obstacle_arms": _early_obstacle(True),
     "early_obstacle_ball_only": _early_obstacle(False),
 }
+
+
+def soften(scenario) -> None:
+    """The soft touch-downs on in `scenario` (see the module docstring)."""
+    scenario.contact.touch_down_speed = 0.1
+    scenario.arm_controller.braking_damping = 300.0
+    scenario.arm_controller.force_ramp_time = 0.03
 
 
 def measure(name, scenario) -> dict:
@@ -144,10 +154,14 @@ def main():
     parser.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks" / "robust_mpc_checks.json")
     parser.add_argument("--label", default="current", help="the key the rows go under (e.g. the commit measured)")
+    parser.add_argument("--soft-touch-downs", action="store_true", help="the soft touch-downs on (see above)")
     args = parser.parse_args()
     rows = []
     for name in args.cases:
-        row = measure(name, CASES[name]())
+        scenario = CASES[name]()
+        if args.soft_touch_downs:
+            soften(scenario)
+        row = measure(name, scenario)
         rows.append(row)
         print(json.dumps(row), flush=True)
     existing = json.loads(args.output.read_text()) if args.output.exists() else {}

@@ -204,9 +204,9 @@ def test_mode_switch_rewrites_bounds_only(model, solver):
     assert structure() == before  # the other arm's contact binds as many rows: the same layout
 
 
-def _closed_loop(model, params, schedule, contact=CONTACT):
+def _closed_loop(model, params, schedule):
     """(simulator, mpc, mpc context): the hybrid MPC closing the loop through the SRB model."""
-    mpc = HybridMpc(model, WALL, contact, params)
+    mpc = HybridMpc(model, WALL, CONTACT, params)
     simulator, context = model_in_the_loop(mpc, srb_model_plant(model, moving_state(model)), REFERENCE, schedule)
     return simulator, mpc, context
 
@@ -242,14 +242,11 @@ def test_the_active_set_qp_finds_tight_piqps_minimisers_on_closed_loop_qps(model
     the median to 2e-5 (nearer than PIQP at the real-time tolerance gets to the tight minimiser), and
     it converges on nearly all of them. (Against Clarabel at 1e-11 it agreed to 1e-9 in the median,
     tight PIQP to 1e-5.) With TrackingWeights' arm weight (0.6), not the controller's 0.3
-    (CONTROLLER_ARM_WEIGHT), on whose QPs of this run the largest difference was 1.5e-2. Without the
-    touch-down bound (the QPs this test was written on): with it the run's QPs differ, the active set
-    reaches its iteration cap on a few more (PIQP answers them, at the real-time tolerance, which is
-    what then differs from the tight minimiser)."""
+    (CONTROLLER_ARM_WEIGHT), on whose QPs of this run the largest difference was 1.5e-2."""
     import dataclasses
 
     params = dataclasses.replace(hybrid_mpc_params(), solver="piqp", weights=TrackingWeights())
-    simulator, mpc, _ = _closed_loop(model, params, FIG6_SCHEDULE, ContactParams(touch_down_speed=None))
+    simulator, mpc, _ = _closed_loop(model, params, FIG6_SCHEDULE)
     sqp, qps, real_time = mpc._sqp, [], []
 
     def recording(x0, x, u, rho):

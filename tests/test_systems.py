@@ -486,8 +486,8 @@ def test_arm_controller_nan_gives_zero_torque(shmoobot):
     assert controller.guard.count == 1
 
 
-# Soft touch-downs with the defaults' braking (0.02 m/s at the wall, 4 m/s^2, 300 N s/m) and 30 ms ramp.
-SOFT = ArmControllerParams(compensate_gravity=False)
+# Soft touch-downs (off by default): braking to 0.02 m/s at the wall at 4 m/s^2 (300 N s/m), 30 ms ramp.
+SOFT = ArmControllerParams(compensate_gravity=False, braking_damping=300.0, force_ramp_time=0.03)
 # The hand-solved torques of a 20 N feed-forward on the left hand, arms straight down (above).
 FULL_FEED_FORWARD = np.array([-11.2, 0.0, -5.6, 0, 0, 0])
 
