@@ -101,7 +101,7 @@ def test_gaps_are_scene_graphs_distances_upright_and_bound_them_leaning(model, p
         x[:, layout.POSITION] = np.column_stack([rng.uniform(-0.2, 0.05, 20), rng.uniform(-1, 1, 20)])
         x[:, layout.PITCH] = lean  # about the body's y: toward +x (the wall) at yaw 0
         x[:, layout.YAW] = 0.0
-        gaps = clearance.gaps(model, WALL, x)
+        gaps = clearance.gaps(model, WALL, x, 0.0)[:, clearance.BODY]
         for xk, gap in zip(x, gaps):
             query = _set_pose(plant_with_wall, xk)
             column_distance = query.ComputeSignedDistancePairClosestPoints(column, wall).distance
@@ -135,22 +135,36 @@ def _cases(model, rng):
         yield name, environment, x
 
 
-def test_gap_jacobians_match_the_complex_step(model):
+@pytest.mark.parametrize("role", ["wall", "obstacle"])
+def test_gap_jacobians_match_the_complex_step(model, role):
+    """Each case's shapes as contact surfaces (walls: the hands' gaps FAR, they push on walls) and as
+    obstacles (present from 0 s: the hands kept clear of them too)."""
     rng = np.random.default_rng(3)
-    near = 0
+    near = near_hands = 0
     for name, environment, x in _cases(model, rng):
-        gaps, jacobian = clearance.gaps_and_jacobians(model, environment, x)
-        expected, (E_x,) = complex_step_jacobian(lambda xx: clearance.gaps(model, environment, xx), x)
+        if role == "obstacle":
+            environment = Environment([], [(shape, 0.0) for shape in environment.walls])
+        gaps, jacobian = clearance.gaps_and_jacobians(model, environment, x, 1.0)
+        expected, (E_x,) = complex_step_jacobian(lambda xx: clearance.gaps(model, environment, xx, 1.0), x)
         np.testing.assert_allclose(gaps, expected, rtol=0, atol=1e-12, err_msg=name)
         np.testing.assert_allclose(jacobian, E_x, rtol=0, atol=1e-9, err_msg=name)
+        body, hands = jacobian[:, clearance.BODY], jacobian[:, clearance.HANDS]
+        if name == "no shapes" or role == "wall":
+            assert np.all(gaps[:, clearance.HANDS] == clearance.FAR) and np.all(hands == 0.0)
+        else:
+            # A hand moves with the pose and its own arm's joints.
+            assert np.abs(hands[:, 0, layout.ARM_POSITIONS][:, :3]).max() > 0.1, name
+            assert np.all(hands[:, 0, layout.ARM_POSITIONS][:, 3:] == 0.0)
+            near_hands += int(np.sum(gaps[:, clearance.HANDS] < 0.1))
         if name == "no shapes":
             assert np.all(gaps == clearance.FAR) and np.all(jacobian == 0.0)
         else:
-            # Only the pose moves a sphere; the column's spheres turn with the lean.
-            assert np.all(np.delete(jacobian, np.r_[layout.POSITION, layout.EULER], axis=2) == 0.0)
-            assert np.abs(jacobian[:, 1:, layout.PITCH]).max() > 0.1, name
-            near += int(np.sum(gaps < 0.03))
+            # Only the pose moves a body sphere; the column's spheres turn with the lean.
+            assert np.all(np.delete(body, np.r_[layout.POSITION, layout.EULER], axis=2) == 0.0)
+            assert np.abs(body[:, 1:, layout.PITCH]).max() > 0.1, name
+            near += int(np.sum(gaps[:, clearance.BODY] < 0.03))
     assert near >= 20  # many spheres within the clearance or inside a shape
+    assert role == "wall" or near_hands >= 10
 
 
 def _heading_for_the_wall(model):
@@ -170,7 +184,7 @@ def test_the_hybrid_plan_keeps_the_column_clear_of_the_wall(model):
     guess = warm_start(None, times, x0, problem.num_inputs, problem)
     x, u, info = RealTimeSqp(problem, mpc.params.sqp, mpc.params.solver).solve_to_convergence(x0, *guess, 1e-6, 200)
     assert info.success, info.status
-    gaps = clearance.gaps(model, WALL, x)
+    gaps = clearance.gaps(model, WALL, x, 0.0)
     clear = ContactParams().body_clearance
     assert gaps[1:].min() >= clear - 1e-6  # every knot after the measurement
     assert gaps[-1].min() < clear + 0.01  # it drove up to the clearance: the row is what stopped it
@@ -191,11 +205,11 @@ def test_a_tick_already_too_near_is_solved_elastically(model):
     memory = mpc.advance(mpc.initial_memory(), inputs, converge=True)  # as the first tick of a run
     assert (memory.status, memory.failures, memory.relaxed) == (STATUS_RELAXED, 0, 1)
     relaxation = memory.plan.clearance_relaxation
-    assert relaxation.shape == (mpc.problem.num_intervals, srb.NUM_BODY_SPHERES) and relaxation.min() > -1e-9
+    assert relaxation.shape == (mpc.problem.num_intervals, clearance.NUM_SPHERES) and relaxation.min() > -1e-9
     assert memory.max_relaxation == pytest.approx(relaxation.max()) and relaxation.max() > 0.01
     assert np.abs(memory.plan.relaxation).max() < 1e-6  # the arms' rows held
     # The relaxation is what the plan's gaps lack: the gap plus its slack meets the clearance.
-    gaps = clearance.gaps(model, WALL, memory.plan.states[1:])
+    gaps = clearance.gaps(model, WALL, memory.plan.states[1:], 0.0)
     assert np.all(gaps[1:] + relaxation[1:] >= clear - 1e-4)
     # Standing still 10 cm clear, the next tick is solved hard.
     still = srb.upright_states(model, [FACE_X - model.body_spheres[1, 3] - 0.1, 0.0], [0.0, 0.0], yaw=np.pi)[0]
@@ -215,7 +229,82 @@ def test_the_contact_implicit_draft_keeps_the_column_clear_by_its_penalty(model)
         guess = warm_start(None, times, x0, problem.num_inputs, problem)
         x, u, info = RealTimeSqp(problem, params.sqp, params.solver).solve_to_convergence(x0, *guess, 1e-5, 300)
         assert info.success, info.status
-        least[weight] = clearance.gaps(model, WALL, x)[:, 1:].min()
+        least[weight] = clearance.gaps(model, WALL, x, 0.0)[:, 1:].min()
     clear = ContactParams().body_clearance
     assert least[0.0] < 0.0  # unpenalised, the draft drives the column into the wall, ...
     assert least[ContactParams().clearance_weight] > clear - 0.015  # ... penalised, it stops short
+
+
+# The robot upright at the origin, its hands 0.36 m ahead and 0.26 m to the sides, asked to hold 0.3 m
+# ahead: over the horizon its plans move it about 0.13 m on. PILLAR, between the hands, is 0.10 m from
+# its column, HAND_BOX (at the left hand's height and side only: the column and the ball pass it 0.06 m
+# clear or more) 0.07 m from its left hand.
+PILLAR = ContactShape.at("cylinder", (0.08, 2.0), RigidTransform([0.30, 0.0, 1.0]))
+HAND_BOX = ContactShape.at("box", (0.2, 0.22, 0.3), RigidTransform([0.56, 0.29, 0.55]))
+APPEARS = 1.0  # s: the obstacles of the tests below appear then
+
+
+def _solve(problem, x0, reference, tick_time, tolerance, iterations):
+    """A tick at `tick_time` (s) solved to convergence from the cold start: the plan's states."""
+    times = tick_time + problem.params.dt * np.arange(problem.num_intervals + 1)
+    problem.set_reference(reference_states(reference, times, 0.0))
+    problem.set_time(tick_time)
+    if hasattr(problem, "set_schedule"):
+        problem.set_schedule(ContactSchedule(), times)
+    guess = warm_start(None, times, x0, problem.num_inputs, problem)
+    x, _, info = RealTimeSqp(problem, problem.params.sqp, problem.params.solver).solve_to_convergence(
+        x0, *guess, tolerance, iterations)
+    assert info.success, info.status
+    return x
+
+
+def _obstacle_cases():
+    """(name, environment, the clearance spheres watched): PILLAR as an obstacle (the ball drive
+    alone's environment: no contact surface), the column watched; HAND_BOX beside the wall WALL_BOX,
+    the left hand watched; both appearing at APPEARS."""
+    yield "body", Environment([], [(PILLAR, APPEARS)]), clearance.BODY
+    yield "hand", Environment([WALL_BOX], [(HAND_BOX, APPEARS)]), slice(srb.NUM_BODY_SPHERES, srb.NUM_BODY_SPHERES + 1)
+
+
+@pytest.mark.parametrize("mpc", ["hybrid", "contact_implicit"])
+def test_the_plans_keep_clear_of_an_obstacle_once_it_is_present_and_not_before(model, mpc):
+    """A tick after the obstacle appeared plans the column (the left hand) short of it: the hybrid MPC
+    by its rows (to the clearance, knots 1 to N), the contact-implicit MPC by its penalty (a stage
+    cost: within 1.5 cm of it at knots 1 to N - 1); a tick before does not know of it, and its plan
+    goes into it."""
+    x0, reference = srb.upright_states(model, [0.0, 0.0], [0.0, 0.0])[0], hold_position([0.3, 0.0])
+    for name, environment, watched in _obstacle_cases():
+        clear = clearance.margins(ContactParams())[watched].min()  # the body's 3 cm, a hand's 1 cm
+        least = {}
+        for tick_time in (APPEARS - 0.5, APPEARS + 0.5):
+            if mpc == "hybrid":
+                problem = HybridMpc(model, environment, ContactParams()).problem
+                x = _solve(problem, x0, reference, tick_time, 1e-6, 200)
+            else:
+                problem = ContactImplicitProblem(model, environment, ContactParams(), contact_implicit_mpc_params())
+                x = _solve(problem, x0, reference, tick_time, 1e-5, 300)
+            knots = slice(1, None) if mpc == "hybrid" else slice(1, -1)
+            least[tick_time] = clearance.gaps(model, environment, x, APPEARS)[knots, watched].min()
+        assert least[APPEARS - 0.5] < 0.0, name  # not known yet: planned through it
+        if mpc == "hybrid":
+            assert clear - 1e-6 <= least[APPEARS + 0.5] < clear + 0.01, name  # stopped at the clearance
+        else:
+            assert least[APPEARS + 0.5] > clear - 0.015, name
+
+
+def test_a_clearance_row_that_sees_no_shape_is_left_free(model):
+    """The hybrid rows of the body (walls present) are bounded from stage 1 on; the hands' only once an
+    obstacle is present (before, their gap is FAR with a zero Jacobian: a bounded row of zeros, which
+    made the QP solvers' answers worse, tests/test_hybrid_mpc.py); with no shape at all neither."""
+    from wallbounce.mpc.hybrid_mpc import BODY_SPHERE_ROWS, HAND_ROWS
+
+    clear, hand = ContactParams().body_clearance, ContactParams().hand_clearance
+    for environment, time, body, hands in ((Environment([WALL_BOX], [(HAND_BOX, APPEARS)]), 0.5, clear, -np.inf),
+                                           (Environment([WALL_BOX], [(HAND_BOX, APPEARS)]), 1.5, clear, hand),
+                                           (Environment([]), 0.0, -np.inf, -np.inf)):
+        problem = HybridMpc(model, environment, ContactParams()).problem
+        problem.set_time(time)
+        lower, upper = problem.path_bounds()
+        assert np.all(lower[1:, BODY_SPHERE_ROWS] == body) and np.all(lower[1:, HAND_ROWS] == hands), time
+        assert np.all(lower[0, BODY_SPHERE_ROWS.start:HAND_ROWS.stop] == -np.inf)
+        assert np.all(upper[:, BODY_SPHERE_ROWS.start:HAND_ROWS.stop] == np.inf)

@@ -298,13 +298,14 @@ def test_hybrid_rows_chained_through_the_dynamics_match_the_direct_jacobian(mode
     dt = problem.dt
     g_direct, (Gx_direct, Gu_direct) = complex_step_jacobian(
         lambda xx, uu: np.concatenate([hybrid.constraint_values(model, PARAMS, environment, xx, uu, dt).reshape(
-            len(xx), -1), clearance.stage_gaps(model, environment, xx, uu, dt)], axis=1),
+            len(xx), -1), clearance.stage_gaps(model, environment, xx, uu, dt, 0.0)], axis=1),
         x, u)
     np.testing.assert_allclose(g, g_direct, rtol=0, atol=1e-12)
     np.testing.assert_allclose(Gx, Gx_direct, rtol=0, atol=1e-9 * np.abs(Gx_direct).max())
     np.testing.assert_allclose(Gu, Gu_direct, rtol=0, atol=1e-9 * np.abs(Gu_direct).max())
     assert np.abs(Gx[:, :, layout.BASE_MOMENTUM]).max() > 0.1  # the momenta reach the rows via the dynamics
-    assert np.abs(Gx[:, -srb.NUM_BODY_SPHERES:, layout.EULER]).min() > 0.0  # the body's gaps turn with it
+    body = slice(-clearance.NUM_SPHERES, -clearance.NUM_SPHERES + srb.NUM_BODY_SPHERES)
+    assert np.abs(Gx[:, body, layout.EULER]).min() > 0.0  # the body's gaps turn with it
     stage = [3]
     g_stage, Gx_stage, _ = problem.path_constraints(x[stage], u[stage], stages=stage)
     np.testing.assert_allclose(Gx_stage[0], Gx[3], rtol=0, atol=1e-12)

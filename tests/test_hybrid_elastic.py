@@ -94,7 +94,7 @@ def test_relaxed_rows_and_their_jacobians_match_the_complex_step(model):
     def relaxed(xx, uu):
         u_hybrid = uu[:, :HybridInput.SIZE]
         rows = hybrid.constraint_values(model, CONTACT, WALL, xx, u_hybrid, elastic.dt).reshape(len(xx), -1)
-        body = clearance.stage_gaps(model, WALL, xx, u_hybrid, elastic.dt)
+        body = clearance.stage_gaps(model, WALL, xx, u_hybrid, elastic.dt, 0.0)
         return np.concatenate([rows, body], axis=1) + uu[:, hybrid_slack.SLACKS] @ S.T
 
     expected, (E_x, E_u) = complex_step_jacobian(relaxed, x, u)
@@ -106,10 +106,10 @@ def test_relaxed_rows_and_their_jacobians_match_the_complex_step(model):
     np.testing.assert_array_equal(G_u[:, hybrid.GAP, HybridInput.SIZE + gap_plus:HybridInput.SIZE + gap_plus + 2],
                                   np.tile([1.0, -1.0], (n, 1)))
     # ... and each body slack one clearance row by +1 (one-sided: the slacks are non-negative).
-    body_rows = slice(hybrid_slack.NUM_ROWS - srb.NUM_BODY_SPHERES, hybrid_slack.NUM_ROWS)
+    body_rows = slice(hybrid_slack.NUM_ROWS - clearance.NUM_SPHERES, hybrid_slack.NUM_ROWS)
     np.testing.assert_array_equal(G_u[:, body_rows, HybridInput.SIZE + hybrid_slack.NUM_ARM_SLACKS:],
-                                  np.broadcast_to(np.eye(srb.NUM_BODY_SPHERES), (n, srb.NUM_BODY_SPHERES,
-                                                                                 srb.NUM_BODY_SPHERES)))
+                                  np.broadcast_to(np.eye(clearance.NUM_SPHERES), (n, clearance.NUM_SPHERES,
+                                                                                  clearance.NUM_SPHERES)))
 
 
 def test_where_the_hard_rows_can_be_met_the_elastic_twin_gives_the_same_plan(model):

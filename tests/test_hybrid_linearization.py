@@ -113,6 +113,45 @@ def test_equals_numpy_with_no_walls_and_far_from_them(model):
             assert np.allclose(gap, 1e3, rtol=0, atol=1e-12) and np.all(G_x[:, 3] == 0.0)  # no wall: inert
 
 
+def test_equals_numpy_with_obstacles_before_and_after_they_appear(model):
+    """A wall and two obstacles (a box at the hands' height, a pillar), appearing at 1 s and 2 s: at
+    each tick time the compiled rows equal the numpy ones, in one compiled call and with the
+    SceneGraph's query between the passes; the clearance rows see an obstacle from its appear time
+    (the hands' only the obstacles), the contact rows only ever the wall."""
+    rng = np.random.default_rng(6)
+    wall = BoxFootprint.from_segment((0.6, -1.0), (0.6, 1.0), 0.2, 2.0)
+    box = ContactShape.at("box", (0.3, 0.3, 0.4), RigidTransform([0.0, 0.5, 0.5]))
+    pillar = ContactShape.at("cylinder", (0.1, 2.0), RigidTransform([-0.35, 0.0, 1.0]))
+    environment = Environment([wall], [(box, 1.0), (pillar, 2.0)])
+    problem = _problem(model, environment)
+    n = problem.num_intervals
+    x = _hands_at(model, rng, n, [(0.42, 0.0), (0.0, 0.4), (-0.2, 0.0)])
+    u = _inputs(rng, n)
+    body, hands = slice(2 * hybrid_linearization.ROWS, 2 * hybrid_linearization.ROWS + srb.NUM_BODY_SPHERES), \
+        slice(2 * hybrid_linearization.ROWS + srb.NUM_BODY_SPHERES, hybrid_linearization.PATH_ROWS)
+    rows = {}
+    for time in (0.0, 1.0, 1.5, 2.5):
+        problem.set_time(time)
+        (_, _, _), rows[time] = _assert_same(problem, x, u)
+        environment.primitive = False  # the query's path
+        try:
+            queried = hybrid_linearization.linearize(problem._compiled, x, u[:, :HybridInput.SIZE], problem._dts[:, 0],
+                                                     time)
+        finally:
+            environment.primitive = True
+        hard = hybrid_linearization.linearize(problem._compiled, x, u[:, :HybridInput.SIZE], problem._dts[:, 0], time)
+        for name, a, b in zip(NAMES[3:], hard[1], queried[1]):
+            np.testing.assert_allclose(a, b, rtol=0, atol=1e-11 * max(1.0, np.abs(b).max()), err_msg=name)
+    slacks = u[:, hybrid_slack.SLACKS] @ hybrid_slack.slack_matrix().T
+    gaps = {time: g - slacks for time, (g, _, _) in rows.items()}
+    np.testing.assert_array_equal(gaps[0.0][:, :body.start], gaps[2.5][:, :body.start])  # the contact rows
+    assert np.all(gaps[0.0][:, hands] == 1e3)  # no obstacle yet, and the wall is none to a hand
+    assert np.all(gaps[1.0][:, body] <= gaps[0.0][:, body]) and np.any(gaps[1.0][:, body] < gaps[0.0][:, body])
+    assert np.all(gaps[1.0][:, hands] < 1e3) and np.any(gaps[1.0][:, hands] < 0.05)
+    np.testing.assert_array_equal(gaps[1.5], gaps[1.0])
+    assert np.any(gaps[2.5][:, body] < gaps[1.0][:, body])
+
+
 def test_equals_numpy_with_uneven_stages_and_another_friction(model):
     # The hybrid MPC warps its knots onto the schedule's events: stages differ in length.
     rng = np.random.default_rng(4)

@@ -153,6 +153,36 @@ def test_a_system_is_rebuilt_for_its_worker_from_its_recipe(model):
     assert all(a is b for a, b in zip(arguments, mpc.shared_values()))  # the arguments first, themselves
 
 
+@pytest.mark.parametrize("cls", [HybridMpc, ContactImplicitMpc])
+def test_a_system_rebuilt_from_its_pickled_recipe_sees_its_obstacles_from_their_appear_times(model, cls):
+    """The recipe as a worker gets it (pickled): the rebuilt MPC's environment has the obstacle and its
+    appear time, and its ticks before and after that time give the same plans as the original's;
+    after it they differ from those of an MPC without the obstacle (the plan keeps clear of it)."""
+    import pickle
+
+    from pydrake.math import RigidTransform
+
+    from wallbounce.contact.geometry import ContactShape
+
+    pillar = ContactShape.at("cylinder", (0.08, 2.0), RigidTransform([0.3, 0.0, 1.0]))  # 0.1 m ahead of the column
+    environment = Environment(WALL.walls, [(pillar, 0.05)])
+    params = HYBRID if cls is HybridMpc else None
+    original = cls(model, environment, CONTACT, params, WorkerExecutor())
+    rebuilt_cls, arguments = pickle.loads(pickle.dumps(original.worker_recipe()))
+    rebuilt = rebuilt_cls(*arguments)
+    assert rebuilt.problem.environment.obstacles == [(pillar, 0.05)]
+    without = cls(model, WALL, CONTACT, params)
+    x0 = srb.upright_states(model, [0.0, 0.0], [0.5, 0.0])[0]
+    reference = hold_position([0.3, 0.0])
+    ports = {"schedule": ContactSchedule(), "draft": None} if cls is HybridMpc else {}
+    for time, differs in ((0.0, False), (0.1, True)):
+        inputs = TickInputs(time, x0, reference, ports)
+        plans = [system.advance(system.initial_memory(), inputs, converge=True).plan for system in
+                 (original, rebuilt, without)]
+        np.testing.assert_array_equal(plans[0].states, plans[1].states)
+        assert (not np.array_equal(plans[0].states, plans[2].states)) == differs, time
+
+
 def test_an_executor_serves_one_system(model):
     executor = InlineExecutor()
     system = HybridMpc(model, WALL, executor=executor)

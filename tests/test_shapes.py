@@ -6,6 +6,7 @@ Drake's RigidTransform), central differences of the query itself for the gradien
 derivative and the frame's derivatives, and the plant's own SceneGraph for a Scene's shapes.
 """
 
+import dataclasses
 import pickle
 
 import numpy as np
@@ -239,6 +240,61 @@ def test_a_scene_gives_the_plant_the_shapes_the_controllers_query(shapes):
         inside = inside[_analytic_distance(wall.contact_shape, inside) < 0]
         box = ContactShape.from_footprint(wall.footprint)
         assert np.all(_analytic_distance(box, inside) <= 1e-12)
+
+
+def test_a_scenes_obstacles_are_seen_from_their_appear_times(shapes):
+    """Every query of a Scene's field against the plant's SceneGraph (all of the scene's shapes
+    registered): the nearest of the geometries the query sees, at times before, between and after the
+    obstacles' appear times; through the closed forms, through the environment's own SceneGraph, and
+    in the ball drive's field (every shape an obstacle)."""
+    from wallbounce.contact.compiled_geometry import PRESENT, PRESENT_OBSTACLES, SURFACES
+
+    def at(kind, xyz):
+        return dataclasses.replace(shapes[kind], translation=xyz)
+
+    scene = Scene(walls=(SceneShape("wall", at("box", (1.0, 0.0, 0.5))),
+                         SceneShape("pillar", at("cylinder", (-1.0, 0.0, 0.5)))),
+                  obstacles=(SceneShape("ball", at("sphere", (0.0, 1.0, 0.5)), 0.5),
+                             SceneShape("capsule", at("capsule", (0.0, -1.0, 0.5)), 1.5)))
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlantSceneGraph(builder, time_step=0.001)
+    names = scene.register(plant).names
+    plant.Finalize()
+    diagram = builder.Build()
+    query = scene_graph.get_query_output_port().Eval(scene_graph.GetMyContextFromRoot(diagram.CreateDefaultContext()))
+    points = np.random.default_rng(10).uniform(-1.8, 1.8, (80, 3))
+    appear = {"wall": 0.0, "pillar": 0.0, "ball": 0.5, "capsule": 1.5}
+    walls = {"wall", "pillar"}
+    seen_by = {(SURFACES, True): lambda name, t: name in walls,
+               (PRESENT, True): lambda name, t: appear[name] <= t,
+               (PRESENT_OBSTACLES, True): lambda name, t: appear[name] <= t and name not in walls,
+               (SURFACES, False): lambda name, t: False,
+               (PRESENT, False): lambda name, t: appear[name] <= t,
+               (PRESENT_OBSTACLES, False): lambda name, t: appear[name] <= t}
+    order = ["wall", "pillar", "ball", "capsule"]  # the environments' shape order
+    for contacts, environment in ((True, scene.environment), (False, scene.drive_environment)):
+        for (select, with_walls), sees in seen_by.items():
+            if with_walls != contacts:
+                continue
+            for t in (0.0, 0.49, 0.5, 1.0, 1.5, 3.0):
+                seen = [n for n in order if sees(n, t)]
+                assert environment.selection(select, t).tolist() == [n in seen for n in order]
+                for path in (environment.query, environment.scene_graph_query):
+                    distance, gradient, index = path(points, select, t)
+                    if not seen:
+                        assert np.all(np.isinf(distance)) and np.all(index == -1)
+                        continue
+                    for p, d, g, i in zip(points, distance, gradient, index):
+                        nearest = min((r for r in query.ComputeSignedDistanceToPoint(p) if names[r.id_G] in seen),
+                                      key=lambda r: r.distance)
+                        assert (order[i], d) == (names[nearest.id_G], pytest.approx(nearest.distance, abs=1e-12))
+                        np.testing.assert_allclose(g, nearest.grad_W, atol=1e-12)
+    # Pickled (as a worker gets it) with its obstacles and their appear times.
+    copy = pickle.loads(pickle.dumps(scene.environment))
+    assert copy.obstacles == scene.environment.obstacles
+    np.testing.assert_array_equal(copy.shape_table, scene.environment.shape_table)
+    for a, b in zip(copy.query(points, PRESENT, 1.0), scene.environment.query(points, PRESENT, 1.0)):
+        np.testing.assert_array_equal(a, b)
 
 
 # --- surfaces at any angle -------------------------------------------------------------------------

@@ -1,28 +1,37 @@
-"""Whole-body clearance: the ball and the column kept a margin from every shape of the environment.
+"""Whole-body clearance: the ball, the column and the hands kept a margin from the shapes they must not touch.
 
-The hands have contact rows (contact.hybrid, contact.soft); the rest of the robot is the ball and the
-column, as spheres (srb.SrbParameters.body_spheres, rows [c_B (3), radius]: the ball and spheres along
-the column's axis). Sphere j of state x is centred at
+The hands have contact rows against the contact surfaces (contact.hybrid, contact.soft); the rest of
+the robot is the ball and the column, as spheres (srb.SrbParameters.body_spheres, rows [c_B (3),
+radius]: the ball and spheres along the column's axis). Sphere j of state x is centred at
     c_j(x) = [p_x, p_y, r_ball] + R_WB(psi, theta, phi) c_B,j          (world, m)
-and its gap is D(c_j) - radius_j (geometry.Environment's signed distance to every shape it holds; the
-floor is not one of them, the ball rolls on it by its joints). In a scenario that is the MPCs'
-environment, `Scene.environment`: the walls and surfaces, none with arm contacts off; obstacles that
-appear later reach only the reference planner, whose footprints route the path round them. Both MPCs ask
-gap_j >= ContactParams.body_clearance: the hybrid MPC as linearised rows at the end of each stage,
-x_{k+1} = x_k + dt f(x_k, u_k) (where its gap row is taken), relaxed only by its elastic twin
-(mpc.hybrid_slack); the contact-implicit MPC as a penalty on the gaps below the clearance
-(`shortfall`). With no shapes a gap is inf, which only ever meets ">=": it is reported as 1 km, which
-is exact there.
+and its gap is D(c_j) - radius_j, D the environment's signed distance to every shape present at the
+time (geometry.Environment, select PRESENT: the walls and the obstacles that have appeared; the floor
+is not one of them, the ball rolls on it by its joints). The hands, spheres of the arms' hand_radius
+at FK(x), are kept clear the same way of the obstacles present (select PRESENT_OBSTACLES: they push on
+the walls, so a wall is no obstacle to them). The clearance spheres are the body's NUM_BODY_SPHERES,
+then the NUM_ARMS hands: NUM_SPHERES gaps a state. In a scenario the environment is
+`Scene.environment` (with arm contacts off `Scene.drive_environment`, whose walls are obstacles too),
+and the time is the MPC tick's: an obstacle is seen from the tick at which it has appeared, as the
+reference planner sees it. Both MPCs ask gap_j >= ContactParams.body_clearance (hand_clearance for a
+hand; `margins`): the hybrid MPC as
+linearised rows at the end of each stage, x_{k+1} = x_k + dt f(x_k, u_k) (where its gap row is
+taken), relaxed only by its elastic twin (mpc.hybrid_slack); the contact-implicit MPC as a penalty on
+the gaps below the clearance (`shortfall`). With no shapes a gap is inf, which only ever meets ">=":
+it is reported as 1 km, which is exact there.
 All functions are batched over states (n, 16); those that say so are complex-step safe.
 """
 
 import numpy as np
 
+from wallbounce.contact.compiled_geometry import PRESENT, PRESENT_OBSTACLES
 from wallbounce.contact.geometry import Environment
 from wallbounce.model import layout, srb
 
 # A gap with no shape in the scene (inf) as a finite value: it only ever meets ">= clearance".
 FAR = 1e3
+# The clearance spheres: the body's, then the hands.
+NUM_SPHERES = srb.NUM_BODY_SPHERES + layout.NUM_ARMS
+BODY, HANDS = slice(0, srb.NUM_BODY_SPHERES), slice(srb.NUM_BODY_SPHERES, NUM_SPHERES)
 
 
 def sphere_centres(model: srb.SrbParameters, x: np.ndarray, kinematics: srb.Kinematics | None = None) -> np.ndarray:
@@ -44,32 +53,57 @@ def centre_jacobians(model: srb.SrbParameters, x: np.ndarray, kinematics: srb.Ki
     return J
 
 
-def gaps(model: srb.SrbParameters, environment: Environment, x: np.ndarray) -> np.ndarray:
-    """gap_j = D(c_j) - radius_j (n, NUM_BODY_SPHERES), m, FAR with no shapes; complex safe."""
-    centres = sphere_centres(model, x)
-    n, count = centres.shape[:2]
-    distance = np.reshape(environment.signed_distance(centres.reshape(-1, 3)), (n, count))
-    return np.where(np.isinf(distance.real), FAR, distance - model.body_spheres[:, 3])
+def _gap(distance, radius):
+    """D - radius, FAR where D is inf (no shape seen)."""
+    return np.where(np.isinf(distance.real), FAR, distance - radius)
 
 
-def gaps_and_jacobians(model: srb.SrbParameters, environment: Environment, x: np.ndarray):
-    """(`gaps` (n, B), d gaps / dx (n, B, 16)) at real states: the field's gradient at each centre
-    (its unit normal, zero with no shapes) through `centre_jacobians`."""
+def gaps(model: srb.SrbParameters, environment: Environment, x: np.ndarray, time: float) -> np.ndarray:
+    """(n, NUM_SPHERES) m: the body spheres' gaps D(c_j) - radius_j to every shape present at `time`
+    (s), then the hands' to the obstacles present then; FAR with none; complex safe."""
     kinematics = srb.Kinematics(model, x)
     centres = sphere_centres(model, x, kinematics)
+    hands = srb.hand_positions(model, x, kinematics)
     n, count = centres.shape[:2]
-    distance, gradient, _ = environment.query(centres.reshape(-1, 3))
-    distance, gradient = distance.reshape(n, count), gradient.reshape(n, count, 3)
-    values = np.where(np.isinf(distance), FAR, distance - model.body_spheres[:, 3])
-    return values, np.einsum("nbi,nbix->nbx", gradient, centre_jacobians(model, x, kinematics))
+    body = np.reshape(environment.signed_distance(centres.reshape(-1, 3), PRESENT, time), (n, count))
+    hand = np.reshape(environment.signed_distance(hands.reshape(-1, 3), PRESENT_OBSTACLES, time), (n, -1))
+    return np.concatenate([_gap(body, model.body_spheres[:, 3]), _gap(hand, model.arms.hand_radius)], axis=1)
 
 
-def stage_gaps(model: srb.SrbParameters, environment: Environment, x: np.ndarray, u: np.ndarray, dt) -> np.ndarray:
-    """`gaps` (n, B) at the stages' ends x + dt f(x, u), for states x (n, 16), hybrid inputs u (n, 15)
-    and the interval dt (s; a number, or (n, 1)); complex safe (the hybrid rows' reference)."""
-    return gaps(model, environment, x + dt * srb.dynamics(model, x, u))
+def gaps_and_jacobians(model: srb.SrbParameters, environment: Environment, x: np.ndarray, time: float):
+    """(`gaps` (n, NUM_SPHERES), d gaps / dx (n, NUM_SPHERES, 16)) at real states: the field's gradient
+    at each centre (its unit normal, zero with no shapes) through `centre_jacobians` and the hands'
+    (srb.hand_jacobians)."""
+    kinematics = srb.Kinematics(model, x)
+    centres = sphere_centres(model, x, kinematics)
+    hands, hands_x = srb.hand_jacobians(model, x, kinematics)
+    n, count = centres.shape[:2]
+    distance, gradient, _ = environment.query(centres.reshape(-1, 3), PRESENT, time)
+    hand_distance, hand_gradient, _ = environment.query(hands.reshape(-1, 3), PRESENT_OBSTACLES, time)
+    values = np.concatenate([_gap(distance.reshape(n, count), model.body_spheres[:, 3]),
+                             _gap(hand_distance.reshape(n, -1), model.arms.hand_radius)], axis=1)
+    jacobians = np.concatenate([
+        np.einsum("nbi,nbix->nbx", gradient.reshape(n, count, 3), centre_jacobians(model, x, kinematics)),
+        np.einsum("nbi,nbix->nbx", hand_gradient.reshape(n, -1, 3), hands_x)], axis=1)
+    return values, jacobians
 
 
-def shortfall(gap: np.ndarray, clearance: float) -> np.ndarray:
-    """min(gap - clearance, 0) (m): how far each sphere is nearer than the clearance, 0 beyond it."""
+def stage_gaps(model: srb.SrbParameters, environment: Environment, x: np.ndarray, u: np.ndarray, dt,
+               time: float) -> np.ndarray:
+    """`gaps` (n, NUM_SPHERES) at the stages' ends x + dt f(x, u), for states x (n, 16), hybrid inputs
+    u (n, 15), the interval dt (s; a number, or (n, 1)) and the shapes present at `time` (s); complex
+    safe (the hybrid rows' reference)."""
+    return gaps(model, environment, x + dt * srb.dynamics(model, x, u), time)
+
+
+def margins(contact) -> np.ndarray:
+    """(NUM_SPHERES,) m: each clearance sphere's margin, ContactParams.body_clearance for the body's
+    and hand_clearance for the hands."""
+    return np.concatenate([np.full(srb.NUM_BODY_SPHERES, contact.body_clearance),
+                           np.full(layout.NUM_ARMS, contact.hand_clearance)])
+
+
+def shortfall(gap: np.ndarray, clearance) -> np.ndarray:
+    """min(gap - clearance, 0) (m): how far each sphere is nearer than its clearance (a number, or
+    `margins`), 0 beyond it."""
     return np.minimum(gap - clearance, 0.0)

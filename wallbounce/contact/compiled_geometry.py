@@ -37,9 +37,15 @@ _jit = numba.njit(cache=True, error_model="numpy")
 POLYTOPE, SPHERE, CYLINDER, CAPSULE, BOX = 0, 1, 2, 3, 4
 # Layout of a shape table row: kind, R_WG (9, row-major), p_WG (3), radius (m), half length (m),
 # first plane row, plane count (polytopes: `Environment.planes`, rows [n_W (3), offset (m)]), a box's
-# half extents (3, m).
+# half extents (3, m), the time the shape appears (s), 1 for a contact surface (the hands push on it)
+# and 0 for an obstacle (kept clear of only).
 KIND, ROTATION, TRANSLATION, RADIUS, HALF_LENGTH, FIRST_PLANE, PLANE_COUNT, HALF_EXTENTS = 0, 1, 10, 13, 14, 15, 16, 17
-TABLE_COLUMNS = 20
+APPEAR_TIME, SURFACE = 20, 21
+TABLE_COLUMNS = 22
+# Which shapes a query sees (`nearest`'s `select`): SURFACES the contact surfaces (the hands' contact
+# rows; all of them, whatever the time), PRESENT every shape that has appeared by the query's time (the
+# body's clearance), PRESENT_OBSTACLES the obstacles among those (the hands' clearance).
+SURFACES, PRESENT, PRESENT_OBSTACLES = 0, 1, 2
 # A closest point within this distance (m) of a face plane, rim or cap lies on it.
 ON_SURFACE = 1e-9
 # Below this horizontal norm of the normal the surface is taken as horizontal (geometry.HORIZONTAL).
@@ -274,13 +280,27 @@ def signed_distance(p, shape, gradient):
 
 
 @_jit
-def nearest(p, table, gradient, scratch):
-    """(distance (m), index) of the nearest shape of `table` (primitives only) at the point p (3,), its
-    gradient into `gradient` (3,): the minimum of `signed_distance` over shapes, the first of equals;
-    (inf, -1) and a zero gradient with no shapes. `scratch`: a 3-vector."""
+def selected(shape, select, time):
+    """Whether a query with `select` (SURFACES, PRESENT, PRESENT_OBSTACLES) at `time` (s) sees the shape
+    with table row `shape`: a surface always for SURFACES; for the others, a shape that has appeared by
+    `time` (an obstacle only, for PRESENT_OBSTACLES)."""
+    surface = shape[SURFACE] != 0.0
+    if select == SURFACES:
+        return surface
+    return shape[APPEAR_TIME] <= time and (select == PRESENT or not surface)
+
+
+@_jit
+def nearest(p, table, select, time, gradient, scratch):
+    """(distance (m), index) of the nearest shape of `table` (primitives only) that `select` sees at
+    `time` (s; `selected`) at the point p (3,), its gradient into `gradient` (3,): the minimum of
+    `signed_distance` over those shapes, the first of equals; (inf, -1) and a zero gradient with
+    none. `scratch`: a 3-vector."""
     best, index = np.inf, -1
     gradient[:] = 0.0
     for s in range(table.shape[0]):
+        if not selected(table[s], select, time):
+            continue
         distance = signed_distance(p, table[s], scratch)
         if distance < best:
             best, index = distance, s
@@ -289,8 +309,8 @@ def nearest(p, table, gradient, scratch):
 
 
 @_jit
-def nearest_all(points, table, distance, gradient, index):
+def nearest_all(points, table, select, time, distance, gradient, index):
     """`nearest` for points (n, 3), into distance (n,), gradient (n, 3), index (n,) int."""
     scratch = np.empty(3)
     for k in range(points.shape[0]):
-        distance[k], index[k] = nearest(points[k], table, gradient[k], scratch)
+        distance[k], index[k] = nearest(points[k], table, select, time, gradient[k], scratch)

@@ -152,20 +152,31 @@ class Environment:
     """Signed distance `D(p)`, normal `∇D(p)` and contact frame (paper eq. 8-9) of a set of convex
     shapes, from signed-distance queries on a SceneGraph of them that this object owns.
 
-    `walls`: the shapes as given (BoxFootprint or ContactShape); `shapes`: as ContactShapes. `D` is the
-    minimum over shapes of SceneGraph's signed distance (negative inside); its gradient is that shape's
+    `walls`: the contact surfaces as given (BoxFootprint or ContactShape; the hands push on them,
+    always present); `obstacles`: (shape as given, appear time (s)) pairs, shapes the robot is kept
+    clear of but never pushes on, each present from its appear time on (a controller does not know of
+    one before it appears). `shapes`: the walls', then the obstacles' shapes, as ContactShapes;
+    `appear_times` (m,) s (0 for a wall) and `surface` (m,) bool their roles. A query sees the shapes
+    its `select` names (compiled_geometry.SURFACES, the default: the walls; PRESENT: every shape
+    present at `time`, s; PRESENT_OBSTACLES: the obstacles present then). `D` is the minimum over
+    those shapes of SceneGraph's signed distance (negative inside); its gradient is that shape's
     `grad_W`; the gradient's derivative comes from the shape's kind and size (`compiled_geometry`).
-    With no shapes `D` is +inf and the normal undefined (NaN), which every caller must treat as "no
-    contact possible". The functions accept one point (3,) or many (n, 3) and return matching shapes;
+    With no shapes seen `D` is +inf and the normal undefined (NaN), which every caller must treat as
+    "no contact possible". The functions accept one point (3,) or many (n, 3) and return matching shapes;
     those that say so accept complex points (the complex step): the query is made at the real part
     and extended to first order, D(p + i h) = D(p) + i ∇D h and ∇D(p + i h) = ∇D(p) + i (d∇D/dp) h,
     which is what a complex step of an analytic field gives.
-    Pickled as its walls (the SceneGraph is built again).
+    Pickled as its walls and obstacles (the SceneGraph is built again).
     """
 
-    def __init__(self, walls):
+    def __init__(self, walls, obstacles=()):
         self.walls = list(walls)
-        self.shapes = [as_shape(w) for w in self.walls]
+        self.obstacles = [(shape, float(appear_time)) for shape, appear_time in obstacles]
+        if not all(math.isfinite(t) and t >= 0.0 for _, t in self.obstacles):
+            raise ValueError(f"an obstacle's appear time is finite and >= 0 s, got {[t for _, t in self.obstacles]}")
+        self.shapes = [as_shape(w) for w in self.walls] + [as_shape(o) for o, _ in self.obstacles]
+        self.appear_times = np.array([0.0] * len(self.walls) + [t for _, t in self.obstacles])
+        self.surface = np.arange(len(self.shapes)) < len(self.walls)
         self._scene_graph = SceneGraph()
         source = self._scene_graph.RegisterSource("environment")
         self._index = {}
@@ -177,66 +188,85 @@ class Environment:
         # Anchored geometry never moves: one QueryObject serves every query (it reads _context).
         self._query = self._scene_graph.get_query_output_port().Eval(self._context)
         self.shape_table, self.planes = shape_tables(self.shapes)
+        cg = compiled_geometry
+        self.shape_table[:, cg.APPEAR_TIME], self.shape_table[:, cg.SURFACE] = self.appear_times, self.surface
         # Every shape has a closed form (no convex mesh): `query` is compiled_geometry's, the SceneGraph's
         # query its reference (`scene_graph_query`).
         self.primitive = all(shape.kind != "convex" for shape in self.shapes)
 
     def __getstate__(self):
-        return {"walls": self.walls}
+        return {"walls": self.walls, "obstacles": self.obstacles}
 
     def __setstate__(self, state):
-        self.__init__(state["walls"])
+        self.__init__(state["walls"], state["obstacles"])
 
-    def query(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(D (n,) m, ∇D (n, 3), nearest shape's index (n,) int) at real points (n, 3): the nearest
-        shape's signed distance and gradient (the first of equals); inf, zero and -1 with no shapes.
-        For a scene of primitives (`primitive`: boxes, spheres, cylinders, capsules) the closed forms
-        of compiled_geometry.nearest_all, which give what `scene_graph_query` gives to rounding
-        without its binding call a point (about 1.9 us each); with a convex mesh, `scene_graph_query`."""
+    def selection(self, select: int = compiled_geometry.SURFACES, time: float = 0.0) -> np.ndarray:
+        """Which shapes (m,) bool a query with `select` sees at `time` (s): compiled_geometry.selected."""
+        if select == compiled_geometry.SURFACES:
+            return self.surface.copy()
+        present = self.appear_times <= time
+        return present if select == compiled_geometry.PRESENT else present & ~self.surface
+
+    def query(self, points_W, select: int = compiled_geometry.SURFACES,
+              time: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(D (n,) m, ∇D (n, 3), nearest shape's index (n,) int) at real points (n, 3): the signed
+        distance and gradient of the nearest shape that `select` sees at `time` (s) (the first of
+        equals); inf, zero and -1 with none. For a scene of primitives (`primitive`: boxes, spheres,
+        cylinders, capsules) the closed forms of compiled_geometry.nearest_all, which give what
+        `scene_graph_query` gives to rounding without its binding call a point (about 1.9 us each);
+        with a convex mesh, `scene_graph_query`."""
         if not self.primitive:
-            return self.scene_graph_query(points_W)
+            return self.scene_graph_query(points_W, select, time)
         points = np.ascontiguousarray(np.asarray(points_W, float).reshape(-1, 3))
         n = len(points)
         distance, gradient, index = np.empty(n), np.empty((n, 3)), np.empty(n, np.int64)
-        compiled_geometry.nearest_all(points, self.shape_table, distance, gradient, index)
+        compiled_geometry.nearest_all(points, self.shape_table, select, float(time), distance, gradient, index)
         return distance, gradient, index
 
-    def scene_graph_query(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def scene_graph_query(self, points_W, select: int = compiled_geometry.SURFACES,
+                          time: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """`query` from the SceneGraph this object owns: the nearest of its `ComputeSignedDistanceToPoint`
-        results (the first of equals). The reference for the compiled closed forms and the path for
-        convex meshes; inf, zero and -1 with no shapes."""
+        results among the shapes `select` sees at `time` (the first of equals). The reference for the
+        compiled closed forms and the path for convex meshes; inf, zero and -1 with none."""
         points = np.asarray(points_W, float).reshape(-1, 3)
         n = len(points)
-        if not self.shapes:
+        seen = self.selection(select, time)
+        if not seen.any():
             return np.full(n, np.inf), np.zeros((n, 3)), np.full(n, -1, np.int64)
         # One binding call a point, and every field read once: the bindings' overhead is the cost.
         compute = self._query.ComputeSignedDistanceToPoint
         if len(self.shapes) == 1:
             nearest = [compute(p)[0] for p in points]
             index = np.zeros(n, np.int64)
-        else:
+        elif seen.all():
             nearest = [min(compute(p), key=_BY_DISTANCE) for p in points]
+            index = np.array([self._index[result.id_G] for result in nearest], np.int64)
+        else:
+            nearest = [min((r for r in compute(p) if seen[self._index[r.id_G]]), key=_BY_DISTANCE) for p in points]
             index = np.array([self._index[result.id_G] for result in nearest], np.int64)
         return (np.array([result.distance for result in nearest], float).reshape(n),
                 np.array([result.grad_W for result in nearest], float).reshape(n, 3), index)
 
-    def distance_derivatives(self, points_W) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """(D (n,), ∇D (n, 3), d∇D / d point (n, 3, 3)) at real points (n, 3): `query` and
-        compiled_geometry.gradient_derivatives; with no shapes D is inf and both derivatives zero."""
+    def distance_derivatives(self, points_W, select: int = compiled_geometry.SURFACES,
+                             time: float = 0.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(D (n,), ∇D (n, 3), d∇D / d point (n, 3, 3)) at real points (n, 3): `query` (of the shapes
+        `select` sees at `time`) and compiled_geometry.gradient_derivatives; with no shapes D is inf
+        and both derivatives zero."""
         points = np.ascontiguousarray(np.atleast_2d(np.asarray(points_W, float)))
-        distance, gradient, index = self.query(points)
+        distance, gradient, index = self.query(points, select, time)
         derivative = np.empty((len(points), 3, 3))
         compiled_geometry.gradient_derivatives(points, distance, gradient, index, self.shape_table, self.planes,
                                                derivative)
         return distance, gradient, derivative
 
-    def _field(self, points_W):
-        """(D (n,), ∇D (n, 3)) at points (n, 3), real or complex (the first-order extension above)."""
+    def _field(self, points_W, select=compiled_geometry.SURFACES, time=0.0):
+        """(D (n,), ∇D (n, 3)) at points (n, 3), real or complex (the first-order extension above), of
+        the shapes `select` sees at `time`."""
         points = np.atleast_2d(np.asarray(points_W))
         if not np.iscomplexobj(points):
-            distance, gradient, _ = self.query(points)
+            distance, gradient, _ = self.query(points, select, time)
             return distance, gradient
-        distance, gradient, derivative = self.distance_derivatives(points.real)
+        distance, gradient, derivative = self.distance_derivatives(points.real, select, time)
         step = points.imag
         return (distance + 1j * np.sum(gradient * step, axis=1),
                 gradient + 1j * (derivative @ step[..., None])[..., 0])
@@ -246,9 +276,11 @@ class Environment:
         distance, gradient = self._field(points_W)
         return distance, np.where(np.isinf(distance.real)[:, None], np.nan, gradient)
 
-    def signed_distance(self, points_W) -> np.ndarray | float:
-        """D(p) in metres; shape () for one point, (n,) for many; complex safe."""
-        distance, _ = self._field(points_W)
+    def signed_distance(self, points_W, select: int = compiled_geometry.SURFACES,
+                        time: float = 0.0) -> np.ndarray | float:
+        """D(p) in metres of the shapes `select` sees at `time` (s) (default: the walls); shape () for
+        one point, (n,) for many; complex safe."""
+        distance, _ = self._field(points_W, select, time)
         return distance[0] if np.ndim(points_W) == 1 else distance
 
     def normal(self, points_W) -> np.ndarray:

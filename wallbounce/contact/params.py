@@ -46,3 +46,6 @@ class ContactParams:
     # centimetre costs what a position error of 17 cm does).
     body_clearance: float = non_negative(0.03)
     clearance_weight: float = non_negative(3.0e4)
+    # A hand kept hand_clearance (m) from every obstacle present (it pushes on walls only), by the same
+    # rows and penalty.
+    hand_clearance: float = non_negative(0.01)

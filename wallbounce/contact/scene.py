@@ -3,9 +3,11 @@
 A `Scene` is the one description of the world that all consumers derive theirs from, so that they
 cannot disagree:
  - the MultibodyPlant's collision and visual geometry (`Scene.register`: walls, obstacles, the floor),
- - the controllers' signed distance field `D(p)` (`Scene.environment`: the walls only, since the
-   hands push on walls and never on obstacles; a SceneGraph of their shapes that the environment
-   owns, queried by both MPCs and the compiled linearisation),
+ - the controllers' signed distance field `D(p)` (`Scene.environment`: the walls as the contact
+   surfaces, since the hands push on walls and never on obstacles, and the obstacles with their
+   appear times, which the body and the hands are kept clear of from then on; a SceneGraph of their
+   shapes that the environment owns, queried by both MPCs and the compiled linearisation;
+   `Scene.drive_environment` for the ball drive alone: every shape an obstacle, no contact surface),
  - the reference planner's footprints (`Scene.wall_footprints`, `Scene.timed_obstacles`).
 It depends on no plant: on the robot the controllers take it without a MultibodyPlant of the world.
 
@@ -127,9 +129,16 @@ class Scene:
 
     @functools.cached_property
     def environment(self) -> Environment:
-        """The controllers' distance field of the walls (one object per scene: every MPC of a diagram
-        shares it)."""
-        return Environment([w.wall() for w in self.walls])
+        """The controllers' distance field: the walls as contact surfaces, the obstacles from their
+        appear times (one object per scene: every MPC of a diagram shares it)."""
+        return Environment([w.wall() for w in self.walls], [(o.wall(), o.appear_time) for o in self.obstacles])
+
+    @functools.cached_property
+    def drive_environment(self) -> Environment:
+        """The distance field of MPCs without arm contacts (the ball drive alone): no contact surface,
+        the walls and the obstacles all shapes to keep the body and the hands clear of, each from its
+        appear time."""
+        return Environment([], [(e.wall(), e.appear_time) for e in (*self.walls, *self.obstacles)])
 
     def wall_footprints(self) -> list[BoxFootprint]:
         """The walls' footprints, for the planner (always avoided)."""

@@ -8,8 +8,9 @@ Over a horizon of N intervals of dt = horizon / N, the problem is
 with f~ the SRB dynamics with the soft contact forces (soft.dynamics), r_pen the penalties
 for penetration, slip and the friction pyramid (VI-B.2), and r_body = sqrt(w) min(gap_j - c, 0) the
 body's clearance (contact.clearance: the ball's and column's spheres at least c =
-ContactParams.body_clearance from every shape; w its clearance_weight), the hybrid MPC's clearance
-rows as a penalty, so that a draft does not plan the column through a wall the hybrid MPC will not.
+ContactParams.body_clearance from every shape present at the tick's time, the hands as far from the
+obstacles present; w its clearance_weight), the hybrid MPC's clearance rows as a penalty, so that a
+draft does not plan the column through a wall, or a hand through an obstacle, the hybrid MPC will not.
 """
 
 import numpy as np
@@ -33,7 +34,7 @@ class ContactImplicitProblem(TrackingProblem):
     """The contact-implicit MPC's optimal control problem (see the module docstring)."""
 
     num_inputs = ContactImplicitInput.SIZE
-    num_stage_residuals = layout.STATE_SIZE + ContactImplicitInput.SIZE + soft.PENALTY_SIZE + srb.NUM_BODY_SPHERES
+    num_stage_residuals = layout.STATE_SIZE + ContactImplicitInput.SIZE + soft.PENALTY_SIZE + clearance.NUM_SPHERES
     state_scale = STATE_SCALE
     input_scale = INPUT_SCALE
 
@@ -50,23 +51,24 @@ class ContactImplicitProblem(TrackingProblem):
         self._input_bounds = (-upper, upper)
 
     def _model(self, x, u):
-        """Stacked [xdot (16), penalty residuals (12), clearance residuals (NUM_BODY_SPHERES)] with one
+        """Stacked [xdot (16), penalty residuals (12), clearance residuals (clearance.NUM_SPHERES)] with one
         kinematics evaluation: the values of `_linearize` (whose Jacobians the tests check against this
         function's complex step); complex safe."""
         kinematics = srb.Kinematics(self.model, x)
         u_hybrid = soft.to_hybrid_input(self.model, self.contact, self.environment, x, u, kinematics)
         xdot = srb.dynamics(self.model, x, u_hybrid, kinematics)
-        body = clearance.shortfall(clearance.gaps(self.model, self.environment, x), self.contact.body_clearance)
+        body = clearance.shortfall(clearance.gaps(self.model, self.environment, x, self.time),
+                                   clearance.margins(self.contact))
         return np.concatenate([xdot, soft.penalty_residuals(self.model, self.contact, self.environment, x, u),
                                np.sqrt(self.contact.clearance_weight) * body], axis=1)
 
     def _linearize(self, x, u):
-        """`_model` (n, 28 + NUM_BODY_SPHERES) and its Jacobians with respect to x and u, analytically
+        """`_model` (n, 28 + clearance.NUM_SPHERES) and its Jacobians with respect to x and u, analytically
         (soft.dynamics_and_penalty_jacobians; the clearance residuals through the spheres' gaps, on
         the branch the values take: nonzero only nearer than the clearance, independent of u)."""
         value, Jx, Ju = soft.dynamics_and_penalty_jacobians(self.model, self.contact, self.environment, x, u)
-        gaps, gaps_x = clearance.gaps_and_jacobians(self.model, self.environment, x)
-        weight, c = np.sqrt(self.contact.clearance_weight), self.contact.body_clearance
+        gaps, gaps_x = clearance.gaps_and_jacobians(self.model, self.environment, x, self.time)
+        weight, c = np.sqrt(self.contact.clearance_weight), clearance.margins(self.contact)
         body_x = weight * (gaps < c)[..., None] * gaps_x
         return (np.concatenate([value, weight * clearance.shortfall(gaps, c)], axis=1),
                 np.concatenate([Jx, body_x], axis=1),

@@ -24,6 +24,7 @@ import numba
 import numpy as np
 
 from wallbounce.contact import clearance, compiled_geometry
+from wallbounce.contact.compiled_geometry import PRESENT, PRESENT_OBSTACLES, SURFACES
 from wallbounce.contact.geometry import Environment
 from wallbounce.contact.hybrid import CONSTRAINT_ROWS
 from wallbounce.contact.params import ContactParams
@@ -36,6 +37,8 @@ _jit = numba.njit(cache=True, error_model="numpy")
 
 NX, NU, ROWS = layout.STATE_SIZE, HybridInput.SIZE, CONSTRAINT_ROWS
 BODY = srb.NUM_BODY_SPHERES  # the body's clearance rows, after both arms' ROWS each
+CLEARANCE = clearance.NUM_SPHERES  # the clearance rows: the body's BODY, then the hands'
+PATH_ROWS = 2 * ROWS + CLEARANCE
 FAR = clearance.FAR
 # The layout's offsets as plain ints, which numba folds as constants.
 _EULER = layout.EULER.start
@@ -101,41 +104,45 @@ class CompiledModel:
         return compiled
 
 
-def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndarray):
+def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndarray, time: float = 0.0):
     """((F, dF/dx, dF/du), (g, dg/dx, dg/du)) of the stages from states x (n, 16), inputs u (n, 15)
     and durations dt (n,) s: F = x + dt f(x, u) (n, 16) with its Jacobians (n, 16, 16), (n, 16, 15),
-    and the path rows g (n, 24 + BODY), both arms' contact rows then the body spheres' gaps at F,
-    with theirs (n, 24 + BODY, 16), (n, 24 + BODY, 15): what `HybridProblem.dynamics` and
+    and the path rows g (n, PATH_ROWS), both arms' contact rows, then the clearance rows at F (the
+    body spheres' gaps to the shapes present at `time` (s), the hands' to the obstacles present),
+    with theirs (n, PATH_ROWS, 16), (n, PATH_ROWS, 15): what `HybridProblem.dynamics` and
     `HybridProblem._chained_rows` give.
 
     The compiled stages (dynamics, and the hands at x_k and at F with FK's Jacobians, the body's
-    spheres at F with theirs), the environment's field at those 4 n hand centres and n BODY sphere
-    centres (distance, gradient, nearest shape), and the compiled rows. For a scene of primitives
+    spheres at F with theirs), the environment's field at those 4 n hand centres (the contact
+    surfaces'; at F also the obstacles') and n BODY sphere centres (distance, gradient, nearest
+    shape), and the compiled rows. For a scene of primitives
     (`Environment.primitive`) the field is compiled_geometry's closed form and all run in one
     compiled call, with no Python call per point (the SceneGraph query through the bindings cost
     about 1.9 us a point, 80 points a tick at N = 20 for the hands alone); with a convex mesh the
     field is the SceneGraph query between two compiled passes."""
     n = x.shape[0]
     dynamics = np.empty((n, NX)), np.empty((n, NX, NX)), np.empty((n, NX, NU))
-    rows = np.empty((n, 2 * ROWS + BODY)), np.empty((n, 2 * ROWS + BODY, NX)), np.empty((n, 2 * ROWS + BODY, NU))
+    rows = np.empty((n, PATH_ROWS)), np.empty((n, PATH_ROWS, NX)), np.empty((n, PATH_ROWS, NU))
     hands, P_x = np.empty((2, n, 2, 3)), np.zeros((2, n, 2, 3, NX))  # [0]: at x_k, [1]: at F(x_k, u_k)
     centres, C_x = np.empty((n, BODY, 3)), np.zeros((n, BODY, 3, NX))  # the body's spheres at F(x_k, u_k)
     c = compiled
-    x, u, dt = _floats(x), _floats(u), _floats(dt).reshape(-1)
+    x, u, dt, time = _floats(x), _floats(u), _floats(dt).reshape(-1), float(time)
     if c.environment.primitive:
-        _linearize_primitive(x, u, dt, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow, c.wrist,
-                             c.shape_table, c.planes, c.body_spheres, *dynamics, hands, P_x, centres, C_x, *rows)
+        _linearize_primitive(x, u, dt, time, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow,
+                             c.wrist, c.shape_table, c.planes, c.body_spheres, *dynamics, hands, P_x, centres, C_x,
+                             *rows)
         return dynamics, rows
     _stages(x, u, dt, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow, c.wrist, *dynamics, hands, P_x)
     _body_centres(dynamics[0], c.constants[2], c.body_spheres, centres, C_x)
-    distance, gradient, index = c.environment.scene_graph_query(np.concatenate([hands.reshape(-1, 3),
-                                                                                centres.reshape(-1, 3)]))
-    hand_points = 4 * n
-    _all_rows(u, dt, c.constants, c.shape_table, c.planes, hands, P_x, distance[:hand_points].reshape(2, n, 2),
-              gradient[:hand_points].reshape(2, n, 2, 3), index[:hand_points].reshape(2, n, 2), dynamics[1],
-              dynamics[2], *rows)
-    _body_rows(c.body_spheres, distance[hand_points:].reshape(n, BODY), gradient[hand_points:].reshape(n, BODY, 3),
-               C_x, dynamics[1], dynamics[2], *rows)
+    query = c.environment.scene_graph_query
+    distance, gradient, index = query(hands.reshape(-1, 3), SURFACES)
+    _all_rows(u, dt, c.constants, c.shape_table, c.planes, hands, P_x, distance.reshape(2, n, 2),
+              gradient.reshape(2, n, 2, 3), index.reshape(2, n, 2), dynamics[1], dynamics[2], *rows)
+    distance, gradient, _ = query(centres.reshape(-1, 3), PRESENT, time)
+    hand_distance, hand_gradient, _ = query(hands[1].reshape(-1, 3), PRESENT_OBSTACLES, time)
+    _clearance_rows(c.body_spheres, c.constants[4], distance.reshape(n, BODY), gradient.reshape(n, BODY, 3), C_x,
+                    hand_distance.reshape(n, 2), hand_gradient.reshape(n, 2, 3), P_x[1], dynamics[1], dynamics[2],
+                    *rows)
     return dynamics, rows
 
 
@@ -492,48 +499,79 @@ def _body_centres(F, ball_radius, spheres, centres, C_x):
 
 
 @_jit
-def _body_rows(spheres, distance, gradient, C_x, F_x, F_u, g, G_x, G_u):
-    """The body spheres' gap rows at the stages' ends (clearance.gaps_and_jacobians chained through the
-    step, as HybridProblem._chained_rows) from the field at their centres (distance (n, BODY), gradient
-    (n, BODY, 3)) and the centres' Jacobians C_x: into g, G_x, G_u's last BODY rows."""
-    first = 2 * ROWS
-    by_pose = np.empty(NX)
-    for k in range(distance.shape[0]):
-        for b in range(spheres.shape[0]):
-            d = distance[k, b]
-            g[k, first + b] = FAR if np.isinf(d) else d - spheres[b, 3]
-            for c in range(_POSITION, _EULER + 3):  # d gap / d x_{k+1}: the pose's columns only
-                by_pose[c] = (gradient[k, b, 0] * C_x[k, b, 0, c] + gradient[k, b, 1] * C_x[k, b, 1, c]
-                              + gradient[k, b, 2] * C_x[k, b, 2, c])
-            for j in range(NX):
-                total = 0.0
-                for c in range(_POSITION, _EULER + 3):
-                    total += by_pose[c] * F_x[k, c, j]
-                G_x[k, first + b, j] = total
-            for j in range(NU):
-                total = 0.0
-                for c in range(_POSITION, _EULER + 3):
-                    total += by_pose[c] * F_u[k, c, j]
-                G_u[k, first + b, j] = total
+def _gap_row(d, radius, gradient, C, arm, F_x, F_u, by_pose, g, G_x, G_u):
+    """One clearance row at a stage's end: its gap g = D - radius (FAR with no shape), and d g / d x_k,
+    d g / d u_k (G_x (16,), G_u (15,)) through the centre's Jacobian C (3, 16) and the step's (F_x, F_u
+    of the stage), into the arrays given. C is nonzero only in the pose's columns and, for a hand
+    (`arm` >= 0), its arm's joints' (clearance.gaps_and_jacobians chained as HybridProblem._chained_rows).
+    `by_pose`: a 16-vector of scratch."""
+    g[0] = FAR if np.isinf(d) else d - radius
+    arm_start = _ARM_Q + 3 * arm if arm >= 0 else _ARM_Q
+    arm_stop = arm_start + 3 if arm >= 0 else _ARM_Q
+    for c in range(_POSITION, arm_stop):  # d gap / d x_{k+1}
+        if _EULER + 3 <= c < arm_start:
+            continue
+        by_pose[c] = gradient[0] * C[0, c] + gradient[1] * C[1, c] + gradient[2] * C[2, c]
+    _through_columns(by_pose, F_x, arm_start, arm_stop, G_x)
+    _through_columns(by_pose, F_u, arm_start, arm_stop, G_u)
 
 
 @_jit
-def _linearize_primitive(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wrist, table, planes, spheres,
-                         F, F_x, F_u, hands, P_x, centres, C_x, g, G_x, G_u):
+def _through_columns(row, M, arm_start, arm_stop, out):
+    """out[j] = sum_c row[c] M[c, j] over the pose's columns and [arm_start, arm_stop) (`_gap_row`'s)."""
+    for j in range(M.shape[1]):
+        total = 0.0
+        for c in range(_POSITION, arm_stop):
+            if _EULER + 3 <= c < arm_start:
+                continue
+            total += row[c] * M[c, j]
+        out[j] = total
+
+
+@_jit
+def _clearance_rows(spheres, hand_radius, distance, gradient, C_x, hand_distance, hand_gradient, P_x, F_x, F_u,
+                    g, G_x, G_u):
+    """The clearance rows at the stages' ends, into g, G_x, G_u's last CLEARANCE rows: the body spheres'
+    gaps from the field at their centres (distance (n, BODY), gradient (n, BODY, 3)) with the centres'
+    Jacobians C_x (n, BODY, 3, 16), then the hands' from the field at the hands (hand_distance (n, 2),
+    hand_gradient (n, 2, 3)) with FK's Jacobians P_x (n, 2, 3, 16): clearance.gaps_and_jacobians
+    chained through the step, as HybridProblem._chained_rows."""
+    first = 2 * ROWS
+    body = spheres.shape[0]
+    by_pose = np.zeros(NX)
+    for k in range(distance.shape[0]):
+        for b in range(body):
+            row = first + b
+            _gap_row(distance[k, b], spheres[b, 3], gradient[k, b], C_x[k, b], -1, F_x[k], F_u[k], by_pose,
+                     g[k, row:row + 1], G_x[k, row], G_u[k, row])
+        for arm in range(2):
+            row = first + body + arm
+            _gap_row(hand_distance[k, arm], hand_radius, hand_gradient[k, arm], P_x[k, arm], arm, F_x[k], F_u[k],
+                     by_pose, g[k, row:row + 1], G_x[k, row], G_u[k, row])
+
+
+@_jit
+def _linearize_primitive(x, u, dt, time, constants, com_B, inertia_B, shoulder, axes, elbow, wrist, table, planes,
+                         spheres, F, F_x, F_u, hands, P_x, centres, C_x, g, G_x, G_u):
     """`linearize` for a scene of primitives, in one compiled call: `_stages`, `_body_centres`, the
-    closed-form field at the hands and the body's spheres (compiled_geometry.nearest_all),
-    `_all_rows` and `_body_rows`."""
+    closed-form field (compiled_geometry.nearest_all) at the hands (the contact surfaces'; at the
+    stages' ends also the obstacles present at `time`) and the body's spheres (the shapes present),
+    `_all_rows` and `_clearance_rows`."""
     n = x.shape[0]
     _stages(x, u, dt, constants, com_B, inertia_B, shoulder, axes, elbow, wrist, F, F_x, F_u, hands, P_x)
     distance, gradient, index = np.empty(4 * n), np.empty((4 * n, 3)), np.empty(4 * n, np.int64)
-    compiled_geometry.nearest_all(hands.reshape(4 * n, 3), table, distance, gradient, index)
+    compiled_geometry.nearest_all(hands.reshape(4 * n, 3), table, SURFACES, time, distance, gradient, index)
     _all_rows(u, dt, constants, table, planes, hands, P_x, distance.reshape(2, n, 2), gradient.reshape(2, n, 2, 3),
               index.reshape(2, n, 2), F_x, F_u, g, G_x, G_u)
     body = spheres.shape[0]
     _body_centres(F, constants[2], spheres, centres, C_x)
     distance, gradient, index = np.empty(n * body), np.empty((n * body, 3)), np.empty(n * body, np.int64)
-    compiled_geometry.nearest_all(centres.reshape(n * body, 3), table, distance, gradient, index)
-    _body_rows(spheres, distance.reshape(n, body), gradient.reshape(n, body, 3), C_x, F_x, F_u, g, G_x, G_u)
+    compiled_geometry.nearest_all(centres.reshape(n * body, 3), table, PRESENT, time, distance, gradient, index)
+    hand_distance, hand_gradient, hand_index = np.empty(2 * n), np.empty((2 * n, 3)), np.empty(2 * n, np.int64)
+    compiled_geometry.nearest_all(hands[1].reshape(2 * n, 3), table, PRESENT_OBSTACLES, time, hand_distance,
+                                  hand_gradient, hand_index)
+    _clearance_rows(spheres, constants[4], distance.reshape(n, body), gradient.reshape(n, body, 3), C_x,
+                    hand_distance.reshape(n, 2), hand_gradient.reshape(n, 2, 3), P_x[1], F_x, F_u, g, G_x, G_u)
 
 
 @_jit

@@ -12,7 +12,8 @@ horizon slides), dt_k = t_{k+1} - t_k:
            open (eq. 15): no force, not inside the wall;
          open before a touch-down: the hand's normal speed bounded (hybrid.approach_speeds);
          the ball's and the column's spheres at x_{k+1} at least ContactParams.body_clearance from
-           every shape (contact.clearance; free at stage 0, whose end x_1 the inputs cannot move);
+           every shape present at the tick's time, the hands as far from the obstacles present
+           (contact.clearance; free at stage 0, whose end x_1 the inputs cannot move);
          input limits, arm joint limits.
 A tick whose QP has no solution is solved by the problem's elastic twin (hybrid_slack: the rows that
 can conflict relaxed with an exact penalty), so that no tick fails for infeasibility; its plan carries
@@ -35,6 +36,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import InputPort
 
 from wallbounce.contact import clearance, hybrid
+from wallbounce.contact.compiled_geometry import PRESENT, PRESENT_OBSTACLES
 from wallbounce.contact.geometry import Environment
 from wallbounce.contact.params import ContactParams
 from wallbounce.model import layout, srb
@@ -54,11 +56,14 @@ STATE_SCALE = np.array([10, 10, 3, 3, 3, 0.5, 0.5, 0.5, 0.1, 0.1, *[0.5] * 6], f
 ROWS = hybrid.CONSTRAINT_ROWS
 # Typical magnitudes of the contact rows: hand velocity (m/s), gap (m), force combinations (N).
 ROW_SCALE = np.array([0.1, 0.1, 0.1, 0.01, 20, 20, 20, 20, 20, 20, 20, 20], float)
-CLEARANCE_SCALE = 0.01  # of a body sphere's gap row (m)
+CLEARANCE_SCALE = 0.01  # of a clearance sphere's gap row (m)
 INPUT_SCALE = np.array([50, 50, 3, *[20.0] * 6, *[2.0] * 6], float)
 SLACK_SCALE = hybrid_slack.slack_scale(ROW_SCALE, CLEARANCE_SCALE)
-# The path rows: both arms' contact rows (ROWS each), then the body spheres' gaps (contact.clearance).
+# The path rows: both arms' contact rows (ROWS each), then the clearance spheres' gaps (contact.clearance:
+# the body's, then the hands').
 BODY_ROWS = slice(layout.NUM_ARMS * ROWS, hybrid_slack.NUM_ROWS)
+BODY_SPHERE_ROWS = slice(BODY_ROWS.start, BODY_ROWS.start + srb.NUM_BODY_SPHERES)
+HAND_ROWS = slice(BODY_SPHERE_ROWS.stop, BODY_ROWS.stop)
 
 
 class HybridProblem(TrackingProblem):
@@ -67,7 +72,7 @@ class HybridProblem(TrackingProblem):
 
     num_path_constraints = hybrid_slack.NUM_ROWS
     state_scale = STATE_SCALE
-    path_scale = np.concatenate([np.tile(ROW_SCALE, layout.NUM_ARMS), np.full(srb.NUM_BODY_SPHERES, CLEARANCE_SCALE)])
+    path_scale = np.concatenate([np.tile(ROW_SCALE, layout.NUM_ARMS), np.full(clearance.NUM_SPHERES, CLEARANCE_SCALE)])
 
     def __init__(self, model: srb.SrbParameters, environment: Environment, contact: ContactParams,
                  params: MpcParams, elastic: bool = False):
@@ -92,6 +97,7 @@ class HybridProblem(TrackingProblem):
         self.modes = np.zeros((N, layout.NUM_ARMS), bool)
         self.approach_speed = np.full((N, layout.NUM_ARMS), np.inf)  # the normal-speed bound, m/s
         self._path_bounds = None  # (the modes' bytes, (lower, upper)) of the last path_bounds
+        self._seen = self._rows_seen()  # whether the body's and the hands' clearance rows see a shape
         self._dts = np.full((N, 1), self.dt)
         self.geometry = HybridPlanGeometry(model, environment)
         self._compiled = hybrid_linearization.CompiledModel.build(model, environment, contact)
@@ -113,11 +119,22 @@ class HybridProblem(TrackingProblem):
         self.modes = schedule.modes_at(0.5 * (knot_times[:-1] + knot_times[1:]))
         self.approach_speed = hybrid.approach_speeds(self.modes, knot_times, self.contact)
 
+    def set_time(self, time: float) -> None:
+        super().set_time(time)
+        self._seen = self._rows_seen()
+
+    def _rows_seen(self) -> tuple[bool, bool]:
+        """(any shape present at the tick's time, any obstacle present): whether the body's and the
+        hands' clearance rows see anything."""
+        return (bool(self.environment.selection(PRESENT, self.time).any()),
+                bool(self.environment.selection(PRESENT_OBSTACLES, self.time).any()))
+
     def set_up_as(self, other: "HybridProblem") -> None:
-        """This tick's reference, stage durations, modes and speed bounds from `other` (the elastic
+        """This tick's reference, time, stage durations, modes and speed bounds from `other` (the elastic
         twin takes the hard problem's)."""
         self._reference, self._dts, self.modes, self.approach_speed = \
             other._reference, other._dts, other.modes, other.approach_speed
+        self.set_time(other.time)
 
     def dynamics(self, x, u, stages=None, kinematics=None):
         f, A, B = srb.dynamics_jacobians(self.model, x, u, kinematics)
@@ -150,7 +167,7 @@ class HybridProblem(TrackingProblem):
     def _rows(self, x, u, dt):
         """The hard rows (without the slacks) of the stages: the arms', then the body's."""
         arms = hybrid.constraint_values(self.model, self.contact, self.environment, x, u, dt).reshape(x.shape[0], -1)
-        return np.concatenate([arms, clearance.stage_gaps(self.model, self.environment, x, u, dt)], axis=1)
+        return np.concatenate([arms, clearance.stage_gaps(self.model, self.environment, x, u, dt, self.time)], axis=1)
 
     def path_constraints(self, x, u, stages=None):
         """The contact rows; the elastic twin's relaxed by the slacks, g + S s (hybrid_slack)."""
@@ -165,7 +182,7 @@ class HybridProblem(TrackingProblem):
         """Dynamics, tracking residuals and relaxed contact rows; the first and the last by the compiled
         hybrid_linearization (equal to `dynamics` and `path_constraints` to rounding)."""
         dynamics, rows = hybrid_linearization.linearize(self._compiled, x, u[:, :HybridInput.SIZE],
-                                                        self._dts[:, 0])
+                                                        self._dts[:, 0], self.time)
         if self.elastic:
             dynamics, rows = hybrid_slack.with_slacks(dynamics, rows, u[:, hybrid_slack.SLACKS], self._slack_matrix)
         return dynamics, self.stage_residuals(x, u), rows
@@ -187,7 +204,7 @@ class HybridProblem(TrackingProblem):
         G_u = through_next @ B
         for arm in range(layout.NUM_ARMS):
             G_u[:, arm * ROWS:(arm + 1) * ROWS, HybridInput.contact_force(arm)] += R_f[:, arm]
-        body, body_next = clearance.gaps_and_jacobians(self.model, self.environment, F)
+        body, body_next = clearance.gaps_and_jacobians(self.model, self.environment, F, self.time)
         return (np.concatenate([g.reshape(n, rows), body], axis=1),
                 np.concatenate([(R_p @ P_x).reshape(n, rows, -1) + through_next @ A, body_next @ A], axis=1),
                 np.concatenate([G_u, body_next @ B], axis=1))
@@ -197,9 +214,9 @@ class HybridProblem(TrackingProblem):
         return {**self.__dict__, "_path_bounds": None}
 
     def path_bounds(self):
-        # A function of the modes and the touch-down speed bounds: kept for the last of them (read-only,
-        # so that no caller changes the kept arrays).
-        key = self.modes.tobytes() + self.approach_speed.tobytes()
+        # A function of the modes, the touch-down speed bounds and which clearance rows see a shape:
+        # kept for the last of them (read-only, so that no caller changes the kept arrays).
+        key = self.modes.tobytes() + self.approach_speed.tobytes() + bytes(self._seen)
         if self._path_bounds is None or self._path_bounds[0] != key:
             self._path_bounds = key, self._mode_path_bounds()
         return self._path_bounds[1]
@@ -228,8 +245,14 @@ class HybridProblem(TrackingProblem):
             for row in range(hybrid.VELOCITY.start, hybrid.VELOCITY.stop):
                 lower[0, arm * ROWS + row], upper[0, arm * ROWS + row] = -np.inf, np.inf
         # The body's clearance; stage 0's end x_1 = x_0 + dt f(x_0, u_0) has x_0's pose whatever u_0.
-        lower[:, BODY_ROWS], upper[:, BODY_ROWS] = self.contact.body_clearance, np.inf
+        lower[:, BODY_ROWS], upper[:, BODY_ROWS] = clearance.margins(self.contact), np.inf
         lower[0, BODY_ROWS] = -np.inf
+        # A row that sees no shape at this tick's time (its gap FAR, its Jacobian zero) is left free:
+        # bounded, such rows made PIQP's real-time minimisers worse by far and the active-set
+        # solver fall back to it on most QPs (tests/test_hybrid_mpc.py).
+        for rows, seen in zip((BODY_SPHERE_ROWS, HAND_ROWS), self._seen):
+            if not seen:
+                lower[:, rows] = -np.inf
         lower.setflags(write=False)
         upper.setflags(write=False)
         return lower, upper
@@ -243,8 +266,8 @@ class HybridProblem(TrackingProblem):
         return self._violations(x, u)[:, :BODY_ROWS.start].reshape(-1, layout.NUM_ARMS, ROWS)
 
     def clearance_violations(self, x, u) -> np.ndarray:
-        """How far each stage's body spheres are nearer than the clearance (without the slacks), (N,
-        NUM_BODY_SPHERES) m, from inputs u with or without slacks."""
+        """How far each stage's clearance spheres (the body's, then the hands) are nearer than the
+        clearance (without the slacks), (N, clearance.NUM_SPHERES) m, from inputs u with or without slacks."""
         return self._violations(x, u)[:, BODY_ROWS]
 
     def _violations(self, x, u):

@@ -17,24 +17,25 @@ r = P + s / scale, whose half square is P^2 / 2 + P s / scale + (s / scale)^2 / 
 plus a constant and a quadratic term of one per scale, small beside P on any slack the solver uses.
 `COST_OFFSET_PER_SLACK` (P^2 / 2 per slack and stage) is subtracted from the cost the MPC reports.
 
-The body's clearance rows (contact.clearance: gap_j >= clearance, after both arms' rows) can conflict
-too (a measured state already nearer a wall than the clearance and moving toward it): each has one
-slack s_j >= 0, g_j + s_j >= clearance, costed as the arms' are, after the arms' slacks.
+The clearance rows (contact.clearance: the body's and the hands' gap_j >= clearance, after both arms'
+rows) can conflict too (a measured state already nearer a wall than the clearance and moving toward
+it; an obstacle appearing closer than the robot can stop): each has one slack s_j >= 0, g_j + s_j >=
+clearance, costed as the arms' are, after the arms' slacks.
 """
 
 import numpy as np
 
-from wallbounce.contact import hybrid
-from wallbounce.model import layout, srb
+from wallbounce.contact import clearance, hybrid
+from wallbounce.model import layout
 from wallbounce.model.layout import HybridInput
 
 RELAXED_ROWS = (hybrid.VELOCITY.start, hybrid.VELOCITY.start + 1, hybrid.VELOCITY.start + 2, hybrid.GAP)
 NUM_RELAXED = len(RELAXED_ROWS)
 NUM_ARM_SLACKS = 2 * layout.NUM_ARMS * NUM_RELAXED  # per arm, row: s+ then s-
-NUM_BODY_SLACKS = srb.NUM_BODY_SPHERES  # one per clearance row
+NUM_BODY_SLACKS = clearance.NUM_SPHERES  # one per clearance row (the body's spheres, the hands)
 NUM_SLACKS = NUM_ARM_SLACKS + NUM_BODY_SLACKS
 SLACKS = slice(HybridInput.SIZE, HybridInput.SIZE + NUM_SLACKS)  # their columns in the stage's inputs
-NUM_ROWS = layout.NUM_ARMS * hybrid.CONSTRAINT_ROWS + srb.NUM_BODY_SPHERES  # the hybrid problem's path rows
+NUM_ROWS = layout.NUM_ARMS * hybrid.CONSTRAINT_ROWS + clearance.NUM_SPHERES  # the hybrid problem's path rows
 
 
 def slack_matrix() -> np.ndarray:
@@ -65,7 +66,8 @@ def net_relaxation(slacks: np.ndarray) -> np.ndarray:
 
 
 def clearance_relaxation(slacks: np.ndarray) -> np.ndarray:
-    """How far each body sphere was let nearer than the clearance (m): (n, NUM_BODY_SLACKS) from slacks
+    """How far each clearance sphere (the body's, then the hands) was let nearer than the clearance
+    (m): (n, NUM_BODY_SLACKS) from slacks
     (n, NUM_SLACKS)."""
     return np.asarray(slacks)[:, NUM_ARM_SLACKS:]
 

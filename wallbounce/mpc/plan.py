@@ -72,8 +72,9 @@ class Plan:
 
     `relaxation` (K - 1, 2, n) or None: a hybrid plan's per-stage relaxation of its contact rows that
     can conflict (wallbounce.mpc.hybrid_slack: hand velocity m/s, gap m), zero where the hard rows held;
-    `clearance_relaxation` (K - 1, NUM_BODY_SPHERES) or None: how far (m) it let each body sphere nearer
-    a shape than the clearance (wallbounce.contact.clearance), zero where the clearance held.
+    `clearance_relaxation` (K - 1, clearance.NUM_SPHERES) or None: how far (m) it let each clearance
+    sphere (the body's, then the hands) nearer a shape than the clearance (wallbounce.contact.clearance),
+    zero where the clearance held.
     """
 
     pending: ClassVar[bool] = False

@@ -249,6 +249,7 @@ class MpcSystem(LeafSystem):
         else:
             times = self.knot_times(inputs)
             self.problem.set_reference(reference_states(inputs.reference, times, x0[layout.YAW]))
+            self.problem.set_time(inputs.time)
             self.prepare(inputs, times)
             guess_x, guess_u = self.warm_start(inputs, memory, times)
             x, u, info = self.solve(x0, guess_x, guess_u, memory, converge)

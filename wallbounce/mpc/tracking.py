@@ -110,6 +110,7 @@ class TrackingProblem(TrajectoryProblem):
         self._input_weights[0:2] = 1 / w.imbd_force  # both layouts start with f_IMBD
         self._input_weights[2] = 1 / w.yaw_torque
         self._reference = np.zeros((self.num_intervals + 1, self.num_states))
+        self.time = 0.0  # the tick's (s): the environment's shapes present then are the ones kept clear of
         lower_x = np.full(self.num_states, -np.inf)
         upper_x = np.full(self.num_states, np.inf)
         lower_x[layout.ARM_POSITIONS], upper_x[layout.ARM_POSITIONS] = model.arm_position_limits.T
@@ -118,6 +119,11 @@ class TrackingProblem(TrajectoryProblem):
     def set_reference(self, states: np.ndarray) -> None:
         """Reference states (N+1, 16) at the knots."""
         self._reference = np.asarray(states, float)
+
+    def set_time(self, time: float) -> None:
+        """The tick's time (s): the clearance rows keep clear of the shapes present then (an obstacle
+        that appears later is not known yet; geometry.Environment)."""
+        self.time = float(time)
 
     def terminal_residuals(self, x):
         weights = self.params.weights.terminal_factor * self._state_weights
@@ -153,8 +159,8 @@ def warm_start(previous: Plan | None, times: np.ndarray, x0: np.ndarray, num_inp
         coasting = states.copy()
         coasting[:, layout.POSITION] += np.outer(times - times[0], velocity)
         gaps, *_ = soft.hand_gaps(problem.model, problem.environment, coasting)
-        body = clearance.gaps(problem.model, problem.environment, coasting)
-        clear = np.all(gaps > 0.0, axis=1) & np.all(body > problem.contact.body_clearance, axis=1)
+        body = clearance.gaps(problem.model, problem.environment, coasting, problem.time)
+        clear = np.all(gaps > 0.0, axis=1) & np.all(body > clearance.margins(problem.contact), axis=1)
         last_clear = len(times) - 1 if clear.all() else max(int(np.argmin(clear)) - 1, 0)
         states[:, layout.POSITION] = coasting[np.minimum(np.arange(len(times)), last_clear), layout.POSITION]
     return states, np.zeros((len(times) - 1, num_inputs))

@@ -299,8 +299,9 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
     bounds the plans' ages (`latency.max_plan_age`, `max_draft_age`). With `scenario.controller` set to
     "contact_implicit" the contact-implicit MPC's plan drives the PlanFollower itself (no extractor, no
     hybrid MPC): the paper's VII-B comparison. The MPCs' model comes from the plant, their SDF from the
-    scene's walls (`scene.environment`; none with `arm_contacts` off: ball drive only), the planner's
-    footprints from the scene's walls and obstacles. Returns the added systems by role (None for those
+    scene (`scene.environment`: the walls to push on, the obstacles to keep clear of from their appear
+    times; with `arm_contacts` off, ball drive only, `scene.drive_environment`: nothing to push on), the
+    planner's footprints from the scene's walls and obstacles. Returns the added systems by role (None for those
     left out)."""
     from wallbounce.control.plan_age import PlanAgeGuard
     from wallbounce.control.plan_follower import PlanFollower
@@ -334,7 +335,7 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
         return delay.GetOutputPort("delayed_plan")
 
     model = SrbParameters.from_plant(plant, instance)
-    environment = scene.environment if scenario.arm_contacts else Environment([])
+    environment = scene.environment if scenario.arm_contacts else scene.drive_environment
     planner = builder.AddNamedSystem("reference_planner", ReferencePlanner(
         model, scenario.goal_position(), math.radians(scenario.goal.yaw_deg),
         walls=scene.wall_footprints(), obstacles=scene.timed_obstacles(), params=scenario.planner))
