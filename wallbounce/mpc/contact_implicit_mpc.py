@@ -8,8 +8,8 @@ Over a horizon of N intervals of dt = horizon / N, the problem is
 with f~ the SRB dynamics with the soft contact forces (soft.dynamics), r_pen the penalties
 for penetration, slip and the friction pyramid (VI-B.2), and r_body = sqrt(w) min(gap_j - c, 0) the
 body's clearance (contact.clearance: the ball's and column's spheres at least c =
-ContactParams.body_clearance from every shape present at the tick's time, the hands as far from the
-obstacles present; w its clearance_weight), the hybrid MPC's clearance rows as a penalty, so that a
+ContactParams.body_clearance from every shape present at the tick's time, the hands hand_clearance
+from the obstacles present: clearance.margins; w its clearance_weight), the hybrid MPC's clearance rows as a penalty, so that a
 draft does not plan the column through a wall, or a hand through an obstacle, the hybrid MPC will not.
 """
 

@@ -12,8 +12,9 @@ horizon slides), dt_k = t_{k+1} - t_k:
            open (eq. 15): no force, not inside the wall;
          open before a touch-down: the hand's normal speed bounded (hybrid.approach_speeds);
          the ball's and the column's spheres at x_{k+1} at least ContactParams.body_clearance from
-           every shape present at the tick's time, the hands as far from the obstacles present
-           (contact.clearance; free at stage 0, whose end x_1 the inputs cannot move);
+           every shape present at the tick's time, the hands ContactParams.hand_clearance from the
+           obstacles present (contact.clearance; free at stage 0, whose end x_1 the inputs cannot
+           move; free where a row sees no shape at the tick's time);
          input limits, arm joint limits.
 A tick whose QP has no solution is solved by the problem's elastic twin (hybrid_slack: the rows that
 can conflict relaxed with an exact penalty), so that no tick fails for infeasibility; its plan carries
