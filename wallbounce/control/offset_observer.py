@@ -55,6 +55,7 @@ import numpy as np
 from pydrake.systems.framework import InputPort, LeafSystem, OutputPort
 
 from wallbounce.contact import clearance
+from wallbounce.contact.compiled_geometry import PRESENT
 from wallbounce.contact.scene import Scene
 from wallbounce.control.body_controller import heading_frame_lean, to_heading
 from wallbounce.control.safety import NonFiniteGuard
@@ -108,9 +109,10 @@ class ComOffsetObserver(LeafSystem):
       x (16): the MPC state (wallbounce.layout), from SrbStateEstimator.
       end_effector_positions (6): both hands' sphere centres, world, m (SrbStateEstimator's); read
         only with a `scene` that has shapes. Unconnected: the hands are near no shape.
-    `scene`: the world (contact.scene.Scene); at time t (the context's, s) the shapes with appear
-    time <= t (`Scene.timed_environments`) hold the estimate while a hand's sphere, or the ball's or
-    the column's (from x), is within `contact_margin` of one. None: nothing holds it but the gate and
+    `scene`: the world (contact.scene.Scene); at time t (the context's, s) the shapes present then
+    (walls, surfaces, obstacles with appear time <= t: `Scene.drive_environment`'s PRESENT selection)
+    hold the estimate while a hand's sphere, or the ball's or the column's (from x), is within
+    `contact_margin` of one. None: nothing holds it but the gate and
     the speed.
     Output ports:
       com_offset (2): the estimated CoM error, forward and left in the heading frame, m (BodyController's
@@ -141,7 +143,8 @@ class ComOffsetObserver(LeafSystem):
         self._l1, self._l2 = 2.0 * w, w * w
         self._weight = model.upper_mass * -model.gravity  # N: m g (SrbParameters.gravity is negative: along -z)
         # (appear time, distance field) of the scene's shapes; the spheres' radii: body, then hands.
-        self._fields = tuple((t, env) for t, env in scene.timed_environments if env.walls) if scene else ()
+        # Every shape of the scene with its appear time (the ball drive's field: none is a contact surface).
+        self._shapes = scene.drive_environment if scene is not None and scene.drive_environment.shapes else None
         self._radii = np.concatenate([model.body_spheres[:, 3], np.full(layout.NUM_ARMS, model.arms.hand_radius)])
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
         self._hands = self.DeclareVectorInputPort("end_effector_positions", 6)
@@ -222,8 +225,7 @@ class ComOffsetObserver(LeafSystem):
         """Whether a sphere of the robot at x (finite), or a hand's (when connected), is within
         `contact_margin` of a shape present at the context's time."""
         now = context.get_time()
-        present = [env for appear_time, env in self._fields if appear_time <= now]
-        if not present:
+        if self._shapes is None or not self._shapes.selection(PRESENT, now).any():
             return False
         centres = clearance.sphere_centres(self._model, x[None])[0]
         radii = self._radii[:len(centres)]
@@ -233,7 +235,7 @@ class ComOffsetObserver(LeafSystem):
                 return True  # nothing known about the hands: learn nothing
             centres, radii = np.vstack([centres, hands]), self._radii
         margin = self.params.contact_margin
-        return any(np.min(env.signed_distance(centres) - radii) < margin for env in present)
+        return bool(np.min(self._shapes.signed_distance(centres, PRESENT, now) - radii) < margin)
 
     def step(self, x: np.ndarray, state: np.ndarray, dt: float, hold: bool = False) -> np.ndarray:
         """The state (STATE_SIZE) after `dt` s (forward Euler) from `state` with the measurement x (16);
