@@ -216,9 +216,9 @@ def test_the_body_near_an_obstacle_holds_the_estimate_once_it_is_there(model, pe
         return BoxFootprint((face_x + 0.15, -0.1), 0.0, (0.15, 0.3, 0.4))
 
     far = box_at(1.5)
-    gap = clearance.gaps(model, Environment([far]), x[None])[0].min()  # to the face: falls as it nears
+    gap = clearance.gaps(model, Environment([far]), x[None], 0.0)[0].min()  # to the face: falls as it nears
     near = box_at(1.5 - gap + 0.01)  # the body's nearest sphere 1 cm off its face
-    np.testing.assert_allclose(clearance.gaps(model, Environment([near]), x[None])[0].min(), 0.01, atol=1e-9)
+    np.testing.assert_allclose(clearance.gaps(model, Environment([near]), x[None], 0.0)[0].min(), 0.01, atol=1e-9)
     assert params.contact_margin > 0.01
     appears = 1.0
     for box, start, learns in ((near, appears + 0.1, False), (near, appears - 0.2, True), (far, appears + 0.1, True)):
