@@ -1,6 +1,6 @@
-# Written by scripts/fig7_success_region.py from obstacle_appearing_edge's pair 0; arm_contacts: false for the ball drive alone.
+# Written by scripts/fig7_success_region.py from obstacle_appearing_edge's pair 3; arm_contacts: false for the ball drive alone.
 name: fig7_example
-description: 'Pair 0 of obstacle_appearing_edge: only the arm contacts avoided the
+description: 'Pair 3 of obstacle_appearing_edge: only the arm contacts avoided the
   box.'
 duration: 12.0
 plant:
@@ -20,12 +20,13 @@ walls:
   thickness: 0.1
   height: 2.0
 surfaces: []
+world_file: ''
 obstacles:
 - name: box
-  center: [1.0257527730008233, -0.10116472781219482]
-  size: [0.3862773291910799, 0.649762921009126, 0.8]
+  center: [1.0846049503698585, -0.1300301732711861]
+  size: [0.3954777203762842, 0.5951585520741581, 0.8]
   yaw_deg: 0.0
-  appear_time: 1.1927437210420513
+  appear_time: 1.2938615103282138
 initial:
   position: [0.0, 0.0]
   yaw_deg: 0.0
@@ -50,13 +51,24 @@ body_controller:
   max_yaw_torque: 6.0
   max_integral: 0.5
   update_period: 0.001
+observer:
+  bandwidth: 10.0
+  gate: 0.4
+  contact_margin: 0.03
+  max_speed: 0.3
+  hold_time: 0.4
+  max_offset: 0.05
+  update_period: 0.005
 arm_controller:
   stiffness: [400.0, 400.0, 400.0]
   damping: [25.0, 25.0, 25.0]
   compensate_gravity: true
-  approach_distance: 0.05
-  approach_speed: 0.1
-  approach_damping: 0.0
+  braking_speed: 0.02
+  braking_deceleration: 4.0
+  braking_damping: 0.0
+  touch_gap: 0.003
+  release_gap: 0.01
+  update_period: 0.001
 contact:
   mu: 0.6
   f_max: 50.0
@@ -71,13 +83,14 @@ contact:
   slack_penalty: 1000.0
   body_clearance: 0.03
   clearance_weight: 30000.0
+  hand_clearance: 0.01
 schedule:
   force_threshold: 5.0
   min_duration: 0.1
 controller: bilevel
 arm_contacts: true
 planner:
-  speed: 0.6031144433513417
+  speed: 0.576737348941392
   acceleration: 0.5
   clearance: 0.45
   wall_clearance: 0.2
