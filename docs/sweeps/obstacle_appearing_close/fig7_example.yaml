@@ -54,9 +54,6 @@ arm_controller:
   stiffness: [400.0, 400.0, 400.0]
   damping: [25.0, 25.0, 25.0]
   compensate_gravity: true
-  approach_distance: 0.05
-  approach_speed: 0.1
-  approach_damping: 0.0
 contact:
   mu: 0.6
   f_max: 50.0
