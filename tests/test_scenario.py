@@ -20,6 +20,9 @@ from wallbounce.sim.scenario import DIAGRAMS_DIR, Obstacle, Scenario, ScenarioEr
 
 # wallbounce/diagrams/hardware.yaml is the hardware configuration, not a scenario (tests/test_lcm_hardware.py loads it).
 SHIPPED = sorted(p for p in DIAGRAMS_DIR.glob("*.yaml") if p.name != "hardware.yaml")
+# Scenarios the docs record (a figure's or a family's example, `wallbounce run FILE` to replay it).
+REPOSITORY = Path(__file__).resolve().parents[1]
+DOCUMENTED = sorted((REPOSITORY / "docs").rglob("*.yaml"))
 
 
 def write(tmp_path: Path, name: str, text: str) -> Path:
@@ -43,6 +46,14 @@ def test_shipped_scenario_loads(path):
     scenario = load_scenario(path)
     assert isinstance(scenario, Scenario)
     assert scenario.duration > 0
+
+
+@pytest.mark.parametrize("path", DOCUMENTED, ids=lambda p: p.relative_to(REPOSITORY).as_posix())
+def test_documented_scenario_still_loads(path):
+    """An example the docs point to must run on the code as it is: a key the code renamed or removed
+    fails here, not for the reader."""
+    assert DOCUMENTED
+    assert isinstance(load_scenario(path), Scenario)
 
 
 ROUND_TRIP = """\
