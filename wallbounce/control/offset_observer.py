@@ -110,10 +110,9 @@ class ComOffsetObserver(LeafSystem):
       end_effector_positions (6): both hands' sphere centres, world, m (SrbStateEstimator's); read
         only with a `scene` that has shapes. Unconnected: the hands are near no shape.
     `scene`: the world (contact.scene.Scene); at time t (the context's, s) the shapes present then
-    (walls, surfaces, obstacles with appear time <= t: `Scene.drive_environment`'s PRESENT selection)
-    hold the estimate while a hand's sphere, or the ball's or the column's (from x), is within
-    `contact_margin` of one. None: nothing holds it but the gate and
-    the speed.
+    (walls, surfaces, obstacles with appear time <= t: `Scene.environment`'s PRESENT selection, the
+    field the MPCs share) hold the estimate while a hand's sphere, or the ball's or the column's (from
+    x), is within `contact_margin` of one. None: nothing holds it but the gate and the speed.
     Output ports:
       com_offset (2): the estimated CoM error, forward and left in the heading frame, m (BodyController's
         `com_offset`).
@@ -142,9 +141,9 @@ class ComOffsetObserver(LeafSystem):
         w = self.params.bandwidth
         self._l1, self._l2 = 2.0 * w, w * w
         self._weight = model.upper_mass * -model.gravity  # N: m g (SrbParameters.gravity is negative: along -z)
-        # (appear time, distance field) of the scene's shapes; the spheres' radii: body, then hands.
-        # Every shape of the scene with its appear time (the ball drive's field: none is a contact surface).
-        self._shapes = scene.drive_environment if scene is not None and scene.drive_environment.shapes else None
+        # Every shape of the scene with its appear time (the MPCs' field, queried for all present shapes);
+        # the spheres' radii: the body's, then the hands'.
+        self._shapes = scene.environment if scene is not None and scene.environment.shapes else None
         self._radii = np.concatenate([model.body_spheres[:, 3], np.full(layout.NUM_ARMS, model.arms.hand_radius)])
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
         self._hands = self.DeclareVectorInputPort("end_effector_positions", 6)
