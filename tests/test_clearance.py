@@ -193,12 +193,13 @@ def test_the_hybrid_plan_keeps_the_column_clear_of_the_wall(model):
 
 
 def test_a_tick_already_too_near_is_solved_elastically(model):
-    # 2 cm from the wall (1 cm inside the clearance), backing into it at 5 cm/s (its hands away from
-    # the wall): to move its column away a ball-balancing robot must first roll its ball toward the
-    # wall (to lean away), so the next knots come nearer still whatever the drive does and the hard QP
-    # has no solution. The tick is solved by the elastic twin and reports how far it let the body in.
+    # 4 cm from the wall (clear of the clearance, so asked it), backing into it at 15 cm/s (its
+    # hands away from the wall): the first stage's end, 7.5 mm nearer, is the measurement's, and no
+    # drive force stops the column within the next, so the hard QP has no solution. The tick is
+    # solved by the elastic twin and reports how far it let the body in. (Found inside the
+    # clearance, a sphere is asked no more than its braked approach: the tests below.)
     clear = ContactParams().body_clearance
-    x0 = srb.upright_states(model, [FACE_X - model.body_spheres[1, 3] - 0.02, 0.0], [0.05, 0.0], yaw=np.pi)[0]
+    x0 = srb.upright_states(model, [FACE_X - model.body_spheres[1, 3] - 0.04, 0.0], [0.15, 0.0], yaw=np.pi)[0]
     mpc = HybridMpc(model, WALL, ContactParams())
     inputs = TickInputs(0.0, x0, hold_position([FACE_X - 0.3, 0.0], yaw=np.pi),
                         {"schedule": ContactSchedule(), "draft": None})
@@ -308,3 +309,90 @@ def test_a_clearance_row_that_sees_no_shape_is_left_free(model):
         assert np.all(lower[1:, BODY_SPHERE_ROWS] == body) and np.all(lower[1:, HAND_ROWS] == hands), time
         assert np.all(lower[0, BODY_SPHERE_ROWS.start:HAND_ROWS.stop] == -np.inf)
         assert np.all(upper[:, BODY_SPHERE_ROWS.start:HAND_ROWS.stop] == np.inf)
+
+
+# The robot upright, backed up to 1 cm of the wall (its column's spheres 1 cm from the face: 2 cm
+# inside the clearance, the ball 5.4 cm from it), standing still or still backing in at 5 cm/s.
+INSIDE = 0.01
+
+
+def _inside_the_clearance(model, speed):
+    return srb.upright_states(model, [FACE_X - model.body_spheres[1, 3] - INSIDE, 0.0], [speed, 0.0], yaw=np.pi)[0]
+
+
+def _asked(t, speed, delay):
+    """The hand-solved recovering margin of a column sphere t (s) after the measurement: carried by
+    its speed (m/s toward the wall) for the first `delay` (s), then braked at 0.5 m/s^2 to a stop
+    (after speed / 0.5 s, speed^2 / 1 m nearer) and held there."""
+    braking = min(max(t - delay, 0.0), speed / 0.5)
+    return min(0.03, INSIDE - speed * (min(t, delay) + braking) + 0.25 * braking ** 2)
+
+
+def test_starting_inside_the_clearance_the_recovering_margins_are_the_hand_solved_ones(model):
+    gaps, rates = clearance.start_gaps_and_rates(model, WALL, _inside_the_clearance(model, 0.05), 0.0)
+    np.testing.assert_allclose(gaps[1:4], INSIDE, atol=1e-12)
+    np.testing.assert_allclose(rates[1:4], -0.05, atol=1e-12)  # backing in at the ball's speed, upright
+    assert gaps[0] > 0.03 and np.all(gaps[4:] == clearance.FAR) and np.all(rates[4:] == 0.0)
+    margins = clearance.margins(ContactParams())
+    elapsed = np.array([0.0, 0.1, 0.3, 0.7])
+    asked = clearance.recovering_margins(margins, gaps, rates, elapsed, 0.5, delay=0.05)
+    np.testing.assert_allclose(asked[:, 1], [_asked(t, 0.05, 0.05) for t in elapsed], atol=1e-12)
+    np.testing.assert_allclose(asked[:, 1], [0.01, 0.005625, 0.005, 0.005], atol=1e-12)  # 2.5 + 2.5 mm nearer
+    assert np.all(asked[:, [0, 4, 5]] == margins[[0, 4, 5]])  # the ball and the hands: clear, asked their margins
+
+
+@pytest.mark.parametrize("speed", [0.0, 0.05])
+def test_a_hybrid_tick_starting_inside_the_clearance_is_feasible_and_comes_no_nearer(model, speed):
+    """The column 1 cm from the wall: the rows ask each stage's end for the recovering margins from
+    there (`_asked`, the first stage's 50 ms the delay), not the clearance one stage later, which no
+    drive force reaches (there the tick was relaxed, its plan lunging from the wall). The hard QPs
+    have a solution: the plan, solved to convergence, meets the rows; standing still it never comes
+    nearer than it stood; its tracking cost takes its column's foot away from the wall."""
+    x0 = _inside_the_clearance(model, speed)
+    mpc = HybridMpc(model, WALL, ContactParams())
+    problem = mpc.problem
+    times = problem.params.dt * np.arange(problem.num_intervals + 1)
+    problem.set_reference(reference_states(hold_position([FACE_X - 0.3, 0.0], yaw=np.pi), times, np.pi))
+    problem.set_time(0.0)
+    problem.set_schedule(ContactSchedule(), times)
+    problem.set_start(x0)
+    from wallbounce.mpc.hybrid_mpc import BODY_SPHERE_ROWS
+
+    lower, _ = problem.path_bounds()
+    expected = [_asked(t, speed, problem.params.dt) for t in times[2:]]
+    np.testing.assert_allclose(lower[1:, BODY_SPHERE_ROWS.start + 1], expected, atol=1e-12)
+    assert np.all(lower[1:, BODY_SPHERE_ROWS.start] == ContactParams().body_clearance)  # the ball is clear
+    guess = warm_start(None, times, x0, problem.num_inputs, problem)
+    x, u, info = RealTimeSqp(problem, mpc.params.sqp, mpc.params.solver).solve_to_convergence(x0, *guess, 1e-6, 200)
+    assert info.success, info.status
+    assert problem.clearance_violations(x, u).max() < 1e-6
+    gaps = clearance.gaps(model, WALL, x, 0.0)
+    if speed == 0.0:
+        assert gaps[:, 1:4].min() >= INSIDE - 1e-6
+    assert gaps[-1, 1] > INSIDE + 0.01  # the column's foot has left the wall
+
+
+def test_the_contact_implicit_penalty_starts_from_a_measurement_inside_the_clearance(model):
+    """The draft's clearance residuals sqrt(w) min(gap - c_k, 0) with c_k the recovering margins at
+    the knots (the hand-solved `_asked`, the first interval the delay): a column backing in at 5 cm/s
+    from 1 cm and coasting on is penalised only where it comes nearer than braking would have
+    kept it (from 0.1 s on), not at once for the 2 cm it already lacked."""
+    params = contact_implicit_mpc_params()
+    problem = ContactImplicitProblem(model, WALL, ContactParams(), params)
+    x0 = _inside_the_clearance(model, 0.05)
+    problem.set_time(0.0)
+    problem.set_start(x0)
+    times = params.dt * np.arange(params.num_intervals + 1)
+    states = np.repeat(x0[None], len(times), axis=0)
+    states[:, layout.POSITION.start] += 0.05 * times  # coasting into the wall
+    u = np.zeros((params.num_intervals, problem.num_inputs))
+    _, residuals = problem.evaluate(states[:-1], u)
+    body = residuals[:, -clearance.NUM_SPHERES:]
+    gaps = INSIDE - 0.05 * times[:-1]
+    expected = np.sqrt(ContactParams().clearance_weight) * np.minimum(
+        gaps - np.array([_asked(t, 0.05, params.dt) for t in times[:-1]]), 0.0)
+    np.testing.assert_allclose(body[:, 1], expected, atol=1e-9)
+    assert np.abs(body[:2]).max() < 1e-12 and body[2, 1] < -0.1  # 0.625 mm short at 0.1 s
+    # The linearisation's values are the same residuals (its branch: nonzero only nearer than c_k).
+    value, _, _ = problem._linearize(states[:-1], u)
+    np.testing.assert_allclose(value[:, -clearance.NUM_SPHERES:], body, atol=1e-12)

@@ -16,7 +16,11 @@ reference planner sees it. Both MPCs ask gap_j >= ContactParams.body_clearance (
 hand; `margins`): the hybrid MPC as
 linearised rows at the end of each stage, x_{k+1} = x_k + dt f(x_k, u_k) (where its gap row is
 taken), relaxed only by its elastic twin (mpc.hybrid_slack); the contact-implicit MPC as a penalty on
-the gaps below the clearance (`shortfall`). With no shapes a gap is inf, which only ever meets ">=":
+the gaps below the clearance (`shortfall`). Those margins start from the measured state: a sphere
+the tick's measurement finds nearer than its margin (a shove put the column against the wall) is
+asked `recovering_margins` instead: no nearer than its approach carries it braked at
+ContactParams.clearance_deceleration, and not to be clear one stage later, which no input can do
+and which made the hybrid MPC's relaxed plans lunge away from the wall and tip the robot over. With no shapes a gap is inf, which only ever meets ">=":
 it is reported as 1 km, which is exact there.
 All functions are batched over states (n, 16); those that say so are complex-step safe.
 """
@@ -101,6 +105,43 @@ def margins(contact) -> np.ndarray:
     and hand_clearance for the hands."""
     return np.concatenate([np.full(srb.NUM_BODY_SPHERES, contact.body_clearance),
                            np.full(layout.NUM_ARMS, contact.hand_clearance)])
+
+
+def start_gaps_and_rates(model: srb.SrbParameters, environment: Environment, x0: np.ndarray,
+                         time: float) -> tuple[np.ndarray, np.ndarray]:
+    """(gaps (NUM_SPHERES,) m, their rates (NUM_SPHERES,) m/s) at the measured state x0 (16,): `gaps`
+    at the shapes present at `time` (s), and d gap / dt as the base moves them, the gaps' Jacobian on
+    the base pose times its velocity (srb.base_velocity; a hand's joint rates, inputs of the MPCs
+    that they are free to choose, are left out). A sphere that sees no shape: FAR, rate 0."""
+    x0 = np.asarray(x0, float)[None]
+    values, jacobians = gaps_and_jacobians(model, environment, x0, time)
+    rates = jacobians[0, :, layout.BASE_POSE] @ srb.base_velocity(model, x0)[0]
+    return values[0], np.where(values[0] >= FAR, 0.0, rates)
+
+
+def recovering_margins(margins: np.ndarray, start_gaps: np.ndarray, start_rates: np.ndarray,
+                       elapsed: np.ndarray, deceleration: float, delay: float = 0.0) -> np.ndarray:
+    """(len(elapsed), NUM_SPHERES) m: the clearance asked of each sphere `elapsed` (s, >= 0) after
+    the measurement. A sphere whose start gap g_0 (`start_gaps`) is at least its margin c (`margins`)
+    is asked c throughout; one nearer than c is asked min(c, g(t)), g the gap it keeps if it goes on
+    at its measured rate gdot = min(gdot_0, 0) (`start_rates`; one moving away is not asked to go on)
+    for the first d (`delay`, s: what the inputs cannot change, a first stage's end having its
+    start's pose), then stops at the `deceleration` a (m/s^2) and stays:
+
+        g(t) = g_0 + gdot (min(t, d) + s) + a s^2 / 2,    s = min(max(t - d, 0), -gdot / a),
+
+    at least g_0 + gdot d - gdot^2 / 2a. A sphere standing still is asked to come no nearer. Nor is it
+    asked to get clear: the robot recovers as its tracking cost takes it, each tick's measurement
+    starting the rows from where that left it, up to c (a row asking a recovery had no solution: to
+    move its column away a ball-balancing robot must lean, and to start a lean it rolls its ball one
+    way, which brings the column's foot or its top nearer the wall). Never more than c, so a sphere
+    clear of its margin is asked exactly what it was."""
+    start_gaps, start_rates = np.asarray(start_gaps, float), np.asarray(start_rates, float)
+    t = np.asarray(elapsed, float)[:, None]
+    rate = np.minimum(start_rates, 0.0)
+    braking = np.clip(t - delay, 0.0, -rate / deceleration)
+    reach = start_gaps + rate * (np.minimum(t, delay) + braking) + 0.5 * deceleration * braking * braking
+    return np.where(start_gaps < margins, np.minimum(margins, reach), margins)
 
 
 def shortfall(gap: np.ndarray, clearance) -> np.ndarray:

@@ -47,6 +47,13 @@ class ContactParams:
     # centimetre costs what a position error of 17 cm does).
     body_clearance: float = non_negative(0.03)
     clearance_weight: float = non_negative(3.0e4)
+    # A sphere the measurement finds nearer than its clearance (a shove put the column against the
+    # wall) is asked by both MPCs to come no nearer than its approach carries it when braked at this
+    # deceleration (m/s^2), not to be at the clearance one stage later (contact.clearance.recovering_margins).
+    # A ball-balancing robot brakes its body by leaning, a = g tan(lean): 0.5 m/s^2 is a lean of
+    # 3 deg, a tenth of what the drive can give the whole robot (105 N on 21.6 kg), which the balance
+    # makes without lunging. At most g: a lean of 45 deg.
+    clearance_deceleration: float = positive(0.5, high=9.81, note="m/s^2; at most a lean of 45 deg")
     # A hand kept hand_clearance (m) from every obstacle present (it pushes on walls only), by the same
     # rows and penalty.
     hand_clearance: float = non_negative(0.01)

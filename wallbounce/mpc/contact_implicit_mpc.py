@@ -11,6 +11,10 @@ body's clearance (contact.clearance: the ball's and column's spheres at least c 
 ContactParams.body_clearance from every shape present at the tick's time, the hands hand_clearance
 from the obstacles present: clearance.margins; w its clearance_weight), the hybrid MPC's clearance rows as a penalty, so that a
 draft does not plan the column through a wall, or a hand through an obstacle, the hybrid MPC will not.
+As the hybrid rows, a sphere the measurement x(t) finds nearer than its clearance has c at knot k
+replaced by clearance.recovering_margins at t_k - t (no nearer than its approach carries it braked
+at ContactParams.clearance_deceleration; `ContactImplicitProblem.set_start`): the penalty does not
+pull a draft that starts against a wall away from it harder than the robot can go.
 """
 
 import numpy as np
@@ -49,8 +53,26 @@ class ContactImplicitProblem(TrackingProblem):
         upper[ContactImplicitInput.JOINT_VELOCITY] = model.arm_velocity_limit
         upper[ContactImplicitInput.ALPHA] = ALPHA_BOUND
         self._input_bounds = (-upper, upper)
+        # The clearance residuals' thresholds (N, clearance.NUM_SPHERES) when the measured state has
+        # a sphere nearer than its clearance (`set_start`), else None: the margins.
+        self._recovering = None
 
-    def _model(self, x, u):
+    def set_start(self, x0: np.ndarray) -> None:
+        """The measured state x0 (16,) the clearance penalty starts from, after `set_time`: a sphere
+        nearer than its clearance has the threshold clearance.recovering_margins at knot k (k dt after
+        the tick), as the hybrid rows (HybridProblem.set_start); none nearer, the margins."""
+        gaps, rates = clearance.start_gaps_and_rates(self.model, self.environment, x0, self.time)
+        margins = clearance.margins(self.contact)
+        self._recovering = None if np.all(gaps >= margins) else clearance.recovering_margins(
+            margins, gaps, rates, self.dt * np.arange(self.num_intervals), self.contact.clearance_deceleration,
+            delay=self.dt)
+
+    def _thresholds(self, stages, n: int) -> np.ndarray:
+        """The clearance residuals' thresholds of the stages (`set_start`), broadcastable to (n, NUM_SPHERES)."""
+        margins = clearance.margins(self.contact)
+        return margins if self._recovering is None else self._recovering[self.stage_rows(stages, n)]
+
+    def _model(self, x, u, stages=None):
         """Stacked [xdot (16), penalty residuals (12), clearance residuals (clearance.NUM_SPHERES)] with one
         kinematics evaluation: the values of `_linearize` (whose Jacobians the tests check against this
         function's complex step); complex safe."""
@@ -58,29 +80,29 @@ class ContactImplicitProblem(TrackingProblem):
         u_hybrid = soft.to_hybrid_input(self.model, self.contact, self.environment, x, u, kinematics)
         xdot = srb.dynamics(self.model, x, u_hybrid, kinematics)
         body = clearance.shortfall(clearance.gaps(self.model, self.environment, x, self.time),
-                                   clearance.margins(self.contact))
+                                   self._thresholds(stages, x.shape[0]))
         return np.concatenate([xdot, soft.penalty_residuals(self.model, self.contact, self.environment, x, u),
                                np.sqrt(self.contact.clearance_weight) * body], axis=1)
 
-    def _linearize(self, x, u):
+    def _linearize(self, x, u, stages=None):
         """`_model` (n, 28 + clearance.NUM_SPHERES) and its Jacobians with respect to x and u, analytically
         (soft.dynamics_and_penalty_jacobians; the clearance residuals through the spheres' gaps, on
         the branch the values take: nonzero only nearer than the clearance, independent of u)."""
         value, Jx, Ju = soft.dynamics_and_penalty_jacobians(self.model, self.contact, self.environment, x, u)
         gaps, gaps_x = clearance.gaps_and_jacobians(self.model, self.environment, x, self.time)
-        weight, c = np.sqrt(self.contact.clearance_weight), clearance.margins(self.contact)
+        weight, c = np.sqrt(self.contact.clearance_weight), self._thresholds(stages, x.shape[0])
         body_x = weight * (gaps < c)[..., None] * gaps_x
         return (np.concatenate([value, weight * clearance.shortfall(gaps, c)], axis=1),
                 np.concatenate([Jx, body_x], axis=1),
                 np.concatenate([Ju, np.zeros((*body_x.shape[:2], Ju.shape[2]))], axis=1))
 
     def dynamics(self, x, u, stages=None):
-        value, Jx, Ju = self._linearize(x, u)
+        value, Jx, Ju = self._linearize(x, u, stages)
         nx = self.num_states
         return x + self.dt * value[:, :nx], np.eye(nx) + self.dt * Jx[:, :nx], self.dt * Ju[:, :nx]
 
     def stage_residuals(self, x, u, stages=None):
-        value, Jx, Ju = self._linearize(x, u)
+        value, Jx, Ju = self._linearize(x, u, stages)
         return self._stage(x, u, value, Jx, Ju, stages)
 
     def _stage(self, x, u, value, Jx, Ju, stages):
@@ -102,7 +124,7 @@ class ContactImplicitProblem(TrackingProblem):
         return dynamics, self._stage(x, u, value, Jx, Ju, None), None
 
     def evaluate(self, x, u, stages=None):
-        value = self._model(x, u)
+        value = self._model(x, u, stages)
         nx, n = self.num_states, x.shape[0]
         reference = self._reference[self.stage_rows(stages, n)]
         r = np.concatenate([(x - reference) * self._state_weights, u * self._input_weights,
@@ -138,6 +160,9 @@ class ContactImplicitMpc(MpcSystem):
 
     def rebuild_arguments(self):
         return self.problem.model, self.problem.environment, self.contact, self.params
+
+    def prepare(self, inputs, times):
+        self.problem.set_start(inputs.x0)
 
     def make_plan(self, times, states, inputs) -> Plan:
         return make_ci_plan(self.problem, times, states, inputs)

@@ -14,7 +14,12 @@ horizon slides), dt_k = t_{k+1} - t_k:
          the ball's and the column's spheres at x_{k+1} at least ContactParams.body_clearance from
            every shape present at the tick's time, the hands ContactParams.hand_clearance from the
            obstacles present (contact.clearance; free at stage 0, whose end x_1 the inputs cannot
-           move; free where a row sees no shape at the tick's time);
+           move; free where a row sees no shape at the tick's time); a sphere the measurement x(t)
+           finds nearer than its clearance is asked instead to come no nearer than its approach
+           carries it braked at ContactParams.clearance_deceleration (clearance.recovering_margins
+           at t_{k+1} - t, its first stage the delay), not to be at the clearance one stage later,
+           which no input reaches: a shove that put the column against a wall does not make the
+           rows impossible (the tick relaxed, its plan lunging away and tipping the robot over);
          input limits, arm joint limits.
 A tick whose QP has no solution is solved by the problem's elastic twin (hybrid_slack: the rows that
 can conflict relaxed with an exact penalty), so that no tick fails for infeasibility; its plan carries
@@ -98,6 +103,9 @@ class HybridProblem(TrackingProblem):
         self.modes = np.zeros((N, layout.NUM_ARMS), bool)
         self.approach_speed = np.full((N, layout.NUM_ARMS), np.inf)  # the normal-speed bound, m/s
         self._path_bounds = None  # (the modes' bytes, (lower, upper)) of the last path_bounds
+        # The clearance rows' lower bounds (N, clearance.NUM_SPHERES) when the measured state has a
+        # sphere nearer than its clearance (`set_start`), else None: the margins.
+        self._recovering = None
         self._seen = self._rows_seen()  # whether the body's and the hands' clearance rows see a shape
         self._dts = np.full((N, 1), self.dt)
         self.geometry = HybridPlanGeometry(model, environment)
@@ -124,6 +132,16 @@ class HybridProblem(TrackingProblem):
         super().set_time(time)
         self._seen = self._rows_seen()
 
+    def set_start(self, x0: np.ndarray) -> None:
+        """The measured state x0 (16,) the clearance rows start from, after `set_time` and
+        `set_schedule` (the stages' ends at t_{k+1} - t): a sphere nearer than its clearance is asked
+        clearance.recovering_margins (see the module docstring); none nearer, the margins."""
+        gaps, rates = clearance.start_gaps_and_rates(self.model, self.environment, x0, self.time)
+        margins = clearance.margins(self.contact)
+        self._recovering = None if np.all(gaps >= margins) else clearance.recovering_margins(
+            margins, gaps, rates, np.cumsum(self._dts[:, 0]), self.contact.clearance_deceleration,
+            delay=self._dts[0, 0])
+
     def _rows_seen(self) -> tuple[bool, bool]:
         """(any shape present at the tick's time, any obstacle present): whether the body's and the
         hands' clearance rows see anything."""
@@ -131,10 +149,10 @@ class HybridProblem(TrackingProblem):
                 bool(self.environment.selection(PRESENT_OBSTACLES, self.time).any()))
 
     def set_up_as(self, other: "HybridProblem") -> None:
-        """This tick's reference, time, stage durations, modes and speed bounds from `other` (the elastic
-        twin takes the hard problem's)."""
-        self._reference, self._dts, self.modes, self.approach_speed = \
-            other._reference, other._dts, other.modes, other.approach_speed
+        """This tick's reference, time, stage durations, modes, speed bounds and clearance start from
+        `other` (the elastic twin takes the hard problem's)."""
+        self._reference, self._dts, self.modes, self.approach_speed, self._recovering = \
+            other._reference, other._dts, other.modes, other.approach_speed, other._recovering
         self.set_time(other.time)
 
     def dynamics(self, x, u, stages=None, kinematics=None):
@@ -215,9 +233,12 @@ class HybridProblem(TrackingProblem):
         return {**self.__dict__, "_path_bounds": None}
 
     def path_bounds(self):
-        # A function of the modes, the touch-down speed bounds and which clearance rows see a shape:
-        # kept for the last of them (read-only, so that no caller changes the kept arrays).
+        # A function of the modes, the touch-down speed bounds, which clearance rows see a shape and
+        # the clearance rows' start (`set_start`: nothing to add while no sphere is inside its
+        # clearance): kept for the last of them (read-only, so that no caller changes the kept arrays).
         key = self.modes.tobytes() + self.approach_speed.tobytes() + bytes(self._seen)
+        if self._recovering is not None:
+            key += self._recovering.tobytes()
         if self._path_bounds is None or self._path_bounds[0] != key:
             self._path_bounds = key, self._mode_path_bounds()
         return self._path_bounds[1]
@@ -245,8 +266,10 @@ class HybridProblem(TrackingProblem):
             # Knot 0 is the measured state: its hands are where they are and may still be arriving.
             for row in range(hybrid.VELOCITY.start, hybrid.VELOCITY.stop):
                 lower[0, arm * ROWS + row], upper[0, arm * ROWS + row] = -np.inf, np.inf
-        # The body's clearance; stage 0's end x_1 = x_0 + dt f(x_0, u_0) has x_0's pose whatever u_0.
-        lower[:, BODY_ROWS], upper[:, BODY_ROWS] = clearance.margins(self.contact), np.inf
+        # The body's clearance, recovering from a start inside it (`set_start`); stage 0's end
+        # x_1 = x_0 + dt f(x_0, u_0) has x_0's pose whatever u_0.
+        lower[:, BODY_ROWS] = clearance.margins(self.contact) if self._recovering is None else self._recovering
+        upper[:, BODY_ROWS] = np.inf
         lower[0, BODY_ROWS] = -np.inf
         # A row that sees no shape at this tick's time (its gap FAR, its Jacobian zero) is left free:
         # bounded, such rows made PIQP's real-time minimisers worse by far and the active-set
@@ -352,6 +375,7 @@ class HybridMpc(MpcSystem):
 
     def prepare(self, inputs, times):
         self.problem.set_schedule(inputs.ports["schedule"], times)
+        self.problem.set_start(inputs.x0)
         if self._sqp is not None:
             self._sqp.set_grid(times)
 
