@@ -137,3 +137,25 @@ def test_brakes_on_the_wall_ahead_without_falling():
     assert summary.mpc["hybrid_mpc"]["failures"] <= 0.02 * summary.mpc["hybrid_mpc"]["ticks"], summary.mpc
     baseline = results[False]
     assert baseline.fell or baseline.min_wall_distance["ball"] < summary.min_wall_distance["ball"] - 0.01, baseline
+
+
+def test_the_ball_drive_shoved_into_the_wall_stays_up_without_a_storm_of_relaxed_ticks():
+    """push_survival.yaml's trial 49, its first 2.5 s: shoved at 146 N for 0.3 s (stronger than the
+    drive's 105 N), the ball drive alone strikes the wall with its column. Its MPCs then start their
+    clearance rows from the measured state (contact.clearance.recovering_margins): asked the
+    clearance one stage later instead, every hybrid tick against the wall was relaxed, its plans
+    lunged (at the drive's limit), and the robot fell (measured: 137 of 400 ticks relaxed by 2 s,
+    leaning 40 deg)."""
+    scenario = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
+    scenario.controller, scenario.duration, scenario.arm_contacts = "bilevel", 2.5, False
+    scenario.visualization.meshcat = False
+    scenario.latency.contact_implicit = scenario.latency.hybrid = 0.02
+    scenario.latency.worker_processes = False
+    scenario.pushes = [dataclasses.replace(scenario.pushes[0], magnitude=146.09847427989232)]  # trial 49's draw
+    summary = ScenarioRun(scenario).run()
+    assert not summary.fell and summary.max_lean_deg < 20.0, summary.max_lean_deg
+    assert "shmoobot::column_collision" in summary.max_contact_force_pair  # it did strike the wall
+    hybrid, ci = summary.mpc["hybrid_mpc"], summary.mpc["contact_implicit_mpc"]
+    assert hybrid["failures"] == 0 and ci["failures"] == 0, summary.mpc
+    # The push itself (0.3 s: 60 ticks at 200 Hz), which no plan brakes, is all the relaxed ticks may be.
+    assert hybrid["relaxed"] <= 60, summary.mpc

@@ -144,6 +144,18 @@ def recovering_margins(margins: np.ndarray, start_gaps: np.ndarray, start_rates:
     return np.where(start_gaps < margins, np.minimum(margins, reach), margins)
 
 
+def start_margins(model: srb.SrbParameters, environment: Environment, contact, x0: np.ndarray, time: float,
+                  elapsed: np.ndarray, delay: float) -> np.ndarray | None:
+    """`recovering_margins` (len(elapsed), NUM_SPHERES) m from the measured state x0 (16,) at `time`
+    (s; `start_gaps_and_rates`), braked at contact.clearance_deceleration, at `elapsed` (s) after it;
+    None where no sphere is nearer than its margin: the MPCs then keep their margins' bounds."""
+    gaps, rates = start_gaps_and_rates(model, environment, x0, time)
+    margin = margins(contact)
+    if np.all(gaps >= margin):
+        return None
+    return recovering_margins(margin, gaps, rates, elapsed, contact.clearance_deceleration, delay)
+
+
 def shortfall(gap: np.ndarray, clearance) -> np.ndarray:
     """min(gap - clearance, 0) (m): how far each sphere is nearer than its clearance (a number, or
     `margins`), 0 beyond it."""

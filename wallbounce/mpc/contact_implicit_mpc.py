@@ -61,11 +61,8 @@ class ContactImplicitProblem(TrackingProblem):
         """The measured state x0 (16,) the clearance penalty starts from, after `set_time`: a sphere
         nearer than its clearance has the threshold clearance.recovering_margins at knot k (k dt after
         the tick), as the hybrid rows (HybridProblem.set_start); none nearer, the margins."""
-        gaps, rates = clearance.start_gaps_and_rates(self.model, self.environment, x0, self.time)
-        margins = clearance.margins(self.contact)
-        self._recovering = None if np.all(gaps >= margins) else clearance.recovering_margins(
-            margins, gaps, rates, self.dt * np.arange(self.num_intervals), self.contact.clearance_deceleration,
-            delay=self.dt)
+        self._recovering = clearance.start_margins(self.model, self.environment, self.contact, x0, self.time,
+                                                   self.dt * np.arange(self.num_intervals), self.dt)
 
     def _thresholds(self, stages, n: int) -> np.ndarray:
         """The clearance residuals' thresholds of the stages (`set_start`), broadcastable to (n, NUM_SPHERES)."""

@@ -136,11 +136,8 @@ class HybridProblem(TrackingProblem):
         """The measured state x0 (16,) the clearance rows start from, after `set_time` and
         `set_schedule` (the stages' ends at t_{k+1} - t): a sphere nearer than its clearance is asked
         clearance.recovering_margins (see the module docstring); none nearer, the margins."""
-        gaps, rates = clearance.start_gaps_and_rates(self.model, self.environment, x0, self.time)
-        margins = clearance.margins(self.contact)
-        self._recovering = None if np.all(gaps >= margins) else clearance.recovering_margins(
-            margins, gaps, rates, np.cumsum(self._dts[:, 0]), self.contact.clearance_deceleration,
-            delay=self._dts[0, 0])
+        self._recovering = clearance.start_margins(self.model, self.environment, self.contact, x0, self.time,
+                                                   np.cumsum(self._dts[:, 0]), self._dts[0, 0])
 
     def _rows_seen(self) -> tuple[bool, bool]:
         """(any shape present at the tick's time, any obstacle present): whether the body's and the
