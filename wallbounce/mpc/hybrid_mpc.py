@@ -106,6 +106,8 @@ class HybridProblem(TrackingProblem):
         # The clearance rows' lower bounds (N, clearance.NUM_SPHERES) when the measured state has a
         # sphere nearer than its clearance (`set_start`), else None: the margins.
         self._recovering = None
+        self._margins = clearance.margins(contact)
+        self._no_input, self._no_time = np.zeros((1, HybridInput.SIZE)), np.zeros(1)  # set_start's stage
         self._seen = self._rows_seen()  # whether the body's and the hands' clearance rows see a shape
         self._dts = np.full((N, 1), self.dt)
         self.geometry = HybridPlanGeometry(model, environment)
@@ -135,9 +137,13 @@ class HybridProblem(TrackingProblem):
     def set_start(self, x0: np.ndarray) -> None:
         """The measured state x0 (16,) the clearance rows start from, after `set_time` and
         `set_schedule` (the stages' ends at t_{k+1} - t): a sphere nearer than its clearance is asked
-        clearance.recovering_margins (see the module docstring); none nearer, the margins."""
-        self._recovering = clearance.start_margins(self.model, self.environment, self.contact, x0, self.time,
-                                                   np.cumsum(self._dts[:, 0]), self._dts[0, 0])
+        clearance.recovering_margins (see the module docstring); none nearer, the margins. The gaps
+        at x0 are the compiled rows' at a stage of no duration (a tick's cost: the numpy model's took
+        a third of a tick), the rest, only with a sphere inside, clearance.start_margins."""
+        _, (rows, _, _) = hybrid_linearization.linearize(self._compiled, x0[None], self._no_input, self._no_time,
+                                                         self.time)
+        self._recovering = None if np.all(rows[0, BODY_ROWS] >= self._margins) else clearance.start_margins(
+            self.model, self.environment, self.contact, x0, self.time, np.cumsum(self._dts[:, 0]), self._dts[0, 0])
 
     def _rows_seen(self) -> tuple[bool, bool]:
         """(any shape present at the tick's time, any obstacle present): whether the body's and the
