@@ -138,8 +138,9 @@ class HybridProblem(TrackingProblem):
         """The measured state x0 (16,) the clearance rows start from, after `set_time` and
         `set_schedule` (the stages' ends at t_{k+1} - t): a sphere nearer than its clearance is asked
         clearance.recovering_margins (see the module docstring); none nearer, the margins. The gaps
-        at x0 are the compiled rows' at a stage of no duration (a tick's cost: the numpy model's took
-        a third of a tick), the rest, only with a sphere inside, clearance.start_margins."""
+        at x0 are the compiled rows' at a stage of no duration (the numpy model's, every tick, were a
+        large share of a tick's work: scripts/bench_hybrid_instructions.py); the rates and margins,
+        only with a sphere inside, clearance.start_margins's."""
         _, (rows, _, _) = hybrid_linearization.linearize(self._compiled, x0[None], self._no_input, self._no_time,
                                                          self.time)
         self._recovering = None if np.all(rows[0, BODY_ROWS] >= self._margins) else clearance.start_margins(
