@@ -1,8 +1,13 @@
 """The closed loop's behaviour is pinned: a 2 s bi-level run of the default scenario ends in the plant
-state recorded in `tests/data/default_scenario_2s_state.json`, to 1e-12 (recorded before the package
-was laid out in layers, issue 17). A change meant to keep behaviour (a restructuring, a kernel giving
-the same floating-point results) keeps this test green; a change meant to alter behaviour re-records
-the file (`python3 tests/test_closed_loop_reference.py --record`) and says why in its commit."""
+state recorded in `tests/data/default_scenario_2s_state.json`, to ATOL. A change meant to keep behaviour (a
+restructuring, a kernel giving the same floating-point results) keeps this test green; a change meant
+to alter behaviour re-records the file (`python3 tests/test_closed_loop_reference.py --record`) and
+says why in its commit.
+
+Why ATOL is 1e-6 (m, rad, m/s, rad/s) and not bitwise: the same code on two machines of this project's
+kind ended 2.7e-7 apart (OpenBLAS picks its kernels by CPU and numba compiles for the host CPU, and
+their roundings differ), so a tighter bound fails on a fresh machine with nothing changed. On one
+machine the run is still bitwise repeatable (the worker processes give the same state as inline)."""
 
 import json
 import sys
@@ -15,6 +20,7 @@ from wallbounce.sim.simulation import ScenarioRun
 
 REFERENCE = Path(__file__).parent / "data" / "default_scenario_2s_state.json"
 DURATION = 2.0
+ATOL = 1e-6  # see the module docstring
 
 
 def final_state() -> tuple[float, np.ndarray]:
@@ -33,7 +39,7 @@ def test_default_scenario_ends_in_the_recorded_state():
     recorded = json.loads(REFERENCE.read_text())
     time, state = final_state()
     assert time == recorded["time"]
-    np.testing.assert_allclose(state, recorded["state"], rtol=0.0, atol=1e-12)
+    np.testing.assert_allclose(state, recorded["state"], rtol=0.0, atol=ATOL)
 
 
 if __name__ == "__main__":
