@@ -12,10 +12,9 @@ whose centre of mass is 2 cm off (its distance from the start 3 s after the shov
 appears earlier and nearer than in obstacle_avoidance.yaml, driving a little faster, with arm contacts
 and with the ball drive alone (arm_contacts: false).
 
-`--soft-touch-downs`: the cases with the soft touch-downs on (off by default, contact.params): the
-hybrid MPC's touch-down bound at 0.1 m/s (contact.touch_down_speed, with its postponed contacts), the
-arm controller's braking (braking_damping 300 N s/m) and its force ramp over 30 ms from the touch-down
-(force_ramp_time).
+`--soft-touch-downs`: the cases with the soft touch-downs on (off by default, contact.params;
+sim.scenario.with_soft_touch_downs): the hybrid MPC's touch-down bound at 0.1 m/s (with its postponed
+contacts), the arm controller's braking (1200 N s/m) and its force ramp over 30 ms from the touch-down.
 
 Prints one JSON row a case and adds them, under --label, to docs/benchmarks/robust_mpc_checks.json.
 Usage: python3 scripts/robust_mpc_checks.py [--cases NAME ...] [--soft-touch-downs] [--label NAME] [--output FILE]
@@ -30,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario
+from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario, with_soft_touch_downs
 from wallbounce.sim.simulation import ScenarioRun
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -80,13 +79,6 @@ CASES = {
     "early_obstacle_arms": _early_obstacle(True),
     "early_obstacle_ball_only": _early_obstacle(False),
 }
-
-
-def soften(scenario) -> None:
-    """The soft touch-downs on in `scenario` (see the module docstring)."""
-    scenario.contact.touch_down_speed = 0.1
-    scenario.arm_controller.braking_damping = 300.0
-    scenario.arm_controller.force_ramp_time = 0.03
 
 
 def measure(name, scenario) -> dict:
@@ -160,7 +152,7 @@ def main():
     for name in args.cases:
         scenario = CASES[name]()
         if args.soft_touch_downs:
-            soften(scenario)
+            with_soft_touch_downs(scenario)
         row = measure(name, scenario)
         rows.append(row)
         print(json.dumps(row), flush=True)

@@ -10,6 +10,7 @@ from pydrake.multibody.tree import JacobianWrtVariable
 from pydrake.systems.analysis import Simulator
 
 from wallbounce.contact.geometry import BoxFootprint, Environment
+from wallbounce.contact.params import ContactParams
 from wallbounce.control.arm_controller import ArmController, ArmControllerParams
 from wallbounce.control.body_controller import DESIRED_SIZE, BodyController, BodyControllerParams, standing_still
 from wallbounce.control.command import ARM_TORQUE, BALL_TORQUE, COMMAND_SIZE, YAW_TORQUE
@@ -18,6 +19,7 @@ from wallbounce.model import layout
 from wallbounce.model.robot import NOMINAL_ARM_POSITIONS
 from wallbounce.sim.disturbance import PushDisturbance
 from wallbounce.sim.drive import MouseBallDrive
+from wallbounce.sim.scenario import SOFT_BRAKING_DAMPING, SOFT_FORCE_RAMP_TIME
 
 
 def _port_sizes(system):
@@ -486,8 +488,10 @@ def test_arm_controller_nan_gives_zero_torque(shmoobot):
     assert controller.guard.count == 1
 
 
-# Soft touch-downs (off by default): braking to 0.02 m/s at the wall at 4 m/s^2 (300 N s/m), 30 ms ramp.
-SOFT = ArmControllerParams(compensate_gravity=False, braking_damping=300.0, force_ramp_time=0.03)
+# Soft touch-downs, the hand-solved cases' own values (not the defaults): braking to 0.02 m/s at the
+# wall at 4 m/s^2 (300 N s/m), 30 ms ramp.
+SOFT = ArmControllerParams(compensate_gravity=False, braking_speed=0.02, braking_deceleration=4.0,
+                           braking_damping=300.0, force_ramp_time=0.03)
 # The hand-solved torques of a 20 N feed-forward on the left hand, arms straight down (above).
 FULL_FEED_FORWARD = np.array([-11.2, 0.0, -5.6, 0, 0, 0])
 
@@ -503,11 +507,11 @@ def _wall_ahead_of_left_hand(shmoobot, gap):
     return Environment([BoxFootprint.from_segment((face + 0.05, -2.0), (face + 0.05, 2.0), 0.1, 2.0)])
 
 
-def _soft_arm_controller(shmoobot, gap, per_command=False, base_v=(0, 0, 0, 0, 0)):
-    """A soft-touch-down ArmController with the wall `gap` ahead of the left hand, arms straight down,
-    the robot moving at `base_v`, the left hand's planned wall force -20 N along x; with its context."""
+def _soft_arm_controller(shmoobot, gap, per_command=False, base_v=(0, 0, 0, 0, 0), params=SOFT):
+    """A soft-touch-down ArmController (`params`) with the wall `gap` ahead of the left hand, arms straight
+    down, the robot moving at `base_v`, the left hand's planned wall force -20 N along x; with its context."""
     plant, instance, indices = shmoobot
-    controller = ArmController(plant, instance, SOFT, environment=_wall_ahead_of_left_hand(shmoobot, gap),
+    controller = ArmController(plant, instance, params, environment=_wall_ahead_of_left_hand(shmoobot, gap),
                                per_command=per_command)
     context = controller.CreateDefaultContext()
     controller.get_plant_state_input_port().FixValue(context, _state(indices, arm_q=np.zeros(6), base_v=base_v))
@@ -606,6 +610,24 @@ def test_arm_controller_brakes_a_hand_faster_than_the_profile(shmoobot, gap, spe
     np.testing.assert_allclose(got_gap, gap, atol=1e-12)
     np.testing.assert_allclose(e_n[0], [-1.0, 0.0, 0.0], atol=1e-12)
     np.testing.assert_allclose(v_n, -speed, atol=1e-12)
+    np.testing.assert_allclose(controller.get_arm_torque_output_port().Eval(context),
+                               [0.56 * brake, 0.0, 0.28 * brake] * 2, atol=1e-9)
+
+
+@pytest.mark.parametrize("gap, speed, brake", [(0.05, 1.0, 0.0), (0.025, 1.0, 0.0), (0.025, 1.04, 24.0)])
+def test_arm_controller_soft_touch_downs_keep_a_fast_reach(shmoobot, gap, speed, brake):
+    """The soft touch-downs as sim.scenario.with_soft_touch_downs turns them on (compensate_gravity off,
+    for the hand-solved torques): braking at the default 20 m/s^2 with 1200 N s/m. A hand reaching at
+    1 m/s is not slowed 5 cm or 2.5 cm off the wall (the profile allows 0.02 + sqrt(2 * 20 * gap):
+    1.43 and 1.02 m/s; at 4 m/s^2 it allowed 0.65 and 0.47, and slowed the pillar turn's hand 12 cm
+    out); at 1.04 m/s 2.5 cm off it is pulled back with 1200 x 0.02 = 24 N, the hand-solved J^T (-F, 0,
+    0) = F (0.56, 0, 0.28) on both arms (the right hand as far ahead)."""
+    params = ArmControllerParams(compensate_gravity=False, braking_damping=SOFT_BRAKING_DAMPING,
+                                 force_ramp_time=SOFT_FORCE_RAMP_TIME)
+    assert (params.braking_damping, params.braking_deceleration) == (1200.0, 20.0)
+    # The arm brakes no earlier than the hybrid MPC's touch-down bound lets the plan's hand arrive.
+    assert params.braking_deceleration == ContactParams().touch_down_deceleration
+    controller, context = _soft_arm_controller(shmoobot, gap, base_v=(speed, 0, 0, 0, 0), params=params)
     np.testing.assert_allclose(controller.get_arm_torque_output_port().Eval(context),
                                [0.56 * brake, 0.0, 0.28 * brake] * 2, atol=1e-9)
 

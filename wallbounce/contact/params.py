@@ -31,12 +31,15 @@ class ContactParams:
     # A hand's speed along the wall normal over a stage whose midpoint is s before it touches down, at
     # most touch_down_speed + touch_down_deceleration s (m/s, m/s^2), and a contact the measured hand
     # cannot reach so soon postponed until it can (mpc.hybrid_mpc.reachable_schedule): a soft
-    # touch-down. Off (None) by default, as are its partners in the arm controller (braking, force
-    # ramp; control.arm_controller): on together (0.1 m/s here), the hands' per-step forces fell to
-    # 120-290 N and touch-downs to 0.14 m/s, but the pillar turn, whose brake was its hand's impact,
-    # then ran past the turn's line further than the ball drive alone (docs/benchmarks/robust_mpc_checks.json).
+    # touch-down, with its partners in the arm controller (braking, force ramp; control.arm_controller).
+    # The deceleration is what keeps a braking push: a hand reaching fast is to touch about when a
+    # full-speed reach would, slowing over its last few centimetres only (a gentle one, slowing it from
+    # a decimetre out, delayed the pillar turn's push until the robot had run past its turn).
+    # Off (None) by default, as are its partners (sim.scenario.with_soft_touch_downs turns all three
+    # on): obstacle_avoidance.yaml's swerve still takes part of its sideways impulse from the hand's
+    # impact on the wall, and without it the arms' swerve is no shorter than the ball drive's (CHANGELOG.md).
     touch_down_speed: float | None = bounded(None, low=0.0, note="m/s; null: no bound")
-    touch_down_deceleration: float = non_negative(4.0)
+    touch_down_deceleration: float = non_negative(20.0)
     # Cost of relaxing a hybrid row that can conflict (hand velocity, gap) by one of its typical
     # magnitudes (0.1 m/s, 1 cm): an exact (L1) penalty, above the rows' multipliers, so that a
     # relaxation is used only where the hard rows have no solution (wallbounce.mpc.hybrid_slack).

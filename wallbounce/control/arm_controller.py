@@ -32,10 +32,16 @@ class ArmControllerParams:
     # at its sphere's gap g is held back along the normal by braking_damping times the excess, so that
     # it slows at about braking_deceleration to meet the wall at braking_speed, and its impedance's
     # push towards the wall is dropped meanwhile (the plan's hand, which the impedance pulls towards,
-    # reaches the wall at the contact's start wherever the measured hand is). 0 damping: off.
+    # reaches the wall at the contact's start wherever the measured hand is). The deceleration matches
+    # the hybrid MPC's (contact.touch_down_deceleration), so that the arm does not slow a hand the plan
+    # lets arrive. The damping sets how closely the hand follows the profile: it lags by about its
+    # deceleration times m / braking_damping (m: the hand's effective mass, a few kg against a wall),
+    # and a touch-down's one-step force grows steeply with the speed left (CHANGELOG.md). It acts one
+    # way only: it pulls a hand back while it is faster than the profile, never pushes it. 0: off, the
+    # default (contact.params: touch_down_speed; on, sim.scenario.with_soft_touch_downs: 1200 N s/m).
     braking_speed: float = non_negative(0.02)  # m/s
-    braking_deceleration: float = positive(4.0)  # m/s^2
-    braking_damping: float = non_negative(0.0)  # N s/m; off by default (contact.params: touch_down_speed)
+    braking_deceleration: float = positive(20.0)  # m/s^2
+    braking_damping: float = non_negative(0.0)  # N s/m
     # Force ramp: the planned contact force is fed forward only while the hand touches (from its
     # sphere's gap at most touch_gap until it is more than release_gap), ramped in linearly over
     # force_ramp_time from the touch-down, so that the arm neither pushes the hand into the wall before
