@@ -57,7 +57,7 @@ def test_detour_around_a_box_keeps_the_clearance():
 def test_walls_and_obstacles_have_their_own_clearances():
     """Driving 0.35 m from a wall (within arm's reach) with a box ahead that meets the wall: the path
     keeps the wall's small clearance and goes round the box on the far side with the obstacles' larger
-    one. With the obstacles' clearance for the wall too, the start is inside it: no clear path."""
+    one. With the obstacles' clearance for the wall too, the goal is inside it: no clear path."""
     wall = BoxFootprint.from_segment([-1.0, 0.4], [5.0, 0.4], 0.1, 2.0)
     box = BoxFootprint(center_xy=(1.6, 0.0), yaw=0.0, half_extents=(0.15, 0.35, 0.4))
     path = shortest_path([0, 0], [3, 0], [wall, box], [0.2, 0.45])
@@ -66,6 +66,23 @@ def test_walls_and_obstacles_have_their_own_clearances():
         assert not _segment_hits_box(a, b, box, 0.45) and not _segment_hits_box(a, b, wall, 0.2)
     assert path[:, 1].min() < -0.35 - 0.45
     np.testing.assert_allclose(shortest_path([0, 0], [3, 0], [wall, box], 0.45), [[0, 0], [3, 0]])
+
+
+def test_a_start_within_the_clearance_leaves_it_instead_of_crossing_the_box():
+    """A box appearing 0.40 m ahead, inside the 0.45 m clearance: the path turns aside from where the
+    robot is, its first leg never nearer the box than the start (0.40 m) and the rest at the full
+    clearance; it used to be the straight line through the box. A start inside the box itself still
+    has no clear path."""
+    wall = BoxFootprint.from_segment([-1.0, 0.38], [5.0, 0.38], 0.1, 2.0)
+    box = BoxFootprint(center_xy=(1.0, -0.1), yaw=0.0, half_extents=(0.2, 0.33, 0.4))
+    start = [0.4, 0.0]  # 0.40 m before the near face at x = 0.8
+    path = shortest_path(start, [3, 0], [wall, box], [0.2, 0.45])
+    assert len(path) > 2
+    assert not _segment_hits_box(path[0], path[1], box, 0.399)
+    for a, b in zip(path[1:], path[2:]):
+        assert not _segment_hits_box(a, b, box, 0.45) and not _segment_hits_box(a, b, wall, 0.2)
+    assert path[1:-1, 1].max() < -0.43 - 0.45  # round the far side, away from the wall
+    np.testing.assert_allclose(shortest_path([0.9, 0.0], [3, 0], [wall, box], [0.2, 0.45]), [[0.9, 0], [3, 0]])
 
 
 def test_segment_box_test_hand_solved():

@@ -60,18 +60,35 @@ def _segment_hits_box(a, b, footprint: BoxFootprint, grow: float) -> bool:
     return True
 
 
+def _outside_distance(point, footprint: BoxFootprint) -> float:
+    """How far (m) `point` is outside the footprint's rectangle in the metric `_segment_hits_box` grows
+    it by: the largest of its distances beyond the two half extents, in the box frame (negative
+    inside)."""
+    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
+    local = np.array([[c, s], [-s, c]]) @ (np.asarray(point, float) - footprint.center_xy)
+    return float(np.max(np.abs(local) - np.array(footprint.half_extents[:2])))
+
+
 def shortest_path(start, goal, obstacles: list[BoxFootprint], clearance) -> np.ndarray:
     """Waypoints (k, 2) from start to goal around the obstacles grown by `clearance` (m: one for all,
     or one per obstacle) (visibility graph, Dijkstra). Corners are grown a little more than the
-    obstacles are tested, so that paths through them are clear. With no clear path, the straight line
-    (the MPC will have to cope)."""
+    obstacles are tested, so that paths through them are clear.
+
+    A start already within an obstacle's clearance (an obstacle appearing close ahead) leaves it: the
+    start's own edges are tested against that obstacle grown by the distance the start has (less
+    1 um), so the first leg may not come closer to it than the robot already is, and the rest keeps
+    the full clearance. Without this every edge from such a start crossed the grown box and the path
+    was the straight line through the obstacle. With no clear path (a start inside an obstacle's
+    footprint itself), the straight line (the MPC will have to cope)."""
     grown = list(zip(obstacles, np.broadcast_to(np.asarray(clearance, float), (len(obstacles),))))
     nodes = [np.asarray(start, float), np.asarray(goal, float)]
     for footprint, margin in grown:
         nodes.extend(footprint.corners(margin * 1.05))
+    leaving = [(f, min(margin, max(_outside_distance(nodes[0], f) - 1e-6, 0.0))) for f, margin in grown]
 
     def clear(i, j):
-        return not any(_segment_hits_box(nodes[i], nodes[j], f, margin) for f, margin in grown)
+        margins = leaving if 0 in (i, j) else grown
+        return not any(_segment_hits_box(nodes[i], nodes[j], f, margin) for f, margin in margins)
 
     distances = {0: 0.0}
     previous = {}
