@@ -17,7 +17,7 @@ from wallbounce.model import layout, srb
 from wallbounce.model.derivatives import complex_step_jacobian
 from wallbounce.model.robot import NOMINAL_ARM_POSITIONS, RobotIndices, add_shmoobot
 from wallbounce.mpc.contact_implicit_mpc import ContactImplicitProblem
-from wallbounce.mpc.hybrid_mpc import HybridMpc
+from wallbounce.mpc.hybrid_mpc import BODY_SPHERE_ROWS, HAND_ROWS, HybridMpc
 from wallbounce.mpc.reference import hold_position
 from wallbounce.mpc.schedule import ContactSchedule
 from wallbounce.mpc.system import STATUS_RELAXED, STATUS_SOLVED, TickInputs
@@ -297,8 +297,6 @@ def test_a_clearance_row_that_sees_no_shape_is_left_free(model):
     """The hybrid rows of the body (walls present) are bounded from stage 1 on; the hands' only once an
     obstacle is present (before, their gap is FAR with a zero Jacobian: a bounded row of zeros, which
     made the QP solvers' answers worse, tests/test_hybrid_mpc.py); with no shape at all neither."""
-    from wallbounce.mpc.hybrid_mpc import BODY_SPHERE_ROWS, HAND_ROWS
-
     clear, hand = ContactParams().body_clearance, ContactParams().hand_clearance
     for environment, time, body, hands in ((Environment([WALL_BOX], [(HAND_BOX, APPEARS)]), 0.5, clear, -np.inf),
                                            (Environment([WALL_BOX], [(HAND_BOX, APPEARS)]), 1.5, clear, hand),
@@ -356,8 +354,6 @@ def test_a_hybrid_tick_starting_inside_the_clearance_is_feasible_and_comes_no_ne
     problem.set_time(0.0)
     problem.set_schedule(ContactSchedule(), times)
     problem.set_start(x0)
-    from wallbounce.mpc.hybrid_mpc import BODY_SPHERE_ROWS
-
     lower, _ = problem.path_bounds()
     expected = [_asked(t, speed, problem.params.dt) for t in times[2:]]
     np.testing.assert_allclose(lower[1:, BODY_SPHERE_ROWS.start + 1], expected, atol=1e-12)

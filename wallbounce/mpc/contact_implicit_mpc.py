@@ -56,6 +56,7 @@ class ContactImplicitProblem(TrackingProblem):
         # The clearance residuals' thresholds (N, clearance.NUM_SPHERES) when the measured state has
         # a sphere nearer than its clearance (`set_start`), else None: the margins.
         self._recovering = None
+        self._margins = clearance.margins(contact)
 
     def set_start(self, x0: np.ndarray) -> None:
         """The measured state x0 (16,) the clearance penalty starts from, after `set_time`: a sphere
@@ -66,8 +67,7 @@ class ContactImplicitProblem(TrackingProblem):
 
     def _thresholds(self, stages, n: int) -> np.ndarray:
         """The clearance residuals' thresholds of the stages (`set_start`), broadcastable to (n, NUM_SPHERES)."""
-        margins = clearance.margins(self.contact)
-        return margins if self._recovering is None else self._recovering[self.stage_rows(stages, n)]
+        return self._margins if self._recovering is None else self._recovering[self.stage_rows(stages, n)]
 
     def _model(self, x, u, stages=None):
         """Stacked [xdot (16), penalty residuals (12), clearance residuals (clearance.NUM_SPHERES)] with one

@@ -272,7 +272,7 @@ class HybridProblem(TrackingProblem):
                 lower[0, arm * ROWS + row], upper[0, arm * ROWS + row] = -np.inf, np.inf
         # The body's clearance, recovering from a start inside it (`set_start`); stage 0's end
         # x_1 = x_0 + dt f(x_0, u_0) has x_0's pose whatever u_0.
-        lower[:, BODY_ROWS] = clearance.margins(self.contact) if self._recovering is None else self._recovering
+        lower[:, BODY_ROWS] = self._margins if self._recovering is None else self._recovering
         upper[:, BODY_ROWS] = np.inf
         lower[0, BODY_ROWS] = -np.inf
         # A row that sees no shape at this tick's time (its gap FAR, its Jacobian zero) is left free:

@@ -40,11 +40,15 @@ class PlannerParams:
     rate: float = positive(15.0, high=1000.0, note="a resource limit")
 
 
+def _in_box_frame(point, footprint: BoxFootprint) -> np.ndarray:
+    """`point` (2,), world x-y (m), in the footprint's frame: from its centre, along its yawed axes."""
+    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
+    return np.array([[c, s], [-s, c]]) @ (np.asarray(point, float) - footprint.center_xy)
+
+
 def _segment_hits_box(a, b, footprint: BoxFootprint, grow: float) -> bool:
     """Whether the segment a-b passes through the open interior of the grown footprint (slab test)."""
-    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
-    to_box = np.array([[c, s], [-s, c]])
-    p, q = to_box @ (np.asarray(a) - footprint.center_xy), to_box @ (np.asarray(b) - footprint.center_xy)
+    p, q = _in_box_frame(a, footprint), _in_box_frame(b, footprint)
     half = np.array(footprint.half_extents[:2]) + grow - 1e-9
     t0, t1 = 0.0, 1.0
     d = q - p
@@ -64,9 +68,7 @@ def _outside_distance(point, footprint: BoxFootprint) -> float:
     """How far (m) `point` is outside the footprint's rectangle in the metric `_segment_hits_box` grows
     it by: the largest of its distances beyond the two half extents, in the box frame (negative
     inside)."""
-    c, s = np.cos(footprint.yaw), np.sin(footprint.yaw)
-    local = np.array([[c, s], [-s, c]]) @ (np.asarray(point, float) - footprint.center_xy)
-    return float(np.max(np.abs(local) - np.array(footprint.half_extents[:2])))
+    return float(np.max(np.abs(_in_box_frame(point, footprint)) - np.array(footprint.half_extents[:2])))
 
 
 def shortest_path(start, goal, obstacles: list[BoxFootprint], clearance) -> np.ndarray:
