@@ -9,6 +9,7 @@ from pydrake.multibody.plant import MultibodyPlant
 from pydrake.multibody.tree import ModelInstanceIndex
 from pydrake.systems.framework import BasicVector, InputPort, LeafSystem, OutputPort
 
+from wallbounce.contact import compiled_geometry
 from wallbounce.contact.geometry import Environment
 from wallbounce.control.cache import PlantKinematics
 from wallbounce.control.safety import NonFiniteGuard
@@ -49,6 +50,11 @@ class ArmControllerParams:
     force_ramp_time: float | None = bounded(None, low=0.0, note="s; null: the force always in full")
     touch_gap: float = non_negative(0.003)  # m
     release_gap: float = non_negative(0.01)  # m
+    # Obstacle keep-out (with obstacles given; walls are not obstacles): the impedance's reference hand
+    # is held obstacle_margin (m) off every obstacle present, as both MPCs plan the hands
+    # (contact.hand_clearance), and a hand within obstacle_margin of one is not pushed towards it
+    # (ArmController.keep_out).
+    obstacle_margin: float = non_negative(0.01)  # m
     # s, the period at which touch-downs are detected (the plant's step)
     update_period: float = bounded(0.001, low=1e-5, high=0.1, note="at most 10^5 updates a simulated second")
 
@@ -87,11 +93,34 @@ class ArmController(LeafSystem):
     a hand approaching a wall faster than the braking profile is damped along the normal, and the
     planned force of a hand is fed forward only while it touches, ramped in from its touch-down
     (`touch_down_forces`); else eq. 24 as written.
+    `obstacles`: an Environment whose obstacles the hands are kept out of, each from its appear time
+    (compiled_geometry.PRESENT_OBSTACLES at the context's time: the obstacles only, never its walls,
+    which are what the hands push on). The builder gives it in every configuration, with arm contacts
+    or the ball drive alone, so that both are compared with the same arms. Given (`keep_out`), at a
+    torque evaluation with an obstacle present:
+     - the reference hand B p~ is moved out of every obstacle grown by the hand's radius r plus
+       `obstacle_margin` m: with the reference's world centre at signed distance D < r + m, by
+       (r + m - D) along the obstacle's normal (the query's gradient: out of its nearest face from
+       inside), the hand sphere's nearest point off the obstacle with the MPCs' margin
+       (contact.hand_clearance). The plan's joint angles put the reference inside a box that the body
+       carries its hand past; the impedance then presses the hand into the box's face, and the box
+       holds the robot back through the arm while the ball rolls on (what failed the near obstacle
+       family, docs/sweeps/README.md). With the reference outside, the same stiffness pulls the
+       hand off the face or, once the reference is nearer another face, round the box's edge;
+     - a hand whose sphere is within m of an obstacle has its impedance's component towards it
+       dropped (f_imp . n < 0, n the obstacle's normal at the hand's centre), as a braking hand's
+       towards its wall: the arm yields along n, so that the obstacle stops only the hand's own
+       inertia, not the body through the arm. The impedance's damping -D J v still acts where it
+       points away from the obstacle: a hand the arm swings towards it is slowed. Nothing is added
+       in the world frame: the arm can slow a hand that the body carries towards an obstacle only
+       by pushing the body on towards it.
+    The planned force's feed-forward and the soft touch-downs (walls only) are those above.
     """
 
     def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex,
                  params: ArmControllerParams | None = None, kinematics: PlantKinematics | None = None,
-                 environment: Environment | None = None, per_command: bool = False):
+                 environment: Environment | None = None, per_command: bool = False,
+                 obstacles: Environment | None = None):
         super().__init__()
         self.params = params or ArmControllerParams()
         self._plant = plant
@@ -104,12 +133,20 @@ class ArmController(LeafSystem):
         self._negative_effort_limits = -self._effort_limits
         self._zeros = np.zeros(6)
         self._zeros.setflags(write=False)
+        # No reference shift or keep-out normal: zeros of the writable type `keep_out` returns, so that
+        # `impedance_torques` is compiled for one type of each (never written).
+        self._no_shift = np.zeros(6)
         # The gains as arrays once, not converted from lists at every call.
         self._stiffness = np.array(self.params.stiffness, float)
         self._damping = np.array(self.params.damping, float)
         # Plant-state indices of the arm joints' positions and velocities and of the body's ZYX angles.
         self._arm_q, self._arm_v, self._euler = idx.arm_q, idx.nq + idx.arm_v, idx.base_q[2:5]
         self._environment = environment if environment is not None and environment.walls else None
+        self._obstacles = obstacles if obstacles is not None and obstacles.obstacles else None
+        # Before the first obstacle appears there is nothing to keep out of: nothing is computed.
+        self._first_appear_time = (min(t for _, t in obstacles.obstacles) if self._obstacles is not None
+                                   else np.inf)
+        self._ball_xy, self._ball_height = idx.base_q[:2], idx.ball_radius
         self._hands = [plant.GetBodyByName(name, instance) for name in END_EFFECTOR_BODIES]
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
         self._desired = self.DeclareVectorInputPort("desired_arm_positions", 6)
@@ -126,6 +163,8 @@ class ArmController(LeafSystem):
         # normals (writable arrays), and for none (the read-only zeros).
         for force_W, braking_W in ((np.zeros(6), np.zeros(6)), (self._zeros, None)):
             self._impedance_torques(np.zeros(plant.num_multibody_states()), NOMINAL_ARM_POSITIONS, force_W, braking_W)
+        if self._obstacles is not None:
+            self.keep_out(np.zeros(plant.num_multibody_states()), NOMINAL_ARM_POSITIONS, 0.0)
 
     def get_plant_state_input_port(self) -> InputPort:
         """The `plant_state` input port: the plant's state [q; v]."""
@@ -143,11 +182,31 @@ class ArmController(LeafSystem):
         """The `arm_torque` output port: the arm joints' torques (6, N m)."""
         return self.GetOutputPort("arm_torque")
 
-    def _impedance_torques(self, state, desired, force_W, braking_W=None) -> np.ndarray:
+    def _impedance_torques(self, state, desired, force_W, braking_W=None, shift_W=None, keep_out_W=None) -> np.ndarray:
         k = self._arms
         return impedance_torques(state[self._arm_q], state[self._arm_v], desired, state[self._euler], force_W,
                                  self._zeros if braking_W is None else braking_W,
+                                 self._no_shift if shift_W is None else shift_W,
+                                 self._no_shift if keep_out_W is None else keep_out_W,
                                  self._stiffness, self._damping, k.axes, k.shoulder, k.elbow, k.wrist)
+
+    def keep_out(self, state: np.ndarray, desired: np.ndarray, time: float) -> tuple[np.ndarray, np.ndarray]:
+        """(reference shifts (6, world, m), keep-out normals (6, world)) of both hands (left, then right)
+        at plant state `state`, desired joint angles `desired` (6, rad) and `time` (s), against the
+        obstacles present then (see the class): each reference hand's move out of the obstacles grown
+        by the hand radius plus obstacle_margin (zero outside them), and for each hand within
+        obstacle_margin of an obstacle its normal there, along which its impedance does not push it
+        towards the obstacle (zero for the others). The hand centres and references in world are the
+        compiled kinematics' (`hand_and_reference_in_world`); the distances Environment.query's."""
+        k = self._arms
+        points = hand_and_reference_in_world(state[self._arm_q], desired, state[self._euler], state[self._ball_xy],
+                                             self._ball_height, k.axes, k.shoulder, k.elbow, k.wrist)
+        distance, normal, _ = self._obstacles.query(points, compiled_geometry.PRESENT_OBSTACLES, time)
+        clear = k.hand_radius + self.params.obstacle_margin
+        # With no obstacle present the distance is inf and the normal zero: no shift, no keep-out.
+        shift = np.maximum(clear - distance[2:], 0.0)[:, None] * normal[2:]
+        keep_out = np.where((distance[:2] < clear)[:, None], normal[:2], 0.0)
+        return shift.ravel(), keep_out.ravel()
 
     def hand_gaps(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(gap (2,), e_n (2, 3), normal velocity (2,)) of each hand's sphere against the environment at
@@ -222,11 +281,13 @@ class ArmController(LeafSystem):
         if not self.guard.check(plant_state=state, desired_arm_positions=desired, contact_force=force_W):
             output.SetFromVector(self._zeros)
             return
-        braking_W = None
+        braking_W = shift_W = keep_out_W = None
+        time = context.get_time()
         if self._environment is not None:
-            force_W, braking_W = self.touch_down_forces(state, force_W, context.get_time(),
-                                                        self.get_touch_down_time(context))
-        torque = self._impedance_torques(state, desired, force_W, braking_W)
+            force_W, braking_W = self.touch_down_forces(state, force_W, time, self.get_touch_down_time(context))
+        if time >= self._first_appear_time:
+            shift_W, keep_out_W = self.keep_out(state, desired, time)
+        torque = self._impedance_torques(state, desired, force_W, braking_W, shift_W, keep_out_W)
         if self.params.compensate_gravity:
             torque -= self._plant.CalcGravityGeneralizedForces(self._kinematics.at(state))[self._indices.arm_v]
         # np.minimum/np.maximum rather than np.clip: the same values (NaN included), np.clip's Python-level
@@ -238,14 +299,16 @@ class ArmController(LeafSystem):
 
 
 @numba.njit(cache=True)
-def impedance_torques(arm_q, arm_v, desired, euler, force_W, braking_W, stiffness, damping, axes, shoulder, elbow,
-                      wrist):
-    """Both arms' joint torques (6,) J^T (f_imp - R_WB^T f_c), without gravity, f_imp = K (FK(q~) - FK(q))
-    - D J v: joint angles q, velocities v and desired angles q~ (6, ARM_JOINTS order), the body's ZYX
-    angles (3,), the wall's force on each hand f_c (6, world, N), each hand's braking normal n (6,
-    world: a unit vector, or zero for none), the body-frame gains (3,) and the arms' srb.ArmKinematics
-    arrays. A braking hand's f_imp loses its component along -n (f_imp . n < 0 is dropped): the
-    impedance does not push a hand that is braking towards its wall. FK and J = dFK/dq are
+def impedance_torques(arm_q, arm_v, desired, euler, force_W, braking_W, shift_W, keep_out_W, stiffness, damping, axes,
+                      shoulder, elbow, wrist):
+    """Both arms' joint torques (6,) J^T (f_imp - R_WB^T f_c), without gravity, f_imp = K (FK(q~) + R_WB^T s
+    - FK(q)) - D J v: joint angles q, velocities v and desired angles q~ (6, ARM_JOINTS order), the
+    body's ZYX angles (3,), the wall's force on each hand f_c (6, world, N), each hand's braking normal
+    n (6, world: a unit vector, or zero for none), each reference hand's shift s (6, world, m) and
+    keep-out normal n_o (6, world: unit, or zero), the body-frame gains (3,) and the arms'
+    srb.ArmKinematics arrays. A braking hand's f_imp loses its component along -n (f_imp . n < 0 is
+    dropped): the impedance does not push a hand that is braking towards its wall; then, the same
+    along -n_o: nor one within the keep-out margin towards its obstacle. FK and J = dFK/dq are
     srb_compiled.arm_in_body's: the hand centre in the body frame and its Jacobian, which the plant's
     give too (tests/test_shared_kinematics.py compares them)."""
     R_T = srb_compiled.rotation_zyx_one(euler).T
@@ -254,11 +317,34 @@ def impedance_torques(arm_q, arm_v, desired, euler, force_W, braking_W, stiffnes
         joints = slice(3 * arm, 3 * arm + 3)
         p, J = srb_compiled.arm_in_body(axes[arm], shoulder[arm], elbow[arm], wrist[arm], arm_q[joints])
         p_reference, _ = srb_compiled.arm_in_body(axes[arm], shoulder[arm], elbow[arm], wrist[arm], desired[joints])
+        p_reference = p_reference + compiled_algebra.matrix_vector(R_T, shift_W[joints])
         force_B = stiffness * (p_reference - p) - damping * compiled_algebra.matrix_vector(J, arm_v[joints])
-        normal_B = compiled_algebra.matrix_vector(R_T, braking_W[joints])
-        towards = force_B[0] * normal_B[0] + force_B[1] * normal_B[1] + force_B[2] * normal_B[2]
-        if towards < 0.0:
-            force_B = force_B - towards * normal_B
+        force_B = _without_push_along(force_B, compiled_algebra.matrix_vector(R_T, braking_W[joints]))
+        force_B = _without_push_along(force_B, compiled_algebra.matrix_vector(R_T, keep_out_W[joints]))
         force_B = force_B - compiled_algebra.matrix_vector(R_T, force_W[joints])
         torques[joints] = compiled_algebra.matrix_vector(J.T, force_B)
     return torques
+
+
+@numba.njit(cache=True)
+def _without_push_along(force, normal):
+    """`force` (3,) less its component along -`normal` (a unit vector, or zero: unchanged) if it has one."""
+    towards = force[0] * normal[0] + force[1] * normal[1] + force[2] * normal[2]
+    return force - towards * normal if towards < 0.0 else force
+
+
+@numba.njit(cache=True)
+def hand_and_reference_in_world(arm_q, desired, euler, ball_xy, ball_height, axes, shoulder, elbow, wrist):
+    """(4, 3) world points, m: the left then right hand centre at joint angles q, then the left then
+    right reference hand at the desired angles q~ (6 each, ARM_JOINTS order): p_W = (x, y, ball_height)
+    + R_WB FK(q), the body frame B at the ball centre (ball_xy (2,), ball_height its radius), R_WB from
+    the body's ZYX angles (3,), FK srb_compiled.arm_in_body's."""
+    R = srb_compiled.rotation_zyx_one(euler)
+    points = np.empty((4, 3))
+    for arm in range(2):
+        joints = slice(3 * arm, 3 * arm + 3)
+        for row, angles in ((arm, arm_q), (2 + arm, desired)):
+            p, _ = srb_compiled.arm_in_body(axes[arm], shoulder[arm], elbow[arm], wrist[arm], angles[joints])
+            p_W = compiled_algebra.matrix_vector(R, p)
+            points[row, 0], points[row, 1], points[row, 2] = p_W[0] + ball_xy[0], p_W[1] + ball_xy[1], p_W[2] + ball_height
+    return points

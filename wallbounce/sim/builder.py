@@ -187,7 +187,8 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     plant takes it through a MouseBallDrive beside it, `sim.drive.add_drive`), x (16: the MPC state).
     `scenario.controller` picks the desired values: "balance" stands at the goal; "bilevel" adds the
     MPC stack (`add_bilevel_controller`; "contact_implicit": the same without the hybrid MPC),
-    planning against `scene` (default: the scenario's, `scene_of`). `per_command`: the body
+    planning against `scene` (default: the scenario's, `scene_of`); in every configuration the arm
+    controller keeps the hands out of the scene's obstacles (ArmController's `obstacles`). `per_command`: the body
     controller's integrators advance at each forced discrete update by the time since the last one
     (BodyController's `per_command` clock: a driver evaluating the command once per state, as the
     hardware loop does) instead of every `update_period`, and so does the ComOffsetObserver's estimate of
@@ -212,9 +213,12 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     builder.Connect(estimator.get_end_effector_positions_output_port(),
                     observer.get_end_effector_positions_input_port())
     builder.Connect(observer.get_com_offset_output_port(), body.get_com_offset_input_port())
+    # The walls' soft touch-downs with arm contacts only; the obstacle keep-out in every configuration
+    # (the same arms with and without arm contacts: a fair comparison).
     arms = builder.AddNamedSystem("arm_controller", ArmController(
         plant, instance, scenario.arm_controller, kinematics,
-        scene.environment if scenario.arm_contacts and scenario.controller != "balance" else None, per_command))
+        scene.environment if scenario.arm_contacts and scenario.controller != "balance" else None, per_command,
+        obstacles=scene.environment))
     sizes = [BALL_TORQUE.stop - BALL_TORQUE.start, YAW_TORQUE.stop - YAW_TORQUE.start,
              ARM_TORQUE.stop - ARM_TORQUE.start]
     command = builder.AddNamedSystem("command", Multiplexer(sizes))  # the control.command layout

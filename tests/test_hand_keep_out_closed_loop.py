@@ -1,0 +1,57 @@
+"""The arm controller's obstacle keep-out in closed loop: the near obstacle family's pair 4 with the ball
+drive alone (trial 9 of wallbounce/diagrams/sweeps/obstacle_appearing_near.yaml), the run in which the
+wall-side hand caught the box's near face (docs/sweeps/README.md). Without the keep-out the left hand
+stays pressed on the box from 2 s on (4-7 N at 2.5-3.5 s, and growing) while the ball, held back
+through the arm, stays at y = -0.62..-0.66; with it the hand comes off the box by 2.3 s and the ball
+steps round the box's side (y = -0.83 by 3.5 s)."""
+
+import numpy as np
+import pytest
+from pydrake.systems.framework import EventStatus
+
+from wallbounce.sim.simulation import ScenarioRun
+from wallbounce.sweep.runner import trial_tasks
+from wallbounce.sweep.spec import load_sweep
+from wallbounce.sweep.trial import trial_scenario
+
+pytestmark = pytest.mark.slow  # 3.5 s of the bi-level loop
+
+FAMILY = "wallbounce/diagrams/sweeps/obstacle_appearing_near.yaml"
+TRIAL = 9  # pair 4, ball drive only
+DURATION = 3.5  # s: the box appears at 1.20 s, the hand caught it from 2 s on
+AFTER = 2.5  # s: from when a caught hand is held on the box (the touch-downs as the box appears are over)
+TOUCH = 1.0  # N: a hand-box contact of a step counted as a touch
+
+
+def test_a_hand_beside_the_box_is_not_held_on_it():
+    (task,) = trial_tasks(load_sweep(FAMILY), [TRIAL])
+    assert task.params["pair"] == 4 and not task.params["arm_contacts"]
+    scenario = trial_scenario(task)
+    scenario.duration = DURATION
+    scenario.visualization.meshcat = False
+    run = ScenarioRun(scenario)
+    plant = run.plant
+    names = run.system.world.scene_graph.model_inspector().GetName
+    box, _ = run.system.world.obstacle_geometries["box"]
+    port = plant.get_contact_results_output_port()
+    touching = set()  # the times of the simulator's steps after AFTER with a hand on the box
+
+    def monitor(root_context):
+        if root_context.get_time() >= AFTER:
+            results = port.Eval(plant.GetMyContextFromRoot(root_context))
+            for i in range(results.num_point_pair_contacts()):
+                info = results.point_pair_contact_info(i)
+                pair = info.point_pair()
+                ids = {pair.id_A, pair.id_B}
+                if box in ids and any("end_effector" in names(g) for g in ids) and \
+                        np.linalg.norm(info.contact_force()) > TOUCH:
+                    touching.add(root_context.get_time())
+        return EventStatus.Succeeded()
+
+    run.simulator.set_monitor(monitor)
+    summary = run.run()
+    assert not summary.fell
+    # Without the keep-out every step (1171 of them: the plant's 1 ms steps, some split at the MPCs' events).
+    assert len(touching) < 50, f"a hand on the box in {len(touching)} steps after {AFTER} s"
+    ball_y = run.signals()["base_position"][-1, 1]
+    assert ball_y < -0.75, ball_y  # round the box's side (its edge at y = -0.39), not held beside it
