@@ -143,3 +143,20 @@ def test_hand_and_reference_in_world_match_the_plant(shmoobot, seed):
         for row, name in zip(rows, ("left_end_effector", "right_end_effector")):
             expected = plant.EvalBodyPoseInWorld(context, plant.GetBodyByName(name, instance)).translation()
             np.testing.assert_allclose(points[row], expected, atol=1e-12)
+
+
+def test_a_convex_mesh_obstacle_is_refused_and_a_convex_mesh_wall_is_not(shmoobot, tmp_path):
+    """The keep-out's distance is compiled for the primitives only: a convex-mesh obstacle raises at
+    construction (not a silent hand pushed into it); a convex-mesh wall is no obstacle."""
+    from test_shapes import CUBE_OBJ
+
+    from wallbounce.contact.geometry import ContactShape
+
+    plant, instance, _ = shmoobot
+    mesh = tmp_path / "cube.obj"
+    mesh.write_text(CUBE_OBJ)
+    cube = ContactShape("convex", (0.2,), (2.0, 0.0, 0.2), mesh=str(mesh))
+    with pytest.raises(ValueError, match="convex mesh"):
+        ArmController(plant, instance, NO_GRAVITY, obstacles=Environment([], [(cube, 0.0)]))
+    box = BoxFootprint.from_segment((3.0, -1.0), (3.0, 1.0), 0.1, 1.0)
+    ArmController(plant, instance, NO_GRAVITY, obstacles=Environment([cube], [(box, 0.0)]))

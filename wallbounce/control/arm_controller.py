@@ -114,7 +114,10 @@ class ArmController(LeafSystem):
        points away from the obstacle: a hand the arm swings towards it is slowed. Nothing is added
        in the world frame: the arm can slow a hand that the body carries towards an obstacle only
        by pushing the body on towards it.
-    The planned force's feed-forward and the soft touch-downs (walls only) are those above.
+    The planned force's feed-forward and the soft touch-downs (walls only) are those above. The
+    keep-out is one compiled call (`keep_out_compiled`, about 7 us), made only once an obstacle has
+    appeared; its distances are compiled_geometry's closed forms, so an obstacle with a convex mesh
+    raises ValueError here.
     """
 
     def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex,
@@ -143,6 +146,13 @@ class ArmController(LeafSystem):
         self._arm_q, self._arm_v, self._euler = idx.arm_q, idx.nq + idx.arm_v, idx.base_q[2:5]
         self._environment = environment if environment is not None and environment.walls else None
         self._obstacles = obstacles if obstacles is not None and obstacles.obstacles else None
+        if self._obstacles is not None:
+            cg = compiled_geometry
+            table = self._obstacles.shape_table
+            if np.any((table[:, cg.SURFACE] == 0.0) & (table[:, cg.KIND] == cg.POLYTOPE)):
+                raise ValueError("ArmController: an obstacle with a convex mesh has no compiled distance; "
+                                 "the keep-out needs boxes, spheres, cylinders or capsules")
+            self._obstacle_table = table
         # Before the first obstacle appears there is nothing to keep out of: nothing is computed.
         self._first_appear_time = (min(t for _, t in obstacles.obstacles) if self._obstacles is not None
                                    else np.inf)
@@ -196,17 +206,13 @@ class ArmController(LeafSystem):
         obstacles present then (see the class): each reference hand's move out of the obstacles grown
         by the hand radius plus obstacle_margin (zero outside them), and for each hand within
         obstacle_margin of an obstacle its normal there, along which its impedance does not push it
-        towards the obstacle (zero for the others). The hand centres and references in world are the
-        compiled kinematics' (`hand_and_reference_in_world`); the distances Environment.query's."""
+        towards the obstacle (zero for the others): `keep_out_compiled`, one compiled call."""
         k = self._arms
-        points = hand_and_reference_in_world(state[self._arm_q], desired, state[self._euler], state[self._ball_xy],
-                                             self._ball_height, k.axes, k.shoulder, k.elbow, k.wrist)
-        distance, normal, _ = self._obstacles.query(points, compiled_geometry.PRESENT_OBSTACLES, time)
-        clear = k.hand_radius + self.params.obstacle_margin
-        # With no obstacle present the distance is inf and the normal zero: no shift, no keep-out.
-        shift = np.maximum(clear - distance[2:], 0.0)[:, None] * normal[2:]
-        keep_out = np.where((distance[:2] < clear)[:, None], normal[:2], 0.0)
-        return shift.ravel(), keep_out.ravel()
+        shift, keep_out = np.empty(6), np.empty(6)
+        keep_out_compiled(state[self._arm_q], desired, state[self._euler], state[self._ball_xy], self._ball_height,
+                          k.axes, k.shoulder, k.elbow, k.wrist, self._obstacle_table, float(time),
+                          k.hand_radius + self.params.obstacle_margin, shift, keep_out)
+        return shift, keep_out
 
     def hand_gaps(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(gap (2,), e_n (2, 3), normal velocity (2,)) of each hand's sphere against the environment at
@@ -348,3 +354,27 @@ def hand_and_reference_in_world(arm_q, desired, euler, ball_xy, ball_height, axe
             p_W = compiled_algebra.matrix_vector(R, p)
             points[row, 0], points[row, 1], points[row, 2] = p_W[0] + ball_xy[0], p_W[1] + ball_xy[1], p_W[2] + ball_height
     return points
+
+
+@numba.njit(cache=True)
+def keep_out_compiled(arm_q, desired, euler, ball_xy, ball_height, axes, shoulder, elbow, wrist, table, time, clear,
+                      shift, keep_out):
+    """ArmController.keep_out into shift (6, world, m) and keep_out (6, world): with the hands and the
+    reference hands in world (`hand_and_reference_in_world`) and the nearest obstacle of the shape
+    `table` (geometry.Environment.shape_table, primitives) present at `time` (s) to each
+    (compiled_geometry.nearest, PRESENT_OBSTACLES: distance D, normal n), a reference at D < `clear`
+    (the hand radius plus the margin, m) moves by (clear - D) n, and a hand at D < clear gets n as its
+    keep-out normal; zeros otherwise (with no obstacle present, D is inf)."""
+    points = hand_and_reference_in_world(arm_q, desired, euler, ball_xy, ball_height, axes, shoulder, elbow, wrist)
+    normal, scratch = np.empty(3), np.empty(3)
+    for arm in range(2):
+        distance, _ = compiled_geometry.nearest(points[arm], table, compiled_geometry.PRESENT_OBSTACLES, time, normal,
+                                                scratch)
+        near = distance < clear
+        for i in range(3):
+            keep_out[3 * arm + i] = normal[i] if near else 0.0
+        distance, _ = compiled_geometry.nearest(points[2 + arm], table, compiled_geometry.PRESENT_OBSTACLES, time,
+                                                normal, scratch)
+        deficit = clear - distance if distance < clear else 0.0
+        for i in range(3):
+            shift[3 * arm + i] = deficit * normal[i]
