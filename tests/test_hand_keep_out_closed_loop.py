@@ -1,14 +1,18 @@
-"""The arm controller's obstacle keep-out in closed loop: the near obstacle family's pair 4 with the ball
-drive alone (trial 9 of wallbounce/diagrams/sweeps/obstacle_appearing_near.yaml), the run in which the
-wall-side hand caught the box's near face (docs/sweeps/README.md). Without the keep-out the left hand
-stays pressed on the box from 2 s on (4-7 N at 2.5-3.5 s, and growing) while the ball, held back
-through the arm, stays at y = -0.62..-0.66; with it the hand comes off the box by 2.3 s and the ball
-steps round the box's side (y = -0.83 by 3.5 s)."""
+"""The arm controller's obstacle keep-out in closed loop: the near obstacle family's pair 4 of its first
+run with the ball drive alone (trial 9 of wallbounce/diagrams/sweeps/obstacle_appearing_near.yaml
+with the parameters drawn then, PARAMS), the run in which the wall-side hand caught the box's near
+face (docs/sweeps/README.md). Without the keep-out the left hand stays pressed on the box from 2 s
+on (4-7 N at 2.5-3.5 s, and growing) while the ball, held back through the arm, stays at
+y = -0.62..-0.66; with it the hand comes off the box by 2.3 s and the ball steps round the box's side
+(y = -0.83 by 3.5 s)."""
+
+import dataclasses
 
 import numpy as np
 import pytest
 from pydrake.systems.framework import EventStatus
 
+from wallbounce.sim.scenario import DIAGRAMS_DIR
 from wallbounce.sim.simulation import ScenarioRun
 from wallbounce.sweep.runner import trial_tasks
 from wallbounce.sweep.spec import load_sweep
@@ -16,8 +20,14 @@ from wallbounce.sweep.trial import trial_scenario
 
 pytestmark = pytest.mark.slow  # 3.5 s of the bi-level loop
 
-FAMILY = "wallbounce/diagrams/sweeps/obstacle_appearing_near.yaml"
+FAMILY = DIAGRAMS_DIR / "sweeps" / "obstacle_appearing_near.yaml"
 TRIAL = 9  # pair 4, ball drive only
+# Its draw in the first run (the family's distance range then began at 0.30 m, so the file now draws
+# trial 9 elsewhere): the box 0.458 m ahead at 1.196 s, the drive at 0.454 m/s.
+PARAMS = {"planner_speed": 0.4536106460746722, "obstacle_appear_time": 1.196371789729033,
+          "obstacle_distance": 0.4578855440985693, "obstacle_lateral": -0.12639389901932302,
+          "obstacle_length": 0.30181395700805586, "obstacle_width": 0.5327533522354865, "pair": 4,
+          "arm_contacts": False}
 DURATION = 3.5  # s: the box appears at 1.20 s, the hand caught it from 2 s on
 AFTER = 2.5  # s: from when a caught hand is held on the box (the touch-downs as the box appears are over)
 TOUCH = 1.0  # N: a hand-box contact of a step counted as a touch
@@ -25,8 +35,7 @@ TOUCH = 1.0  # N: a hand-box contact of a step counted as a touch
 
 def test_a_hand_beside_the_box_is_not_held_on_it():
     (task,) = trial_tasks(load_sweep(FAMILY), [TRIAL])
-    assert task.params["pair"] == 4 and not task.params["arm_contacts"]
-    scenario = trial_scenario(task)
+    scenario = trial_scenario(dataclasses.replace(task, params=PARAMS))
     scenario.duration = DURATION
     scenario.visualization.meshcat = False
     run = ScenarioRun(scenario)
