@@ -142,3 +142,111 @@ def test_planner_ignores_a_nan_state(model):
     assert planner.plans_made(context) == 0
     with pytest.raises(RuntimeError):
         planner.get_output_port().Eval(context)
+
+
+def moving(x, y, vx, vy, model):
+    """A balanced state at (x, y) (m) with ball velocity (vx, vy) (m/s)."""
+    from wallbounce.mpc.reference_planner import balanced_states
+
+    state = balanced_states(model, [[x, y]], [[vx, vy]], 0.0)[0]
+    state[layout.ARM_POSITIONS] = NOMINAL_ARM_POSITIONS
+    return state
+
+
+def _driving_planner(model, **params):
+    """A planner 3 m from its goal at 0.5 m/s, its first plan made from rest at the origin; its
+    context and simulator."""
+    planner = ReferencePlanner(model, [3.0, 0.0], 0.0, params=PlannerParams(speed=0.5, **params))
+    context = planner.CreateDefaultContext()
+    planner.get_input_port().FixValue(context, at_rest())
+    simulator = Simulator(planner, context)
+    simulator.Initialize()
+    return planner, context, simulator
+
+
+def test_a_robot_lagging_its_path_gets_a_new_reference_from_where_it_is(model):
+    """At 2 s the first reference is at x = 0.75 m (1 s up to 0.5 m/s, 0.25 m, then cruising); a robot at
+    x = 0.5, y = -0.1, 0.27 m from it (more than the 0.1 m bound), driving at 0.4 m/s, gets a new path
+    from its own position at its own speed at the next update; on the reference until then, it kept
+    the first."""
+    planner, context, simulator = _driving_planner(model)
+    first = planner.get_output_port().Eval(context)
+    assert first.states_at([2.0])[0, layout.POSITION.start] == pytest.approx(0.75, abs=0.01)
+    for t in np.arange(1 / 15, 1.9, 1 / 15):  # on the reference until then
+        planner.get_input_port().FixValue(context, first.states_at([t])[0])
+        simulator.AdvanceTo(t)
+    assert planner.plans_made(context) == 1
+    planner.get_input_port().FixValue(context, moving(0.5, -0.1, 0.4, 0.0, model))
+    simulator.AdvanceTo(2.01)
+    assert planner.plans_made(context) == 2
+    second = planner.get_output_port().Eval(context)
+    assert 1.85 < second.times[0] < 1.95  # the update after the lag began
+    np.testing.assert_allclose(second.states[0, layout.POSITION], [0.5, -0.1])
+    # its speed kept, turned onto the new path (straight to the goal)
+    velocity = srb.base_velocity(model, second.states[:1])[0, :2]
+    assert np.linalg.norm(velocity) == pytest.approx(0.4, abs=1e-6)
+    np.testing.assert_allclose(velocity / 0.4, np.array([2.5, 0.1]) / np.hypot(2.5, 0.1), atol=1e-6)
+    np.testing.assert_allclose(second.states[-1, layout.POSITION], [3, 0], atol=1e-3)
+
+
+def test_a_robot_within_the_bound_keeps_its_reference(model):
+    """0.08 m behind the reference (under the 0.1 m bound) at every update from 1 s to 4 s: the
+    same reference object throughout, one plan."""
+    planner, context, simulator = _driving_planner(model)
+    first = planner.get_output_port().Eval(context)
+    for t in np.arange(1.0, 4.0, 1 / 15):
+        x_ref = first.states_at([t])[0, layout.POSITION.start]
+        planner.get_input_port().FixValue(context, moving(x_ref - 0.08, 0.0, 0.5, 0.0, model))
+        simulator.AdvanceTo(t)
+    assert planner.plans_made(context) == 1
+    assert planner.get_output_port().Eval(context) is first
+
+
+def test_re_plans_for_lag_are_at_least_the_interval_apart(model):
+    """A robot that cannot follow (standing at the origin while each reference accelerates away from
+    it, 0.1 m off after 0.63 s): it re-plans at the first update at least the interval after the
+    previous plan, not at every 15 Hz update."""
+    for interval in (1.0, 2.0):
+        planner, context, simulator = _driving_planner(model, replan_interval=interval)
+        made = [0.0]
+        for t in np.arange(1 / 15, 6.5, 1 / 15):
+            simulator.AdvanceTo(t)
+            if planner.plans_made(context) > len(made):
+                made.append(planner.get_output_port().Eval(context).times[0])
+        assert planner.plans_made(context) == len(made) >= 4
+        assert np.all(np.diff(made) >= interval) and np.all(np.diff(made) <= interval + 1 / 15 + 1e-9)
+
+
+def test_a_shoved_robot_standing_at_its_goal_keeps_its_reference(model):
+    """Goal = start (disturbance_rejection.yaml): the reference holds the goal; a shove 1.6 m away
+    does not re-plan (the held goal is the MPCs' set point) at any update from 1 s (the interval) to
+    1.5 s, but the same robot behind a box, the straight way back blocked, gets a path round it."""
+    box = BoxFootprint(center_xy=(0.9, 0.0), yaw=0.0, half_extents=(0.1, 0.3, 0.3))
+    for obstacles, plans in (((), 1), ((("box", box, 0.0),), 2)):
+        planner = ReferencePlanner(model, [0.0, 0.0], 0.0, obstacles=obstacles)
+        context = planner.CreateDefaultContext()
+        planner.get_input_port().FixValue(context, at_rest())
+        simulator = Simulator(planner, context)
+        simulator.Initialize()
+        first = planner.get_output_port().Eval(context)
+        assert len(first.times) == 1
+        planner.get_input_port().FixValue(context, moving(1.6, 0.0, 0.2, 0.0, model))
+        simulator.AdvanceTo(1.5)
+        assert planner.plans_made(context) == plans
+        if plans == 1:
+            assert planner.get_output_port().Eval(context) is first
+        else:
+            xy = planner.get_output_port().Eval(context).states[:, layout.POSITION]
+            np.testing.assert_allclose(xy[0], [1.6, 0.0])
+            assert np.abs(xy[:, 1]).max() > 0.3 + 0.45  # round the box
+
+
+def test_a_non_finite_state_never_re_plans_for_lag(model):
+    planner, context, simulator = _driving_planner(model)
+    first = planner.get_output_port().Eval(context)
+    bad = moving(0.0, -0.5, 0.0, 0.0, model)
+    bad[layout.POSITION.start] = np.nan
+    planner.get_input_port().FixValue(context, bad)
+    simulator.AdvanceTo(3.0)
+    assert planner.plans_made(context) == 1
+    assert planner.get_output_port().Eval(context) is first

@@ -1,4 +1,5 @@
-"""ReferencePlanner: a goal to a full-state reference trajectory, rerouted when an obstacle appears.
+"""ReferencePlanner: a goal to a full-state reference trajectory, rerouted when an obstacle appears or
+the robot falls behind or off it.
 
 The paper used an external planner (VII-D); this one is simple but real: the shortest path from the
 robot to the goal on the visibility graph of the obstacles' footprints grown by a clearance margin,
@@ -23,11 +24,20 @@ from wallbounce.mpc.reference import Reference
 @dataclasses.dataclass
 class PlannerParams:
     """Commanded speed (m/s) and acceleration (m/s^2), clearance from obstacles' and from walls'
-    footprints (m), sampling of the reference (s) and how often to look for new obstacles (Hz).
+    footprints (m), sampling of the reference (s), how often to look for new obstacles and for lag (Hz),
+    and when the robot lags: farther than `replan_distance` (m) from the reference's position now, at
+    most once every `replan_interval` (s).
 
     Obstacles' clearance covers the body and the hands (nominally 0.37 m ahead of the ball centre
     and 0.29 m to its sides) plus a margin; walls' only the body, since the robot is to drive within
     arm's reach of a wall to push off it (paper VII-D).
+
+    `replan_distance` is what the obstacles' clearance keeps beyond the hands to the side (0.45 - 0.29
+    m), less a third for the position's tracking error while driving: a robot farther than that from
+    where its path is has spent the margin a detour's path was planned with, and its hand beside a box
+    no longer clears it. `replan_interval` keeps a robot that cannot follow any path (held against a
+    box, shoved) from re-planning every tick: a new reference is given about as long as the MPCs'
+    horizons (1 s) to be followed before the next one.
     """
 
     speed: float = positive(0.5)
@@ -38,6 +48,8 @@ class PlannerParams:
     wall_clearance: float = non_negative(0.2)
     sample_period: float = bounded(0.05, low=1e-3, high=1.0, note="a resource limit: reference samples")
     rate: float = positive(15.0, high=1000.0, note="a resource limit")
+    replan_distance: float = positive(0.1)
+    replan_interval: float = non_negative(1.0)
 
 
 def _in_box_frame(point, footprint: BoxFootprint) -> np.ndarray:
@@ -172,8 +184,21 @@ def balanced_states(model: srb.SrbParameters, positions_xy, velocities_xy, yaw: 
 
 
 class ReferencePlanner(LeafSystem):
-    """Goal to full-state reference trajectory (paper Fig. 4 "path planner"), replanned whenever the
-    set of obstacles present changes (an obstacle appearing, VII-D).
+    """Goal to full-state reference trajectory (paper Fig. 4 "path planner"), replanned from the
+    robot's state whenever the set of obstacles present changes (an obstacle appearing, VII-D) and
+    whenever the robot lags its reference.
+
+    Lag: at a periodic update at least `replan_interval` after the newest plan, the robot's position is
+    more than `replan_distance` from the reference's position at that time, and either
+      - the reference still moves (its last knot is later): the robot has fallen behind or off the
+        path, and the path's timing, fixed when it was planned, would pull it towards where it should
+        have been (after a swerve round a box: across the box's corner); or
+      - the reference has come to rest (it holds the goal) and the straight way from the robot to the
+        goal is blocked: the shortest path round the obstacles and walls has a corner.
+    A robot standing at its goal and shoved away keeps its reference: the held goal is a set point the
+    MPCs return it to directly, and a new path would walk it back at the commanded speed and
+    acceleration instead. Every new plan starts at the robot's position and keeps its speed along the
+    new path (`plan`); a state that is not finite never plans (the reference is kept).
 
     Input port:
       x (16): the MPC state (wallbounce.layout): where the robot is when (re)planning.
@@ -181,7 +206,8 @@ class ReferencePlanner(LeafSystem):
       reference (abstract Reference): states at `sample_period` along the path, absolute time; balanced
         (`balanced_lean`), at the goal yaw, arms nominal, momenta those of the balanced robot at the
         planned velocity.
-    Abstract state: the current Reference and the names of the obstacles it avoids.
+    Abstract state: the current Reference, the names of the obstacles it avoids, when it was planned
+    (s) and how many plans so far (`plans_made`).
     `obstacles` are (name, BoxFootprint, appear_time); walls (BoxFootprints) are always avoided.
     """
 
@@ -194,7 +220,7 @@ class ReferencePlanner(LeafSystem):
         self._walls = list(walls)
         self._obstacles = list(obstacles)
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
-        self._plan = self.DeclareAbstractState(AbstractValue.Make(_Planned(None, (), 0)))
+        self._plan = self.DeclareAbstractState(AbstractValue.Make(_Planned(None, (), 0, -np.inf)))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / self.params.rate, 0.0, self._update)
         self.DeclareAbstractOutputPort(
@@ -212,13 +238,17 @@ class ReferencePlanner(LeafSystem):
     def present_obstacles(self, time: float) -> tuple[str, ...]:
         return tuple(name for name, _, appear in self._obstacles if appear <= time)
 
+    def _footprints(self, present: tuple[str, ...]) -> tuple[list[BoxFootprint], list[float]]:
+        """The walls and the present obstacles, with their clearances (m)."""
+        obstacles = [f for name, f, _ in self._obstacles if name in present]
+        return (self._walls + obstacles,
+                [self.params.wall_clearance] * len(self._walls) + [self.params.clearance] * len(obstacles))
+
     def plan(self, x: np.ndarray, time: float, present: tuple[str, ...]) -> Reference:
         """A reference from state x at `time` avoiding the walls and the present obstacles."""
-        obstacles = [f for name, f, _ in self._obstacles if name in present]
-        clearances = [self.params.wall_clearance] * len(self._walls) + [self.params.clearance] * len(obstacles)
         start = x[layout.POSITION]
         velocity = srb.base_velocity(self._model, x[None])[0, :2]
-        waypoints = shortest_path(start, self._goal, self._walls + obstacles, clearances)
+        waypoints = shortest_path(start, self._goal, *self._footprints(present))
         heading = waypoints[1] - waypoints[0] if len(waypoints) > 1 else np.zeros(2)
         heading_norm = np.linalg.norm(heading)
         # A detour keeps the robot's speed (up to the commanded one) and turns it onto the new path:
@@ -233,16 +263,31 @@ class ReferencePlanner(LeafSystem):
             return Reference(np.array([time]), states)
         return Reference(time + times, states)
 
+    def lags(self, x: np.ndarray, time: float, reference: Reference, present: tuple[str, ...]) -> bool:
+        """Whether the robot at state x lags `reference` at `time` (the class docstring's rule, without
+        the minimum interval): farther than `replan_distance` from the reference's position now, with
+        the reference still moving or the straight way to its goal blocked."""
+        position = x[layout.POSITION]
+        if np.linalg.norm(position - reference.states_at([time])[0, layout.POSITION]) <= self.params.replan_distance:
+            return False
+        if time < reference.times[-1]:
+            return True
+        return len(shortest_path(position, self._goal, *self._footprints(present))) > 2
+
     def _update(self, context, state):
         planned = context.get_abstract_state(self._plan).get_value()
-        present = self.present_obstacles(context.get_time())
-        if planned.reference is not None and present == planned.obstacles:
+        time = context.get_time()
+        present = self.present_obstacles(time)
+        replan = planned.reference is None or present != planned.obstacles
+        due = time >= planned.planned_at + self.params.replan_interval
+        if not replan and not due:
             return
         x = self._x.Eval(context)
         if not np.all(np.isfinite(x)):
             return  # never plan from garbage; keep the current reference
-        state.get_mutable_abstract_state(self._plan).set_value(
-            _Planned(self.plan(x, context.get_time(), present), present, planned.plans + 1))
+        if replan or self.lags(x, time, planned.reference, present):
+            state.get_mutable_abstract_state(self._plan).set_value(
+                _Planned(self.plan(x, time, present), present, planned.plans + 1, time))
 
     def plans_made(self, context) -> int:
         """How many times this planner has (re)planned in `context`."""
@@ -263,11 +308,13 @@ class ReferencePlanner(LeafSystem):
 
 @dataclasses.dataclass(frozen=True)
 class _Planned:
-    """The planner's abstract state: its reference, the obstacles it avoids, how many plans so far."""
+    """The planner's abstract state: its reference, the obstacles it avoids, how many plans so far and
+    when the newest was made (s; -inf before the first)."""
 
     reference: Reference | None
     obstacles: tuple
     plans: int
+    planned_at: float
 
     def __deepcopy__(self, memo) -> "_Planned":
         return self  # a value of values (see Reference.__deepcopy__)
