@@ -79,3 +79,22 @@ def test_braking_round_an_early_box_teaches_the_com_observer_nothing():
     summary = run.run()
     assert not summary.fell and summary.mpc["hybrid_mpc"]["failures"] == 0
     assert np.abs(estimates).max() < 0.003
+
+
+def test_a_robot_lagging_its_swerve_is_re_planned_round_the_box():
+    """obstacle_appearing_near.yaml's trial 9 (pair 4, the ball drive alone; 17 s of wall time): the box
+    appears 0.46 m ahead at 1.2 s. The robot overshoots the swerve's start and stays 0.26-0.39 m from
+    its reference; held to that reference's timing it stayed 13-16 cm inside the path, its hand
+    caught the box's near face and its column touched the box (the family's committed row). Re-planned
+    from where it is once it lags by more than the bound, it goes round at the path's clearance and
+    reaches the goal without touching the box or the wall."""
+    from wallbounce.sweep import load_sweep, run_trial, trial_tasks
+    from wallbounce.sweep.trial import trial_scenario
+
+    sweep = load_sweep(DIAGRAMS_DIR / "sweeps" / "obstacle_appearing_near.yaml")
+    (task,) = trial_tasks(sweep, [9])
+    assert not task.params["arm_contacts"]
+    row = run_trial(task)
+    assert row["success"], row["failure"]
+    assert row["max_body_penetration"] == 0.0
+    assert np.linalg.norm(np.array(row["final_position"]) - trial_scenario(task).goal_position()) < GOAL_RADIUS
