@@ -33,11 +33,11 @@ class PlannerParams:
     arm's reach of a wall to push off it (paper VII-D).
 
     `replan_distance` is what the obstacles' clearance keeps beyond the hands to the side (0.45 - 0.29
-    m), less a third for the position's tracking error while driving: a robot farther than that from
-    where its path is has spent the margin a detour's path was planned with, and its hand beside a box
-    no longer clears it. `replan_interval` keeps a robot that cannot follow any path (held against a
-    box, shoved) from re-planning every tick: a new reference is given about as long as the MPCs'
-    horizons (1 s) to be followed before the next one.
+    = 0.16 m) less the robot's tracking error on a straight drive (about 5 cm while accelerating):
+    a robot farther than that from where its path is has spent the margin a detour was planned with,
+    and its hand beside a box no longer clears it. `replan_interval` keeps a robot that cannot follow
+    any path (held against a box) from re-planning every tick: a new reference is given one MPC
+    horizon (`MpcParams.horizon`, 1 s) to be followed before the next.
     """
 
     speed: float = positive(0.5)
