@@ -180,7 +180,7 @@ def test_a_tick_whose_hard_qp_has_no_solution_is_solved_and_reports_its_slack(mo
     assert (memory.status, memory.relaxed, memory.plan.relaxation) == (STATUS_SOLVED, 1, None)
 
 
-def test_a_contact_the_hand_cannot_reach_in_time_is_postponed_until_it_can():
+def test_a_contact_the_hand_cannot_reach_in_time_is_postponed_until_it_can_keeping_its_length():
     params = ContactParams(touch_down_speed=0.2, touch_down_deceleration=4.0)
     # 0.2 T + 2 T^2 = 0.075 m: T = 0.15 s (hand-solved), after ARRIVED_GAP (5 mm) of an 80 mm gap;
     # without the deceleration term, 0.075 / 0.2.
@@ -189,9 +189,16 @@ def test_a_contact_the_hand_cannot_reach_in_time_is_postponed_until_it_can():
     schedule = ContactSchedule((((0.95, 1.5), (2.0, 2.5)), ((1.02, 1.1), (1.4, 1.6))))
     gaps = np.array([0.08, 0.08])
     moved = reachable_schedule(schedule, 1.0, gaps, params)
-    # Left: begun (0.95) with the hand 80 mm off: from 1.15; its next contact, later, unchanged.
-    # Right: a contact ending by 1.15 is dropped; the one after it is reachable.
-    assert moved.intervals[0] == ((pytest.approx(1.15), 1.5), (2.0, 2.5))
-    assert moved.intervals[1] == ((1.4, 1.6),)
+    # Left: begun (0.95) with the hand 80 mm off: from 1.15, for the 0.5 s left of it at 1.0; its
+    # next contact, later, unchanged.
+    assert moved.intervals[0] == ((pytest.approx(1.15), pytest.approx(1.65)), (2.0, 2.5))
+    # Right: a short push that would end (1.1) before the hand can arrive keeps its 0.08 s from
+    # 1.15 (it was dropped, and with it a swerve's first push); the one after it is reachable.
+    assert moved.intervals[1] == ((pytest.approx(1.15), pytest.approx(1.23)), (1.4, 1.6))
+    # Moved into the next contact, the two are one.
+    merged = reachable_schedule(ContactSchedule(((), ((1.02, 1.1), (1.2, 1.3)))), 1.0, gaps, params)
+    assert merged.intervals[1] == ((pytest.approx(1.15), 1.3),)
+    # A contact ended before t is not moved.
+    assert reachable_schedule(ContactSchedule((((0.5, 0.9),), ())), 1.0, gaps, params).intervals[0] == ((0.5, 0.9),)
     # A hand on the wall (within ARRIVED_GAP), or no wall at all (inf), keeps its schedule as it is.
     assert reachable_schedule(schedule, 1.0, np.array([0.004, np.inf]), params) is schedule

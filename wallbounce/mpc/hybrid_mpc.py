@@ -463,8 +463,12 @@ def reachable_schedule(schedule: ContactSchedule, t: float, gaps, contact: Conta
     """`schedule` with each arm's contacts that have not ended by time t (s) starting no earlier than
     its hand can arrive: a hand more than ARRIVED_GAP off the wall (its sphere's gap, m, `gaps` (2,))
     reaches it `arrival_time(gap - ARRIVED_GAP)` after t at the soonest; a contact starting before
-    then starts then, and one that would end by then is dropped. A hand with no wall (gap inf) keeps
-    its contacts. The schedule itself when no start moves."""
+    then is moved to start then, keeping what was left of it at t (end - max(start, t)), and merged
+    with a later contact it then overlaps. Why the length is kept: the draft's push is the impulse
+    it asked for; cutting only the start shortened it, and dropped a short one that would end
+    before the hand arrived (obstacle_avoidance.yaml's first swerve push, drafted over 0.13 s from
+    a hand 3 cm off the wall, was lost on three ticks: CHANGELOG.md). A hand with no wall (gap inf)
+    keeps its contacts. The schedule itself when no start moves."""
     intervals, moved = [], False
     for arm, spans in enumerate(schedule.intervals):
         gap = float(gaps[arm])
@@ -476,9 +480,10 @@ def reachable_schedule(schedule: ContactSchedule, t: float, gaps, contact: Conta
         for start, end in spans:
             if end >= t and start < earliest:
                 moved = True
-                if end <= earliest:
-                    continue
-                start = earliest
+                start, end = earliest, earliest + end - max(start, t)
+            if kept and start <= kept[-1][1]:  # a postponed contact runs into the next one: one contact
+                previous_start, previous_end = kept.pop()
+                start, end = previous_start, max(previous_end, end)
             kept.append((start, end))
         intervals.append(tuple(kept))
     return ContactSchedule(tuple(intervals)) if moved else schedule
