@@ -8,9 +8,10 @@ import pytest
 from pydrake.common.value import AbstractValue
 from pydrake.systems.analysis import Simulator
 
+from wallbounce.control.arm_controller import ArmControllerParams, impedance_torques
 from wallbounce.control.body_controller import D_LEAN, D_POSITION, D_VELOCITY, D_YAW, DESIRED_SIZE, standing_still
-from wallbounce.control.plan_follower import PlanFollower, com_lean
-from wallbounce.model import layout, srb
+from wallbounce.control.plan_follower import PlanFollower, com_lean, impedance_lead_time
+from wallbounce.model import layout, srb, srb_compiled
 from wallbounce.model.robot import NOMINAL_ARM_POSITIONS
 from wallbounce.mpc.latency import PlanLatency, latency_poll_period
 from wallbounce.mpc.plan import Plan
@@ -177,3 +178,67 @@ def test_a_plan_is_an_immutable_value_shared_by_its_copies(model):
     assert copy.deepcopy(plan) is plan
     value = AbstractValue.Make((((0.02, plan),), plan, 0.0))
     assert value.Clone().get_value()[1] is plan
+
+
+def test_an_arm_pushing_into_its_contact_is_read_ahead_by_the_lead_time(model):
+    """The arms' angles moving at 0.2 rad/s in the plan, read at 0.5 s with a lead of 0.0625 s: the left
+    hand's planned force against its motion (the arm extending into its push) gets the angles of
+    0.5625 s; with the force along its motion (a brace), or no force (the right arm), those of 0.5 s.
+    The body's desired values and the force stay those of t."""
+    plan = moving_plan(model)
+    states = plan.states.copy()
+    states[:, layout.ARM_POSITIONS] += 0.2 * (plan.times - plan.times[0])[:, None]
+    k = model.arms
+    q = NOMINAL_ARM_POSITIONS[:3] + 0.1 + 0.2 * 0.5
+    motion_B = (srb_compiled.arm_in_body(k.axes[0], k.shoulder[0], k.elbow[0], k.wrist[0], q + 0.01)[0]
+                - srb_compiled.arm_in_body(k.axes[0], k.shoulder[0], k.elbow[0], k.wrist[0], q)[0])
+    motion_W = srb_compiled.rotation_zyx_one(states[0, layout.EULER]) @ motion_B
+    for sign, left in ((-1.0, 0.5625), (1.0, 0.5)):
+        forces = np.zeros((11, 2, 3))
+        forces[:, 0] = sign * 20.0 * motion_W / np.linalg.norm(motion_W)
+        pushing = Plan(times=plan.times, states=states, inputs=plan.inputs, contact_forces=forces,
+                       normal_forces=plan.normal_forces, hand_positions=plan.hand_positions)
+        for lead, expected in ((0.0, (0.5, 0.5)), (0.0625, (left, 0.5))):
+            follower = PlanFollower(model, arm_lead_time=lead)
+            context = follower.CreateDefaultContext()
+            context.SetTime(0.5)
+            follower.GetInputPort("plan").FixValue(context, AbstractValue.Make(pushing))
+            follower.GetInputPort("x").FixValue(context, np.zeros(layout.STATE_SIZE))
+            np.testing.assert_allclose(follower.GetOutputPort("desired_arm_positions").Eval(context),
+                                       NOMINAL_ARM_POSITIONS + 0.1 + 0.2 * np.repeat(expected, 3), atol=1e-12)
+            np.testing.assert_allclose(follower.GetOutputPort("desired_state").Eval(context)[D_POSITION], [1.25, 2.0])
+            np.testing.assert_allclose(follower.GetOutputPort("contact_force").Eval(context), forces[5].ravel())
+    with pytest.raises(ValueError, match="arm_lead_time"):
+        PlanFollower(model, arm_lead_time=-0.01)
+
+
+def test_the_lead_time_cancels_the_impedance_lag_of_a_moving_arm(model):
+    """ArmController's impedance K (FK(q~) - FK(q)) - D J qdot on an arm moving at qdot along the plan
+    (q = the plan's angles at t): with q~ the plan's at t (no lead) it holds the hand back by D J qdot
+    (the damping towards zero velocity, 25 N s/m x about 0.3 m/s here: 7-9 N); with q~ the plan's at t +
+    impedance_lead_time (D / K = 25 / 400 s) what is left is second order in the lead (FK's curvature),
+    under a tenth of it. Independent of the follower: the torques from the arm controller's own law."""
+    params = ArmControllerParams()
+    lead = impedance_lead_time(params)
+    assert lead == pytest.approx(25.0 / 400.0)
+    assert impedance_lead_time(ArmControllerParams(stiffness=[0.0] * 3)) == 0.0
+    k = model.arms
+    q = NOMINAL_ARM_POSITIONS.copy()
+    qdot = np.array([1.0, 0.5, -1.5] * 2)  # rad/s: the hands at about 0.3 m/s
+    euler = np.zeros(3)
+    none = np.zeros(6)
+
+    def hand_force(desired):  # the impedance's force on each hand, from its torques through J^-T
+        torque = impedance_torques(q, qdot, desired, euler, none, none, np.array(params.stiffness, float),
+                                   np.array(params.damping, float), k.axes, k.shoulder, k.elbow, k.wrist)
+        forces = []
+        for arm in range(2):
+            joints = slice(3 * arm, 3 * arm + 3)
+            _, J = srb_compiled.arm_in_body(k.axes[arm], k.shoulder[arm], k.elbow[arm], k.wrist[arm], q[joints])
+            forces.append(np.linalg.solve(J.T, torque[joints]))
+        return np.array(forces)
+
+    lag = hand_force(q)  # no lead: the damping alone
+    led = hand_force(q + lead * qdot)
+    assert np.linalg.norm(lag, axis=1).min() > 5.0
+    assert np.all(np.linalg.norm(led, axis=1) < 0.1 * np.linalg.norm(lag, axis=1))  # measured 5-6 %

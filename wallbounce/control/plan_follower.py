@@ -7,6 +7,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import InputPort, LeafSystem, OutputPort
 
+from wallbounce.control.arm_controller import ArmControllerParams
 from wallbounce.control.body_controller import (
     D_LEAN,
     D_LEAN_RATE,
@@ -36,10 +37,13 @@ def com_lean(euler: np.ndarray, com_B: np.ndarray) -> tuple[float, float]:
 
 
 @numba.njit(cache=True)
-def desired_values(times, states, inputs, contact_forces, com_B, inertia_B, effective_mass, upper_mass, t):
+def desired_values(times, states, inputs, contact_forces, com_B, inertia_B, effective_mass, upper_mass, t,
+                   arm_lead_time, axes, shoulder, elbow, wrist):
     """PlanFollower's outputs from a plan's arrays (times (K,), states (K, 16), inputs (K, m),
-    contact_forces (K, 6)) at time t, for the SRB model with these SrbParameters fields: (desired_state
-    (10), desired_arm_positions (6), contact_force (6), drive_force (3)), as its ports document them.
+    contact_forces (K, 6)) at time t, for the SRB model with these SrbParameters fields and its arms'
+    srb.ArmKinematics arrays: (desired_state (10), desired_arm_positions (6), contact_force (6),
+    drive_force (3)), as its ports document them (an arm pushing into its contact read arm_lead_time
+    ahead: `PlanFollower`).
     Compiled: in numpy, per-call overhead on these few maps of one state dominates at the plant's rate."""
     x = linear_at(times, states, t)
     qdot = srb_compiled.base_velocity_compiled(com_B, inertia_B, effective_mass, upper_mass, x)
@@ -50,7 +54,20 @@ def desired_values(times, states, inputs, contact_forces, com_B, inertia_B, effe
     desired[_D_LEAN_RATE], desired[_D_LEAN_RATE + 1] = qdot[3], qdot[4]
     desired[D_YAW], desired[D_YAW_RATE] = x[_EULER], qdot[2]
     k = knot_before(times, t)  # the input and the force are held over each stage
-    return desired, x[_ARMS:_ARMS + 6], contact_forces[k].copy(), inputs[k, _IMBD:_IMBD + 3].copy()
+    force = contact_forces[k].copy()
+    arms = x[_ARMS:_ARMS + 6].copy()
+    if arm_lead_time > 0.0:
+        ahead = linear_at(times, states, t + arm_lead_time)
+        R_T = srb_compiled.rotation_zyx_one(x[_EULER:_EULER + 3]).T
+        for arm in range(2):
+            j = 3 * arm
+            force_B = compiled_algebra.matrix_vector(R_T, force[j:j + 3])
+            now, _ = srb_compiled.arm_in_body(axes[arm], shoulder[arm], elbow[arm], wrist[arm], arms[j:j + 3])
+            later, _ = srb_compiled.arm_in_body(axes[arm], shoulder[arm], elbow[arm], wrist[arm],
+                                                ahead[_ARMS + j:_ARMS + j + 3])
+            if np.sum((later - now) * force_B) < 0.0:  # the hand moving against its contact force
+                arms[j:j + 3] = ahead[_ARMS + j:_ARMS + j + 3]
+    return desired, arms, force, inputs[k, _IMBD:_IMBD + 3].copy()
 
 
 # Slices' starts as ints, which numba compiles in as constants.
@@ -72,18 +89,32 @@ class PlanFollower(LeafSystem):
     Output ports:
       desired_state (10): BodyController's desired_state (position, velocity, CoM lean and its rate,
         yaw, yaw rate) from the plan's state at t.
-      desired_arm_positions (6): the plan's q_j at t, rad.
+      desired_arm_positions (6): the plan's q_j at t, rad; an arm whose hand the plan moves (in the body
+        frame) against its contact force, pushing into its contact, the plan's at t + arm_lead_time.
       contact_force (6): the plan's wall force on each hand at t, held over each stage (world, N).
       drive_force (3): the plan's f_IMBD at t (its input's drive force on the ball, world N, and yaw
         torque, N m), held over each stage.
     With no plan covering t (none yet, or one that ended more than `stale_after` s ago), or a
     non-finite one, the outputs are the safe fallback: stand where x is, arms nominal, no force.
+
+    `arm_lead_time` (s, >= 0; a negative or non-finite one raises ValueError): how far ahead of t a
+    pushing arm's angles are read. ArmController's impedance damps the hand towards zero velocity in
+    the body frame (eq. 23): a hand held on a wall while the body moves away from it (the arm
+    extending into its push) pushes with damping x v less than planned, and reading the plan
+    damping / stiffness ahead cancels that to first order (`impedance_lead_time`; the builder passes
+    it). Measured on obstacle_avoidance.yaml: the swerve's push delivered 3-12 N of its planned
+    25-30 N without it. Only then: an arm moving with its force (the body approaching the wall: a
+    brace) keeps the damping's help, and leading every arm let the leaning wall's column strike the
+    wall (CHANGELOG.md); a free arm is followed as planned.
     """
 
-    def __init__(self, model: srb.SrbParameters, stale_after: float = 0.1):
+    def __init__(self, model: srb.SrbParameters, stale_after: float = 0.1, arm_lead_time: float = 0.0):
         super().__init__()
+        if not (np.isfinite(arm_lead_time) and arm_lead_time >= 0.0):
+            raise ValueError(f"PlanFollower: arm_lead_time must be finite and non-negative, got {arm_lead_time}")
         self._model = model
         self._stale_after = stale_after
+        self.arm_lead_time = float(arm_lead_time)
         self._plan = self.DeclareAbstractInputPort("plan", AbstractValue.Make(Plan.empty()))
         self._x = self.DeclareVectorInputPort("x", layout.STATE_SIZE)
         self._desired_values(_STILL_PLAN, 0.0)  # compiles it (or loads it from numba's cache) now, not mid-run
@@ -131,7 +162,9 @@ class PlanFollower(LeafSystem):
     def _desired_values(self, plan: Plan, t: float) -> tuple:
         model = self._model
         return desired_values(plan.times, plan.states, plan.inputs, plan.contact_forces.reshape(-1, 6),
-                              model.com_B, model.inertia_B, model.effective_mass, model.upper_mass, t)
+                              model.com_B, model.inertia_B, model.effective_mass, model.upper_mass, t,
+                              self.arm_lead_time, model.arms.axes, model.arms.shoulder, model.arms.elbow,
+                              model.arms.wrist)
 
     def _calc_values(self, context, values):
         plan = self._usable_plan(context)
@@ -146,6 +179,15 @@ class PlanFollower(LeafSystem):
             return
         values.state, values.arm_positions, values.contact_force, values.drive_force = self._desired_values(
             plan, context.get_time())
+
+
+def impedance_lead_time(params: ArmControllerParams) -> float:
+    """The lag (s) with which ArmController's impedance follows a steadily moving reference: damping /
+    stiffness (K (p~ - p) = D v in the steady state), the mean over the body axes with a stiffness;
+    0 with none."""
+    stiffness, damping = np.asarray(params.stiffness, float), np.asarray(params.damping, float)
+    stiff = stiffness > 0.0
+    return float(np.mean(damping[stiff] / stiffness[stiff])) if stiff.any() else 0.0
 
 
 # Two knots of standing still, with a hybrid plan's input size: the types the compiled code sees.

@@ -304,7 +304,7 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
     planner's footprints from the scene's walls and obstacles. Returns the added systems by role (None for those
     left out)."""
     from wallbounce.control.plan_age import PlanAgeGuard
-    from wallbounce.control.plan_follower import PlanFollower
+    from wallbounce.control.plan_follower import PlanFollower, impedance_lead_time
     from wallbounce.mpc.contact_implicit_mpc import ContactImplicitMpc
     from wallbounce.mpc.executors import AsyncExecutor, InlineExecutor, WorkerExecutor
     from wallbounce.mpc.hybrid_mpc import HybridMpc
@@ -345,7 +345,8 @@ def add_bilevel_controller(builder: DiagramBuilder, plant: MultibodyPlant, insta
         # the hybrid MPC's own plans are taken at its ticks.
         executor=executor(scenario.latency.contact_implicit, poll_period=hybrid_period)))
     draft = delayed("draft_latency", ci, "draft_plan", scenario.contact_implicit_mpc, scenario.latency.contact_implicit)
-    follower = builder.AddNamedSystem("plan_follower", PlanFollower(model))
+    follower = builder.AddNamedSystem("plan_follower", PlanFollower(
+        model, arm_lead_time=impedance_lead_time(scenario.arm_controller)))
     for system in (planner, ci, follower):
         builder.Connect(x, system.GetInputPort("x"))
     builder.Connect(planner.GetOutputPort("reference"), ci.GetInputPort("reference"))
