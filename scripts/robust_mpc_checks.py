@@ -12,12 +12,8 @@ whose centre of mass is 2 cm off (its distance from the start 3 s after the shov
 appears earlier and nearer than in obstacle_avoidance.yaml, driving a little faster, with arm contacts
 and with the ball drive alone (arm_contacts: false).
 
-`--soft-touch-downs`: the cases with the soft touch-downs on (off by default, contact.params;
-sim.scenario.with_soft_touch_downs): the hybrid MPC's touch-down bound at 0.1 m/s (with its postponed
-contacts), the arm controller's braking (1200 N s/m) and its force ramp over 30 ms from the touch-down.
-
 Prints one JSON row a case and adds them, under --label, to docs/benchmarks/robust_mpc_checks.json.
-Usage: python3 scripts/robust_mpc_checks.py [--cases NAME ...] [--soft-touch-downs] [--label NAME] [--output FILE]
+Usage: python3 scripts/robust_mpc_checks.py [--cases NAME ...] [--label NAME] [--output FILE]
 """
 
 import argparse
@@ -29,7 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
-from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario, with_soft_touch_downs
+from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario
 from wallbounce.sim.simulation import ScenarioRun
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -146,14 +142,10 @@ def main():
     parser.add_argument("--cases", nargs="*", default=list(CASES), choices=list(CASES))
     parser.add_argument("--output", type=Path, default=ROOT / "docs" / "benchmarks" / "robust_mpc_checks.json")
     parser.add_argument("--label", default="current", help="the key the rows go under (e.g. the commit measured)")
-    parser.add_argument("--soft-touch-downs", action="store_true", help="the soft touch-downs on (see above)")
     args = parser.parse_args()
     rows = []
     for name in args.cases:
-        scenario = CASES[name]()
-        if args.soft_touch_downs:
-            with_soft_touch_downs(scenario)
-        row = measure(name, scenario)
+        row = measure(name, CASES[name]())
         rows.append(row)
         print(json.dumps(row), flush=True)
     existing = json.loads(args.output.read_text()) if args.output.exists() else {}

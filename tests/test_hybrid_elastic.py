@@ -25,7 +25,7 @@ from wallbounce.mpc.system import STAT_STATUS, STATUS_RELAXED, STATUS_SOLVED, Ti
 from wallbounce.mpc.tracking import hybrid_mpc_params, reference_states, warm_start
 from wallbounce.optim.sqp import RealTimeSqp
 
-CONTACT = ContactParams(touch_down_speed=0.2)  # the touch-down bound on (off by default)
+CONTACT = ContactParams(touch_down_speed=0.2)  # the touch-down bound on (0.1 m/s by default)
 WALL = Environment([BoxFootprint.from_segment((0.75, -1.5), (0.75, 1.5), 0.1, 2.0)])  # face at x = 0.7
 REFERENCE = hold_position([0.2, 0.0])
 

@@ -6,10 +6,10 @@ and with arm contacts the turn is tighter than the ball drive alone can make it.
 import numpy as np
 import pytest
 
-from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario, with_soft_touch_downs
+from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario
 from wallbounce.sim.simulation import ScenarioRun
 
-pytestmark = pytest.mark.slow  # six bi-level runs of 2 s each
+pytestmark = pytest.mark.slow  # four bi-level runs of 2 s each
 
 # Long enough for each run's point: the shoves (0.5 to 0.8 s) and the push-offs after them, and the
 # turn's braking (its furthest point along +x is passed before the run ends, which the test checks; the
@@ -22,10 +22,8 @@ MAX_LEAN_DEG = 20.0  # from here on the robot is falling (sim.scenario.FALLEN_LE
 MAX_HAND_FORCE, MAX_TOUCH_DOWN_SPEED = 250.0, 0.2
 
 
-def _run(name: str, arm_contacts: bool = True, soft: bool = False):
+def _run(name: str, arm_contacts: bool = True):
     scenario = load_scenario(DIAGRAMS_DIR / f"{name}.yaml")
-    if soft:
-        with_soft_touch_downs(scenario)
     scenario.duration = DURATION
     scenario.visualization.meshcat = False
     scenario.arm_contacts = arm_contacts
@@ -35,11 +33,9 @@ def _run(name: str, arm_contacts: bool = True, soft: bool = False):
 
 @pytest.fixture(scope="module")
 def runs():
-    """Each scenario with arm contacts, the pillar turn without, and the pillar turn and the leaning wall
-    with the soft touch-downs on: (summary, signals) by label."""
+    """Each scenario with arm contacts and the pillar turn without: (summary, signals) by label."""
     return {"leaning_wall": _run("leaning_wall"), "table_edge": _run("table_edge"),
-            "pillar_turn": _run("pillar_turn"), "pillar_turn_ball_drive": _run("pillar_turn", arm_contacts=False),
-            "pillar_turn_soft": _run("pillar_turn", soft=True), "leaning_wall_soft": _run("leaning_wall", soft=True)}
+            "pillar_turn": _run("pillar_turn"), "pillar_turn_ball_drive": _run("pillar_turn", arm_contacts=False)}
 
 
 @pytest.mark.parametrize("label, surface", [
@@ -54,12 +50,10 @@ def test_pushes_off_its_surface_without_falling_or_penetrating(runs, label, surf
     assert summary.max_commanded_hand_force > 10.0
 
 
-@pytest.mark.parametrize("label", ["pillar_turn", "pillar_turn_soft"])
-def test_the_pillar_turn_is_tighter_and_more_upright_with_arm_contacts(runs, label):
-    """With the hands striking the pillar (the defaults) and with the soft touch-downs on: the braking
-    is the planned push, which a soft touch-down keeps when the hand slows over its last centimetres
-    only (contact.touch_down_deceleration; at 4 m/s^2 the turn ran 0.31 m past its line)."""
-    (arms, arm_signals), (drive, drive_signals) = runs[label], runs["pillar_turn_ball_drive"]
+def test_the_pillar_turn_is_tighter_and_more_upright_with_arm_contacts(runs):
+    """The braking is the planned push, which a soft touch-down keeps when the hand slows over its last
+    centimetres only (contact.touch_down_deceleration; at 4 m/s^2 the turn ran 0.31 m past its line)."""
+    (arms, arm_signals), (drive, drive_signals) = runs["pillar_turn"], runs["pillar_turn_ball_drive"]
     assert not drive.fell and np.nanmax(drive_signals["max_penetration"]) < MAX_PENETRATION
     goal_x = load_scenario(DIAGRAMS_DIR / "pillar_turn.yaml").goal_position()[0]  # the turn's line
     overshoot = {label: signals["base_position"][:, 0].max() - goal_x
@@ -74,10 +68,10 @@ def test_the_pillar_turn_is_tighter_and_more_upright_with_arm_contacts(runs, lab
         assert signals["base_position"][-1, 0] < signals["base_position"][:, 0].max()
 
 
-@pytest.mark.parametrize("label, surface", [("pillar_turn_soft", "corridor::walls::pillar"),
-                                            ("leaning_wall_soft", "leaning_wall")])
+@pytest.mark.parametrize("label, surface", [("pillar_turn", "corridor::walls::pillar"), ("leaning_wall", "leaning_wall"),
+                                            ("table_edge", "table_top")])
 def test_soft_touch_downs_meet_the_surface_softly_and_keep_the_body_clear(runs, label, surface):
-    """Issue 19's bounds with the soft touch-downs on: every touch-down at most MAX_TOUCH_DOWN_SPEED and
+    """Issue 19's bounds (the soft touch-downs are on by default): every touch-down at most MAX_TOUCH_DOWN_SPEED and
     no plant step's hand force above MAX_HAND_FORCE (struck, 1.35 kN at the pillar, 1.6 kN on the
     leaning wall), the hand's the largest contact (the leaning wall's column had met the wall with
     231 N when the braking was lost), no fall, no contact 1 cm deep."""

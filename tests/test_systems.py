@@ -19,7 +19,6 @@ from wallbounce.model import layout
 from wallbounce.model.robot import NOMINAL_ARM_POSITIONS
 from wallbounce.sim.disturbance import PushDisturbance
 from wallbounce.sim.drive import MouseBallDrive
-from wallbounce.sim.scenario import SOFT_BRAKING_DAMPING, SOFT_FORCE_RAMP_TIME
 
 
 def _port_sizes(system):
@@ -616,15 +615,14 @@ def test_arm_controller_brakes_a_hand_faster_than_the_profile(shmoobot, gap, spe
 
 @pytest.mark.parametrize("gap, speed, brake", [(0.05, 1.0, 0.0), (0.025, 1.0, 0.0), (0.025, 1.04, 24.0)])
 def test_arm_controller_soft_touch_downs_keep_a_fast_reach(shmoobot, gap, speed, brake):
-    """The soft touch-downs as sim.scenario.with_soft_touch_downs turns them on (compensate_gravity off,
-    for the hand-solved torques): braking at the default 20 m/s^2 with 1200 N s/m. A hand reaching at
+    """The soft touch-downs as they are by default (compensate_gravity off, for the hand-solved
+    torques): braking at 20 m/s^2 with 1200 N s/m. A hand reaching at
     1 m/s is not slowed 5 cm or 2.5 cm off the wall (the profile allows 0.02 + sqrt(2 * 20 * gap):
     1.43 and 1.02 m/s; at 4 m/s^2 it allowed 0.65 and 0.47, and slowed the pillar turn's hand 12 cm
     out); at 1.04 m/s 2.5 cm off it is pulled back with 1200 x 0.02 = 24 N, the hand-solved J^T (-F, 0,
     0) = F (0.56, 0, 0.28) on both arms (the right hand as far ahead)."""
-    params = ArmControllerParams(compensate_gravity=False, braking_damping=SOFT_BRAKING_DAMPING,
-                                 force_ramp_time=SOFT_FORCE_RAMP_TIME)
-    assert (params.braking_damping, params.braking_deceleration) == (1200.0, 20.0)
+    params = ArmControllerParams(compensate_gravity=False)
+    assert (params.braking_damping, params.braking_deceleration, params.force_ramp_time) == (1200.0, 20.0, 0.03)
     # The arm brakes no earlier than the hybrid MPC's touch-down bound lets the plan's hand arrive.
     assert params.braking_deceleration == ContactParams().touch_down_deceleration
     controller, context = _soft_arm_controller(shmoobot, gap, base_v=(speed, 0, 0, 0, 0), params=params)

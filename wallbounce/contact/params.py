@@ -35,10 +35,9 @@ class ContactParams:
     # The deceleration is what keeps a braking push: a hand reaching fast is to touch about when a
     # full-speed reach would, slowing over its last few centimetres only (a gentle one, slowing it from
     # a decimetre out, delayed the pillar turn's push until the robot had run past its turn).
-    # Off (None) by default, as are its partners (sim.scenario.with_soft_touch_downs turns all three
-    # on): obstacle_avoidance.yaml's swerve still takes part of its sideways impulse from the hand's
-    # impact on the wall, and without it the arms' swerve is no shorter than the ball drive's (CHANGELOG.md).
-    touch_down_speed: float | None = bounded(None, low=0.0, note="m/s; null: no bound")
+    # On by default, as are its partners (issue 19: a hand meets a wall at most 0.2 m/s); null: no
+    # bound, the hand strikes the wall as fast as the plan brings it.
+    touch_down_speed: float | None = bounded(0.1, low=0.0, note="m/s; null: no bound")
     touch_down_deceleration: float = non_negative(20.0)
     # Cost of relaxing a hybrid row that can conflict (hand velocity, gap) by one of its typical
     # magnitudes (0.1 m/s, 1 cm): an exact (L1) penalty, above the rows' multipliers, so that a

@@ -37,16 +37,15 @@ class ArmControllerParams:
     # lets arrive. The damping sets how closely the hand follows the profile: it lags by about its
     # deceleration times m / braking_damping (m: the hand's effective mass, a few kg against a wall),
     # and a touch-down's one-step force grows steeply with the speed left (CHANGELOG.md). It acts one
-    # way only: it pulls a hand back while it is faster than the profile, never pushes it. 0: off, the
-    # default (contact.params: touch_down_speed; on, sim.scenario.with_soft_touch_downs: 1200 N s/m).
+    # way only: it pulls a hand back while it is faster than the profile, never pushes it. 0: off.
     braking_speed: float = non_negative(0.02)  # m/s
     braking_deceleration: float = positive(20.0)  # m/s^2
-    braking_damping: float = non_negative(0.0)  # N s/m
+    braking_damping: float = non_negative(1200.0)  # N s/m
     # Force ramp: the planned contact force is fed forward only while the hand touches (from its
     # sphere's gap at most touch_gap until it is more than release_gap), ramped in linearly over
     # force_ramp_time from the touch-down, so that the arm neither pushes the hand into the wall before
     # it arrives nor strikes it with the full force at once. None: always in full (eq. 24 as written).
-    force_ramp_time: float | None = bounded(None, low=0.0, note="s; null: the force always in full")
+    force_ramp_time: float | None = bounded(0.03, low=0.0, note="s; null: the force always in full")
     touch_gap: float = non_negative(0.003)  # m
     release_gap: float = non_negative(0.01)  # m
     # s, the period at which touch-downs are detected (the plant's step)

@@ -283,23 +283,6 @@ class Scenario:
         return np.array(self.goal.position if self.goal.position else self.initial.position, float)
 
 
-# The soft touch-downs' settings when on (off by default: contact.params).
-SOFT_TOUCH_DOWN_SPEED = 0.1  # m/s, the hybrid MPC's bound at a touch-down
-SOFT_BRAKING_DAMPING = 1200.0  # N s/m, the arm controller's braking
-SOFT_FORCE_RAMP_TIME = 0.03  # s, the arm controller's force ramp from a touch-down
-
-
-def with_soft_touch_downs(scenario: Scenario) -> Scenario:
-    """`scenario` (changed in place, and returned) with the three soft touch-down parts on, each at the
-    deceleration of its dataclass's default: the hybrid MPC's touch-down bound
-    (contact.touch_down_speed, with its postponed contacts), the arm controller's braking
-    (arm_controller.braking_damping) and its force ramp from the touch-down (force_ramp_time)."""
-    scenario.contact.touch_down_speed = SOFT_TOUCH_DOWN_SPEED
-    scenario.arm_controller.braking_damping = SOFT_BRAKING_DAMPING
-    scenario.arm_controller.force_ramp_time = SOFT_FORCE_RAMP_TIME
-    return scenario
-
-
 def load_scenario(path: str | Path) -> Scenario:
     """Reads, type-checks and validates a scenario file. Raises ScenarioError."""
     return parse_scenario(read_input(path, ScenarioError), source=str(path))
