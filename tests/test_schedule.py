@@ -190,6 +190,14 @@ def test_is_closed_on_closed_intervals():
     assert not ContactSchedule().is_closed(0, 0.0)
 
 
+def test_has_contact_after_counts_contacts_under_way_or_to_come():
+    for t in (-1.0, 2.5, 3.0):
+        assert SCHEDULE.has_contact_after(t), t
+    assert not SCHEDULE.has_contact_after(3.0 + 1e-9)
+    assert ContactSchedule(((), ((0.5, 2.5),))).has_contact_after(2.5)
+    assert not ContactSchedule().has_contact_after(0.0)
+
+
 def test_modes_at():
     modes = SCHEDULE.modes_at([-1.0, 0.0, 0.75, 1.5, 2.5, 3.0, 4.0])
     assert modes.shape == (7, 2) and modes.dtype == bool

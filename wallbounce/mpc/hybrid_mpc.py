@@ -364,8 +364,10 @@ class HybridMpc(MpcSystem):
         Inputs that are not a schedule and a finite state pass unchanged, for MpcSystem.advance to
         reject (counted, the plan kept)."""
         schedule = inputs.ports["schedule"]
+        # The hands' gaps only for a schedule with a contact still to come or under way: most ticks
+        # (standing, driving in open space) have none, and the numpy query cost them 12 % of a tick.
         if (self.contact.touch_down_speed is not None and isinstance(schedule, ContactSchedule)
-                and np.all(np.isfinite(inputs.x0))):
+                and schedule.has_contact_after(inputs.time) and np.all(np.isfinite(inputs.x0))):
             hands = srb.hand_positions(self.problem.model, inputs.x0[None])[0]
             gaps, _, _ = self.problem.environment.sphere_contact(hands, self.problem.model.arms.hand_radius)
             reachable = reachable_schedule(schedule, inputs.time, gaps, self.contact)

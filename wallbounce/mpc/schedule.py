@@ -35,6 +35,10 @@ class ContactSchedule:
                 if start <= end:
                     raise ValueError(f"arm {arm}: intervals must be sorted and disjoint, got {spans}")
 
+    def has_contact_after(self, t: float) -> bool:
+        """Whether any arm has a contact that has not ended by time `t` (s)."""
+        return any(end >= t for spans in self.intervals for _, end in spans)
+
     def is_closed(self, arm: int, t: float) -> bool:
         return any(start <= t <= end for start, end in self.intervals[arm])
 
