@@ -15,7 +15,8 @@ from wallbounce.sweep import LocalExecutor, apply_parameters, load_sweep, read_r
 FAMILIES = ("obstacle_appearing", "shove_directions", "wall_braking", "corridor", "wall_angles")
 # The obstacle family narrowed to where the arms help (Fig. 7), without twins.
 FILES = [f"{family}{twin}" for family in FAMILIES for twin in ("", "_mismatch")] + [
-    "obstacle_appearing_close", "obstacle_appearing_edge", "obstacle_appearing_near"]
+    "obstacle_appearing_close", "obstacle_appearing_edge", "obstacle_appearing_near",
+    "obstacle_appearing_fast"]
 
 
 @pytest.mark.slow
