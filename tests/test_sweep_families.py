@@ -13,10 +13,11 @@ from wallbounce.sim.scenario import DIAGRAMS_DIR, load_scenario
 from wallbounce.sweep import LocalExecutor, apply_parameters, load_sweep, read_rows, run_sweep, summarize
 
 FAMILIES = ("obstacle_appearing", "shove_directions", "wall_braking", "corridor", "wall_angles")
-# The obstacle family narrowed to where the arms help (Fig. 7), without twins.
+# The obstacle family narrowed to where the arms help (Fig. 7), without twins. Not
+# obstacle_appearing_fast: its first pair falls both ways and its arm run takes minutes of relaxed
+# ticks (tests/test_sweep_spec.py loads it, as every sweep file; its sweep ran it 40 times).
 FILES = [f"{family}{twin}" for family in FAMILIES for twin in ("", "_mismatch")] + [
-    "obstacle_appearing_close", "obstacle_appearing_edge", "obstacle_appearing_near",
-    "obstacle_appearing_fast"]
+    "obstacle_appearing_close", "obstacle_appearing_edge", "obstacle_appearing_near"]
 
 
 @pytest.mark.slow
