@@ -226,10 +226,10 @@ def test_the_lead_time_cancels_the_impedance_lag_of_a_moving_arm(model):
     q = NOMINAL_ARM_POSITIONS.copy()
     qdot = np.array([1.0, 0.5, -1.5] * 2)  # rad/s: the hands at about 0.3 m/s
     euler = np.zeros(3)
-    none = np.zeros(6)
+    none = np.zeros(6)  # no wall force, braking normal, reference shift or keep-out normal
 
     def hand_force(desired):  # the impedance's force on each hand, from its torques through J^-T
-        torque = impedance_torques(q, qdot, desired, euler, none, none, np.array(params.stiffness, float),
+        torque = impedance_torques(q, qdot, desired, euler, none, none, none, none, np.array(params.stiffness, float),
                                    np.array(params.damping, float), k.axes, k.shoulder, k.elbow, k.wrist)
         forces = []
         for arm in range(2):
