@@ -144,17 +144,17 @@ class ArmController(LeafSystem):
         # Plant-state indices of the arm joints' positions and velocities and of the body's ZYX angles.
         self._arm_q, self._arm_v, self._euler = idx.arm_q, idx.nq + idx.arm_v, idx.base_q[2:5]
         self._environment = environment if environment is not None and environment.walls else None
-        self._obstacles = obstacles if obstacles is not None and obstacles.obstacles else None
-        if self._obstacles is not None:
+        # The obstacles' shape table (None without obstacles) and the first appear time (inf without):
+        # before it there is nothing to keep out of, and nothing is computed.
+        self._obstacle_table, self._first_appear_time = None, np.inf
+        if obstacles is not None and obstacles.obstacles:
             cg = compiled_geometry
-            table = self._obstacles.shape_table
+            table = obstacles.shape_table
             if np.any((table[:, cg.SURFACE] == 0.0) & (table[:, cg.KIND] == cg.POLYTOPE)):
                 raise ValueError("ArmController: an obstacle with a convex mesh has no compiled distance; "
                                  "the keep-out needs boxes, spheres, cylinders or capsules")
             self._obstacle_table = table
-        # Before the first obstacle appears there is nothing to keep out of: nothing is computed.
-        self._first_appear_time = (min(t for _, t in obstacles.obstacles) if self._obstacles is not None
-                                   else np.inf)
+            self._first_appear_time = min(t for _, t in obstacles.obstacles)
         self._ball_xy, self._ball_height = idx.base_q[:2], idx.ball_radius
         self._hands = [plant.GetBodyByName(name, instance) for name in END_EFFECTOR_BODIES]
         self._state = self.DeclareVectorInputPort("plant_state", plant.num_multibody_states())
@@ -172,7 +172,7 @@ class ArmController(LeafSystem):
         # normals (writable arrays), and for none (the read-only zeros).
         for force_W, braking_W in ((np.zeros(6), np.zeros(6)), (self._zeros, None)):
             self._impedance_torques(np.zeros(plant.num_multibody_states()), NOMINAL_ARM_POSITIONS, force_W, braking_W)
-        if self._obstacles is not None:
+        if self._obstacle_table is not None:
             self.keep_out(np.zeros(plant.num_multibody_states()), NOMINAL_ARM_POSITIONS, 0.0)
 
     def get_plant_state_input_port(self) -> InputPort:
