@@ -51,8 +51,9 @@ class ArmControllerParams:
     release_gap: float = non_negative(0.01)  # m
     # Obstacle keep-out (with obstacles given; walls are not obstacles): the impedance's reference hand
     # is held obstacle_margin (m) off every obstacle present, as both MPCs plan the hands
-    # (contact.hand_clearance), and a hand within obstacle_margin of one is not pushed towards it
-    # (ArmController.keep_out).
+    # (contact.hand_clearance), a hand within obstacle_margin of one is not pushed towards it, and a
+    # hand closing on one faster than the braking profile above is braked as on a wall, with the same
+    # braking_* (ArmController.keep_out).
     obstacle_margin: float = non_negative(0.01)  # m
     # s, the period at which touch-downs are detected (the plant's step)
     update_period: float = bounded(0.001, low=1e-5, high=0.1, note="at most 10^5 updates a simulated second")
@@ -106,17 +107,23 @@ class ArmController(LeafSystem):
        holds the robot back through the arm while the ball rolls on (what failed the near obstacle
        family, docs/sweeps/README.md). With the reference outside, the same stiffness pulls the
        hand off the face or, once the reference is nearer another face, round the box's edge;
-     - a hand whose sphere is within m of an obstacle has its impedance's component towards it
-       dropped (f_imp . n < 0, n the obstacle's normal at the hand's centre), as a braking hand's
-       towards its wall: the arm yields along n, so that the obstacle stops only the hand's own
-       inertia, not the body through the arm. The impedance's damping -D J v still acts where it
-       points away from the obstacle: a hand the arm swings towards it is slowed. Nothing is added
-       in the world frame: the arm can slow a hand that the body carries towards an obstacle only
-       by pushing the body on towards it.
+     - a hand closing on its nearest obstacle faster than the walls' braking profile at its
+       sphere's gap g (braking_speed + sqrt(2 braking_deceleration g), `braking_excess`) is braked as
+       a hand on a wall is: the arm pulls it back along n with braking_damping times the excess. The
+       closing speed is the hand centre's world velocity along n (`hand_velocities_in_world`): the
+       body carrying it (ball, lean, yaw) and the arm swinging it alike, so that a body rolling or
+       swerving a hand into a box that appeared just ahead of it has the arm draw the hand back
+       against the motion (the pull's reaction on the body, tens of times the hand's mass, barely
+       changes the body's motion);
+     - a hand whose sphere is within m of an obstacle, or braking towards one, has its impedance's
+       component towards it dropped (f_imp . n < 0, n the obstacle's normal at the hand's centre), as
+       a braking hand's towards its wall: the arm yields along n, so that the obstacle stops only the
+       hand's own inertia, not the body through the arm. The impedance's damping -D J v still acts
+       where it points away from the obstacle.
     The planned force's feed-forward and the soft touch-downs (walls only) are those above. The
-    keep-out is one compiled call (`keep_out_compiled`, about 7 us), made only once an obstacle has
-    appeared; its distances are compiled_geometry's closed forms, so an obstacle with a convex mesh
-    raises ValueError here.
+    keep-out is one compiled call (`keep_out_compiled`) and the braking law on its two gaps, made only
+    once an obstacle has appeared; its distances are compiled_geometry's closed forms, so an obstacle
+    with a convex mesh raises ValueError here.
     """
 
     def __init__(self, plant: MultibodyPlant, instance: ModelInstanceIndex,
@@ -143,6 +150,7 @@ class ArmController(LeafSystem):
         self._damping = np.array(self.params.damping, float)
         # Plant-state indices of the arm joints' positions and velocities and of the body's ZYX angles.
         self._arm_q, self._arm_v, self._euler = idx.arm_q, idx.nq + idx.arm_v, idx.base_q[2:5]
+        self._euler_rate, self._ball_v = idx.nq + idx.base_v[2:5], idx.nq + idx.base_v[:2]
         self._environment = environment if environment is not None and environment.walls else None
         # The obstacles' shape table (None without obstacles) and the first appear time (inf without):
         # before it there is nothing to keep out of, and nothing is computed.
@@ -199,19 +207,29 @@ class ArmController(LeafSystem):
                                  self._no_shift if keep_out_W is None else keep_out_W,
                                  self._stiffness, self._damping, k.axes, k.shoulder, k.elbow, k.wrist)
 
-    def keep_out(self, state: np.ndarray, desired: np.ndarray, time: float) -> tuple[np.ndarray, np.ndarray]:
-        """(reference shifts (6, world, m), keep-out normals (6, world)) of both hands (left, then right)
-        at plant state `state`, desired joint angles `desired` (6, rad) and `time` (s), against the
-        obstacles present then (see the class): each reference hand's move out of the obstacles grown
-        by the hand radius plus obstacle_margin (zero outside them), and for each hand within
-        obstacle_margin of an obstacle its normal there, along which its impedance does not push it
-        towards the obstacle (zero for the others): `keep_out_compiled`, one compiled call."""
+    def keep_out(self, state: np.ndarray, desired: np.ndarray,
+                 time: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(reference shifts (6, world, m), keep-out normals (6, world), braking pulls (6, world, N)) of
+        both hands (left, then right) at plant state `state`, desired joint angles `desired` (6, rad)
+        and `time` (s), against the obstacles present then (see the class): each reference hand's move
+        out of the obstacles grown by the hand radius plus obstacle_margin (zero outside them); for
+        each hand within obstacle_margin of an obstacle, or braking towards one, its normal n there,
+        along which its impedance does not push it towards the obstacle (zero for the others); and
+        for each hand whose world velocity towards its nearest obstacle exceeds the braking profile at
+        its sphere's gap g (`braking_excess`, the walls' law) the pull braking_damping times the
+        excess along n, out of the obstacle, that the arm applies to it (zero for the others).
+        Geometry and velocities are `keep_out_compiled`'s, one compiled call."""
         k = self._arms
-        shift, keep_out = np.empty(6), np.empty(6)
-        keep_out_compiled(state[self._arm_q], desired, state[self._euler], state[self._ball_xy], self._ball_height,
-                          k.axes, k.shoulder, k.elbow, k.wrist, self._obstacle_table, float(time),
-                          k.hand_radius + self.params.obstacle_margin, shift, keep_out)
-        return shift, keep_out
+        shift, keep_out, normal, gap, normal_velocity = np.empty(6), np.empty(6), np.empty(6), np.empty(2), np.empty(2)
+        keep_out_compiled(state[self._arm_q], state[self._arm_v], desired, state[self._euler],
+                          state[self._euler_rate], state[self._ball_xy], state[self._ball_v], self._ball_height,
+                          k.axes, k.shoulder, k.elbow, k.wrist, self._obstacle_table, float(time), k.hand_radius,
+                          self.params.obstacle_margin, shift, keep_out, gap, normal, normal_velocity)
+        excess = self.braking_excess(gap, normal_velocity)
+        normal = normal.reshape(2, 3)
+        braking = (excess > 0.0) & (self.params.braking_damping > 0.0)
+        keep_out = np.where(braking[:, None], normal, keep_out.reshape(2, 3)).ravel()
+        return shift, keep_out, ((self.params.braking_damping * excess)[:, None] * normal).ravel()
 
     def hand_gaps(self, state: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """(gap (2,), e_n (2, 3), normal velocity (2,)) of each hand's sphere against the environment at
@@ -250,6 +268,12 @@ class ArmController(LeafSystem):
         braking_speed."""
         p = self.params
         return p.braking_speed + np.sqrt(2.0 * p.braking_deceleration * np.maximum(gap, 0.0))
+
+    def braking_excess(self, gap: np.ndarray, normal_velocity: np.ndarray) -> np.ndarray:
+        """How much faster (m/s, >= 0) than the braking profile at sphere gaps `gap` (m) hands moving
+        at `normal_velocity` (m/s, negative: closing) close on a surface: max(-v_n - braking_speed(gap),
+        0); zero at an infinite gap (nothing there)."""
+        return np.maximum(-normal_velocity - self.braking_speed(gap), 0.0)
 
     def force_ramp(self, touch_down_time: np.ndarray, time: float) -> np.ndarray:
         """The share (2,) of each hand's planned force fed forward at `time` (s) after its touch-down at
@@ -291,7 +315,8 @@ class ArmController(LeafSystem):
         if self._environment is not None:
             force_W, braking_W = self.touch_down_forces(state, force_W, time, self.get_touch_down_time(context))
         if time >= self._first_appear_time:
-            shift_W, keep_out_W = self.keep_out(state, desired, time)
+            shift_W, keep_out_W, pull_W = self.keep_out(state, desired, time)
+            force_W = force_W - pull_W  # the arm acts against f_c: it applies the pull
         torque = self._impedance_torques(state, desired, force_W, braking_W, shift_W, keep_out_W)
         if self.params.compensate_gravity:
             torque -= self._plant.CalcGravityGeneralizedForces(self._kinematics.at(state))[self._indices.arm_v]
@@ -356,24 +381,58 @@ def hand_and_reference_in_world(arm_q, desired, euler, ball_xy, ball_height, axe
 
 
 @numba.njit(cache=True)
-def keep_out_compiled(arm_q, desired, euler, ball_xy, ball_height, axes, shoulder, elbow, wrist, table, time, clear,
-                      shift, keep_out):
-    """ArmController.keep_out into shift (6, world, m) and keep_out (6, world): with the hands and the
-    reference hands in world (`hand_and_reference_in_world`) and the nearest obstacle of the shape
-    `table` (geometry.Environment.shape_table, primitives) present at `time` (s) to each
-    (compiled_geometry.nearest, PRESENT_OBSTACLES: distance D, normal n), a reference at D < `clear`
-    (the hand radius plus the margin, m) moves by (clear - D) n, and a hand at D < clear gets n as its
-    keep-out normal; zeros otherwise (with no obstacle present, D is inf)."""
-    points = hand_and_reference_in_world(arm_q, desired, euler, ball_xy, ball_height, axes, shoulder, elbow, wrist)
-    normal, scratch = np.empty(3), np.empty(3)
+def hand_velocities_in_world(arm_q, arm_v, euler, euler_rate, ball_v, axes, shoulder, elbow, wrist):
+    """(2, 3) world velocities, m/s, of the left then right hand centre: the time derivative of
+    `hand_and_reference_in_world`'s p_W = (x, y, ball_height) + R_WB FK(q), v_W = (xdot, ydot, 0) +
+    omega_W x R_WB FK(q) + R_WB J qdot, with the arm joints' angles q and rates qdot (6 each, ARM_JOINTS
+    order), the body's ZYX angles and their rates (3 each: the plant's yaw, pitch and roll joints),
+    omega_W = psi_dot e_z + theta_dot Rz e_y + phi_dot Rz Ry e_x (srb.euler_rate_map), and the ball
+    centre's velocity ball_v (2,): what the body carries the hand with, and the arm adds."""
+    R = srb_compiled.rotation_zyx_one(euler)
+    c_psi, s_psi = np.cos(euler[0]), np.sin(euler[0])
+    c_th, s_th = np.cos(euler[1]), np.sin(euler[1])
+    psi_dot, theta_dot, phi_dot = euler_rate[0], euler_rate[1], euler_rate[2]
+    omega = np.array([-s_psi * theta_dot + c_psi * c_th * phi_dot, c_psi * theta_dot + s_psi * c_th * phi_dot,
+                      psi_dot - s_th * phi_dot])
+    velocities = np.empty((2, 3))
     for arm in range(2):
-        distance, _ = compiled_geometry.nearest(points[arm], table, compiled_geometry.PRESENT_OBSTACLES, time, normal,
+        joints = slice(3 * arm, 3 * arm + 3)
+        p, J = srb_compiled.arm_in_body(axes[arm], shoulder[arm], elbow[arm], wrist[arm], arm_q[joints])
+        carried = compiled_algebra.cross3(omega, compiled_algebra.matrix_vector(R, p))
+        swung = compiled_algebra.matrix_vector(R, compiled_algebra.matrix_vector(J, arm_v[joints]))
+        velocities[arm, 0] = ball_v[0] + carried[0] + swung[0]
+        velocities[arm, 1] = ball_v[1] + carried[1] + swung[1]
+        velocities[arm, 2] = carried[2] + swung[2]
+    return velocities
+
+
+@numba.njit(cache=True)
+def keep_out_compiled(arm_q, arm_v, desired, euler, euler_rate, ball_xy, ball_v, ball_height, axes, shoulder, elbow,
+                      wrist, table, time, radius, margin, shift, keep_out, gap, normal, normal_velocity):
+    """ArmController.keep_out into shift (6, world, m), keep_out (6, world), gap (2, m), normal (6,
+    world) and normal_velocity (2, m/s): with the hands and the reference hands in world
+    (`hand_and_reference_in_world`), the hands' velocities (`hand_velocities_in_world`) and the
+    nearest obstacle of the shape `table` (geometry.Environment.shape_table, primitives) present at
+    `time` (s) to each (compiled_geometry.nearest, PRESENT_OBSTACLES: distance D, normal n), a
+    reference at D < clear = `radius` + `margin` (the hand sphere's radius and the keep-out margin, m)
+    moves by (clear - D) n; each hand's sphere gap D - radius (inf with no obstacle present), its n
+    (zero with none) and its velocity along n (negative: closing) are written, and a hand at
+    D < clear gets n as its keep-out normal (zeros otherwise)."""
+    points = hand_and_reference_in_world(arm_q, desired, euler, ball_xy, ball_height, axes, shoulder, elbow, wrist)
+    velocities = hand_velocities_in_world(arm_q, arm_v, euler, euler_rate, ball_v, axes, shoulder, elbow, wrist)
+    clear = radius + margin
+    n, scratch = np.empty(3), np.empty(3)
+    for arm in range(2):
+        distance, _ = compiled_geometry.nearest(points[arm], table, compiled_geometry.PRESENT_OBSTACLES, time, n,
                                                 scratch)
         near = distance < clear
+        gap[arm] = distance - radius
+        normal_velocity[arm] = velocities[arm, 0] * n[0] + velocities[arm, 1] * n[1] + velocities[arm, 2] * n[2]
         for i in range(3):
-            keep_out[3 * arm + i] = normal[i] if near else 0.0
+            normal[3 * arm + i] = n[i]
+            keep_out[3 * arm + i] = n[i] if near else 0.0
         distance, _ = compiled_geometry.nearest(points[2 + arm], table, compiled_geometry.PRESENT_OBSTACLES, time,
-                                                normal, scratch)
+                                                n, scratch)
         deficit = clear - distance if distance < clear else 0.0
         for i in range(3):
-            shift[3 * arm + i] = deficit * normal[i]
+            shift[3 * arm + i] = deficit * n[i]
