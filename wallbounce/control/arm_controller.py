@@ -142,8 +142,8 @@ class ArmController(LeafSystem):
         self._negative_effort_limits = -self._effort_limits
         self._zeros = np.zeros(6)
         self._zeros.setflags(write=False)
-        # No reference shift or keep-out normal: zeros of the writable type `keep_out` returns, so that
-        # `impedance_torques` is compiled for one type of each (never written).
+        # No reference shift, keep-out normal or braking pull: zeros of the writable type `keep_out`
+        # returns, so that `impedance_torques` is compiled for one type of each (never written).
         self._no_shift = np.zeros(6)
         # The gains as arrays once, not converted from lists at every call.
         self._stiffness = np.array(self.params.stiffness, float)
@@ -226,8 +226,10 @@ class ArmController(LeafSystem):
                           k.axes, k.shoulder, k.elbow, k.wrist, self._obstacle_table, float(time), k.hand_radius,
                           self.params.obstacle_margin, shift, keep_out, gap, normal, normal_velocity)
         excess = self.braking_excess(gap, normal_velocity)
-        normal = normal.reshape(2, 3)
         braking = (excess > 0.0) & (self.params.braking_damping > 0.0)
+        if not braking.any():  # the usual case: no braking, no pull
+            return shift, keep_out, self._no_shift
+        normal = normal.reshape(2, 3)
         keep_out = np.where(braking[:, None], normal, keep_out.reshape(2, 3)).ravel()
         return shift, keep_out, ((self.params.braking_damping * excess)[:, None] * normal).ravel()
 
