@@ -4,7 +4,12 @@ with the parameters drawn then, PARAMS), the run in which the wall-side hand cau
 face (docs/sweeps/README.md). Without the keep-out the left hand stays pressed on the box from 2 s
 on (4-7 N at 2.5-3.5 s, and growing) while the ball, held back through the arm, stays at
 y = -0.62..-0.66; with it the hand comes off the box by 2.3 s and the ball steps round the box's side
-(y = -0.83 by 3.5 s)."""
+(y = -0.83 by 3.5 s).
+
+And its braking: the family's pair 3 with arm contacts (trial 6, BRAKED_PARAMS), whose hands the body
+carries into the box's near face as it swerves: without the braking the right hand meets it at
+0.20 m/s (343 N in one plant step, 1.32 s) and the left at 0.33 m/s (1063 N, 2.05 s); braked, at
+0.08 and 0.02 m/s (50 and 20 N)."""
 
 import dataclasses
 
@@ -64,3 +69,30 @@ def test_a_hand_beside_the_box_is_not_held_on_it():
     assert len(touching) < 50, f"a hand on the box in {len(touching)} steps after {AFTER} s"
     ball_y = run.signals()["base_position"][-1, 1]
     assert ball_y < -0.75, ball_y  # round the box's side (its edge at y = -0.39), not held beside it
+
+
+# Trial 6 as the file draws it now (the box 0.454 m ahead at 1.020 s, the drive at 0.490 m/s).
+BRAKED_TRIAL = 6
+BRAKED_PARAMS = {"planner_speed": 0.4896619776344904, "obstacle_appear_time": 1.020325464044168,
+                 "obstacle_distance": 0.45390735768613405, "obstacle_lateral": -0.08781226030623032,
+                 "obstacle_length": 0.37038891714718636, "obstacle_width": 0.5031761976522507, "pair": 3,
+                 "arm_contacts": True}
+BRAKED_DURATION = 2.3  # s: both hands' touch-downs on the box (1.32 and 2.05 s)
+FORCE_LIMIT, SPEED_LIMIT = 250.0, 0.2  # issue 19's must-hold: N in one plant step, m/s at a touch-down
+
+
+def test_hands_the_body_carries_into_the_box_meet_it_softly():
+    (task,) = trial_tasks(load_sweep(FAMILY), [BRAKED_TRIAL])
+    scenario = trial_scenario(dataclasses.replace(task, params=BRAKED_PARAMS))
+    scenario.duration = BRAKED_DURATION
+    scenario.visualization.meshcat = False
+    run = ScenarioRun(scenario)
+    summary = run.run()
+    assert not summary.fell
+    monitor = run.contact_monitor
+    on_box = {pair: force for pair, force in monitor.max_forces.items()
+              if "box" in pair.split("|") and "end_effector" in pair}
+    touch_downs = [t for t in monitor.touch_downs if "box" in t["pair"].split("|")]
+    assert {t["hand"] for t in touch_downs} == {"left_end_effector", "right_end_effector"}  # both met it
+    assert max(on_box.values()) <= FORCE_LIMIT, on_box
+    assert max(t["normal_speed"] for t in touch_downs) <= SPEED_LIMIT, touch_downs

@@ -113,8 +113,7 @@ class ArmController(LeafSystem):
        closing speed is the hand centre's world velocity along n (`hand_velocities_in_world`): the
        body carrying it (ball, lean, yaw) and the arm swinging it alike, so that a body rolling or
        swerving a hand into a box that appeared just ahead of it has the arm draw the hand back
-       against the motion (the pull's reaction on the body, tens of times the hand's mass, barely
-       changes the body's motion);
+       against the motion (the pull's reaction acts on the body, over ten times the arm's mass);
      - a hand whose sphere is within m of an obstacle, or braking towards one, has its impedance's
        component towards it dropped (f_imp . n < 0, n the obstacle's normal at the hand's centre), as
        a braking hand's towards its wall: the arm yields along n, so that the obstacle stops only the
