@@ -38,12 +38,17 @@ AFTER = 2.5  # s: from when a caught hand is held on the box (the touch-downs as
 TOUCH = 1.0  # N: a hand-box contact of a step counted as a touch
 
 
-def test_a_hand_beside_the_box_is_not_held_on_it():
-    (task,) = trial_tasks(load_sweep(FAMILY), [TRIAL])
-    scenario = trial_scenario(dataclasses.replace(task, params=PARAMS))
-    scenario.duration = DURATION
+def _family_run(trial, params, duration) -> ScenarioRun:
+    """The family's `trial` with the parameters `params`, for its first `duration` s, no meshcat."""
+    (task,) = trial_tasks(load_sweep(FAMILY), [trial])
+    scenario = trial_scenario(dataclasses.replace(task, params=params))
+    scenario.duration = duration
     scenario.visualization.meshcat = False
-    run = ScenarioRun(scenario)
+    return ScenarioRun(scenario)
+
+
+def test_a_hand_beside_the_box_is_not_held_on_it():
+    run = _family_run(TRIAL, PARAMS, DURATION)
     plant = run.plant
     names = run.system.world.scene_graph.model_inspector().GetName
     box, _ = run.system.world.obstacle_geometries["box"]
@@ -82,11 +87,7 @@ FORCE_LIMIT, SPEED_LIMIT = 250.0, 0.2  # issue 19's must-hold: N in one plant st
 
 
 def test_hands_the_body_carries_into_the_box_meet_it_softly():
-    (task,) = trial_tasks(load_sweep(FAMILY), [BRAKED_TRIAL])
-    scenario = trial_scenario(dataclasses.replace(task, params=BRAKED_PARAMS))
-    scenario.duration = BRAKED_DURATION
-    scenario.visualization.meshcat = False
-    run = ScenarioRun(scenario)
+    run = _family_run(BRAKED_TRIAL, BRAKED_PARAMS, BRAKED_DURATION)
     summary = run.run()
     assert not summary.fell
     monitor = run.contact_monitor
