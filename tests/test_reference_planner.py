@@ -132,6 +132,28 @@ def test_planner_system_plans_and_replans_when_an_obstacle_appears(model):
     np.testing.assert_allclose(xy[-1], [3, 0], atol=1e-3)
 
 
+def test_planner_replans_at_the_instant_an_obstacle_appears(model):
+    """An obstacle appearing between two of the planner's 15 Hz updates (at 1.03 s; they are at 1.0 and
+    1.0667 s) has its path from the instant it appears, not from the next update: an MPC ticking at
+    the next update's instant (the contact-implicit MPC's ticks fall on them) then already reads it.
+    (No re-plan for lag here: the robot stands still while its path moves on.)"""
+    box = BoxFootprint(center_xy=(1.5, 0.0), yaw=0.0, half_extents=(0.2, 0.4, 0.3))
+    planner = ReferencePlanner(model, [3.0, 0.0], 0.0, obstacles=[("box", box, 1.03)],
+                               params=PlannerParams(replan_interval=100.0))
+    context = planner.CreateDefaultContext()
+    planner.get_input_port().FixValue(context, at_rest())
+    simulator = Simulator(planner, context)
+    simulator.Initialize()
+    simulator.AdvanceTo(1.0299)
+    assert planner.plans_made(context) == 1
+    planner.get_input_port().FixValue(context, at_rest(0.5, 0.0))
+    simulator.AdvanceTo(1.031)
+    assert planner.plans_made(context) == 2
+    assert planner.get_output_port().Eval(context).times[0] == pytest.approx(1.03)
+    simulator.AdvanceTo(1.03 + 3.5 / 15)  # the appearance's later updates, a period apart: nothing new
+    assert planner.plans_made(context) == 2
+
+
 def test_planner_ignores_a_nan_state(model):
     planner = ReferencePlanner(model, [1.0, 0.0], 0.0)
     context = planner.CreateDefaultContext()

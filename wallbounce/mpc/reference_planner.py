@@ -206,6 +206,8 @@ class ReferencePlanner(LeafSystem):
       reference (abstract Reference): states at `sample_period` along the path, absolute time; balanced
         (`balanced_lean`), at the goal yaw, arms nominal, momenta those of the balanced robot at the
         planned velocity.
+    Updates: periodic at `params.rate` (obstacles and lag), and for each obstacle appearing at t_a > 0
+    periodic at the same rate from t_a on (obstacles only): a new path from the instant it appears.
     Abstract state: the current Reference, the names of the obstacles it avoids, when it was planned
     (s) and how many plans so far (`plans_made`).
     `obstacles` are (name, BoxFootprint, appear_time); walls (BoxFootprints) are always avoided.
@@ -223,6 +225,13 @@ class ReferencePlanner(LeafSystem):
         self._plan = self.DeclareAbstractState(AbstractValue.Make(_Planned(None, (), 0, -np.inf)))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._update)
         self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / self.params.rate, 0.0, self._update)
+        # Each obstacle that appears later is also looked for at the instant it appears, on a grid of
+        # its own (`_look_for_obstacles`): on the periodic grid alone the new path came up to a period
+        # later, and an MPC ticking at that same instant (the contact-implicit MPC's 15 Hz ticks fall
+        # on the planner's) read the old reference then, so that its first plan round the obstacle
+        # came one more tick later.
+        for appear in sorted({float(appear) for _, _, appear in self._obstacles if appear > 0.0}):
+            self.DeclarePeriodicUnrestrictedUpdateEvent(1.0 / self.params.rate, appear, self._look_for_obstacles)
         self.DeclareAbstractOutputPort(
             "reference", lambda: AbstractValue.Make(Reference(np.zeros(1), np.zeros((1, layout.STATE_SIZE)))),
             self._output)
@@ -274,12 +283,16 @@ class ReferencePlanner(LeafSystem):
             return True
         return len(shortest_path(position, self._goal, *self._footprints(present))) > 2
 
-    def _update(self, context, state):
+    def _look_for_obstacles(self, context, state):
+        """`_update` for a change of the obstacles present only (no lag check)."""
+        self._update(context, state, lag=False)
+
+    def _update(self, context, state, lag: bool = True):
         planned = context.get_abstract_state(self._plan).get_value()
         time = context.get_time()
         present = self.present_obstacles(time)
         replan = planned.reference is None or present != planned.obstacles
-        due = time >= planned.planned_at + self.params.replan_interval
+        due = lag and time >= planned.planned_at + self.params.replan_interval
         if not replan and not due:
             return
         x = self._x.Eval(context)
