@@ -360,36 +360,3 @@ def test_analytic_model_jacobians_match_the_complex_step(model):
             active["force slope"] = max(active["force slope"], np.abs(Jx[:, layout.MOMENTUM, layout.POSITION]).max())
     assert active["penetrating"] >= 5 and active["beyond friction"] >= 20 and active["body too near"] >= 5, active
     assert active["force slope"] > 10.0, active
-
-
-def test_the_first_tick_that_sees_a_new_obstacle_starts_cold(model):
-    """A box appears 0.5 m ahead of a robot driving at 0.8 m/s beside a wall. The plan of the tick
-    before (made without the box) runs through it; linearised there the clearance residuals point out
-    of the box's far side. The first tick that sees the box starts from the cold start (x0 coasting
-    until the body would come within its clearance of the box), and the ticks after from their
-    previous plans again."""
-    from wallbounce.contact import clearance
-
-    box = BoxFootprint(center_xy=(1.08, -0.1), yaw=0.0, half_extents=(0.18, 0.3, 0.4))
-    wall = BoxFootprint.from_segment((-1.0, 0.38), (5.0, 0.38), 0.1, 2.0)
-    environment = Environment([wall], obstacles=[(box, 0.5)])
-    mpc = ContactImplicitMpc(model, environment)
-    reference = hold_position([3.0, 0.0])
-    x0 = srb.upright_states(model, [0.0, 0.0], [0.8, 0.0])[0]
-    before = mpc.advance(mpc.initial_memory(), TickInputs(0.0, x0, reference, {}), converge=True)
-    x1 = srb.upright_states(model, [0.4, 0.0], [0.8, 0.0])[0]
-    inputs = TickInputs(0.5, x1, reference, {})
-    times = mpc.knot_times(inputs)
-    mpc.problem.set_time(inputs.time)
-    guess_x, guess_u = mpc.warm_start(inputs, before, times)
-    cold_x, cold_u = warm_start(None, times, x1, mpc.problem.num_inputs, mpc.problem)
-    np.testing.assert_array_equal(guess_x, cold_x)
-    np.testing.assert_array_equal(guess_u, cold_u)
-    body = clearance.BODY
-    assert clearance.gaps(model, environment, before.plan.states_at(times), 0.5)[:, body].min() < 0.0
-    assert clearance.gaps(model, environment, guess_x, 0.5)[:, body].min() >= CONTACT.body_clearance
-    after = mpc.advance(before, inputs)
-    later = TickInputs(0.5 + 1 / 15, after.plan.states_at([0.5 + 1 / 15])[0], reference, {})
-    times = mpc.knot_times(later)
-    mpc.problem.set_time(later.time)
-    np.testing.assert_array_equal(mpc.warm_start(later, after, times)[0], after.plan.states_at(times))

@@ -27,7 +27,7 @@ from wallbounce.model.layout import ContactImplicitInput
 from wallbounce.mpc.executors import MpcExecutor
 from wallbounce.mpc.plan import Plan
 from wallbounce.mpc.system import MpcSystem
-from wallbounce.mpc.tracking import MpcParams, TrackingProblem, contact_implicit_mpc_params, warm_start
+from wallbounce.mpc.tracking import MpcParams, TrackingProblem, contact_implicit_mpc_params
 
 STATE_SCALE = np.array([10, 10, 3, 3, 3, 0.5, 0.5, 0.5, 0.1, 0.1, *[0.5] * 6], float)
 INPUT_SCALE = np.array([50, 50, 3, *[2.0] * 6, *[0.5] * 4], float)
@@ -161,29 +161,8 @@ class ContactImplicitMpc(MpcSystem):
     def prepare(self, inputs, times):
         self.problem.set_start(inputs.x0)
 
-    def warm_start(self, inputs, memory, times):
-        """The previous plan at the new knots (MpcSystem.warm_start), except on the first tick that sees
-        an obstacle the previous plan's tick did not (`appeared_between`): then the cold start from x0
-        (tracking.warm_start without a plan: coasting until a hand or the body would meet a shape).
-        Why: the previous plan was made without the obstacle and can run through it, and a plan
-        linearised inside a shape has its clearance residuals pointing out of the far side: three SQP
-        steps from it kept the draft going through the box or into the gap beside it for two to
-        three ticks after a box appeared ahead (CHANGELOG.md), while from the cold start they turned
-        it away at once."""
-        previous = memory.plan
-        if previous is not None and previous.num_knots and appeared_between(
-                self.problem.environment, float(previous.times[0]), inputs.time):
-            return warm_start(None, times, inputs.x0, self.problem.num_inputs, self.problem)
-        return super().warm_start(inputs, memory, times)
-
     def make_plan(self, times, states, inputs) -> Plan:
         return make_ci_plan(self.problem, times, states, inputs)
-
-
-def appeared_between(environment: Environment, start: float, end: float) -> bool:
-    """Whether a shape of `environment` appears after time `start` and by time `end` (s)."""
-    appear = np.asarray(environment.appear_times, float)
-    return bool(np.any((appear > start) & (appear <= end)))
 
 
 def make_ci_plan(problem: ContactImplicitProblem, times, states, inputs) -> Plan:
