@@ -309,3 +309,25 @@ def test_hybrid_rows_chained_through_the_dynamics_match_the_direct_jacobian(mode
     stage = [3]
     g_stage, Gx_stage, _ = problem.path_constraints(x[stage], u[stage], stages=stage)
     np.testing.assert_allclose(Gx_stage[0], Gx[3], rtol=0, atol=1e-12)
+
+
+def test_the_normal_force_an_arm_can_deliver_is_its_effort_limits_through_j_transpose(model):
+    wall = _wall_at(0.7)  # normal -x
+    # Arms hanging straight (q = 0): the hand 0.56 m below the shoulder (two 0.28 m links). A force
+    # along x needs 0.56 f at the shoulder's pitch (20 N m) and 0.28 f at the elbow (12 N m), none
+    # at the shoulder's roll (axis x): 20 / 0.56 N.
+    params = ContactParams(max_normal_force=150.0, min_normal_force=0.0)
+    hanging = _upright(np.zeros(6))
+    np.testing.assert_allclose(hybrid.deliverable_normal_forces(model, params, wall, hanging), 20.0 / 0.56)
+    # The body turned 90 deg (yaw): the force along the body's -y, carried by the shoulder's roll alone.
+    turned = hanging.copy()
+    turned[layout.YAW] = np.pi / 2
+    np.testing.assert_allclose(hybrid.deliverable_normal_forces(model, params, wall, turned), 20.0 / 0.56)
+    # Arms held straight forward (shoulder pitch -90 deg): the force runs through every joint, so only
+    # the cap bounds it; with no wall at all, the cap too.
+    forward = _upright(np.array([-np.pi / 2, 0.0, 0.0] * 2))
+    np.testing.assert_allclose(hybrid.deliverable_normal_forces(model, params, wall, forward), 150.0)
+    np.testing.assert_allclose(hybrid.deliverable_normal_forces(model, params, Environment([]), hanging), 150.0)
+    # Never below the closed contact's least force.
+    floor = ContactParams(max_normal_force=150.0, min_normal_force=40.0)
+    np.testing.assert_allclose(hybrid.deliverable_normal_forces(model, floor, wall, hanging), 40.0)

@@ -348,3 +348,26 @@ def test_a_tick_whose_warm_start_ran_away_is_solved_from_a_cold_start(model):
     np.testing.assert_allclose(plan.states[0], data["x0"], atol=1e-9)
     # A plan, not a runaway: its lean stays below 0.5 rad (x0's roll is 0.26 rad; the runaway's 109).
     assert np.abs(plan.states[:, [layout.PITCH, layout.ROLL]]).max() < 0.5
+
+
+def test_a_closed_contact_is_bounded_by_what_the_measured_arm_delivers(model):
+    # The left arm closed (Fig. 6's schedule): its normal-force row bounded on its closed stages by
+    # hybrid.deliverable_normal_forces at the measured arm angles, below the cap (about 58 N at the
+    # nominal pose against 150 N); the open arm's row free. The force weight stays 1 / force_scale.
+    problem, _, _ = fig6_problem(model)
+    x0 = moving_state(model)
+    problem.set_start(x0)
+    limit = hybrid.deliverable_normal_forces(model, CONTACT, WALL, x0)
+    assert 40.0 < limit[0] < 70.0 < CONTACT.max_normal_force
+    _, upper = problem.path_bounds()
+    normal = upper[:, hybrid.NORMAL::hybrid.CONSTRAINT_ROWS][:, :layout.NUM_ARMS]
+    closed = problem.modes[:, 0]
+    assert closed.any() and (~closed).any()
+    np.testing.assert_allclose(normal[closed, 0], limit[0])
+    assert np.all(np.isinf(normal[~closed, 0])) and np.all(np.isinf(normal[:, 1]))
+    np.testing.assert_allclose(problem._input_weights[HybridInput.CONTACT_FORCE], 1 / CONTACT.force_scale)
+    # A raised arm delivers more: the bound follows the measurement at the next tick.
+    raised = x0.copy()
+    raised[layout.ARM_POSITIONS] = [-1.2, 0.2, -0.3, -1.2, -0.2, -0.3]
+    problem.set_start(raised)
+    assert problem.path_bounds()[1][closed, hybrid.NORMAL][0] > limit[0] + 50.0

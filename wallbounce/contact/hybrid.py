@@ -11,11 +11,13 @@ f = f_c,i:
                                                                       before a touch-down
                                                                       (`approach_bounds`)
   3    gap_i at the next knot (m)  closed: = 0 (eq. 14)            open: >= 0 (eq. 15)
-  4    f . e_n (N)                 closed: [min_normal, max_normal] open: free (f = 0 below)
+  4    f . e_n (N)                 closed: [min_normal, f_arm]      open: free (f = 0 below)
   5-6  +-f . e_t - mu f . e_n      closed: <= 0 (friction pyramid)  open: free
   7-8  +-f . e_b - mu f . e_n      closed: <= 0                     open: free
   9-11 f (N, world)                closed: free                     open: = 0 (eq. 15)
-Both are taken where the transcription moves the hand, p+ = FK(x_k + dt f(x_k, u_k)):
+f_arm is the least of max_normal_force and what the arm can deliver along the wall's normal at the
+tick's measured arm angles (`deliverable_normal_forces`).
+Both velocity and gap are taken where the transcription moves the hand, p+ = FK(x_k + dt f(x_k, u_k)):
 v_i = (p+ - FK(x_k)) / dt, and the gap of p+. Rows of one stage then depend on that stage alone, so
 "still" and "on the wall" are linearised at one point; with the instantaneous pdot and the gap at the
 knot itself they disagree by the discretisation's curvature term, and the linearised QP of a long
@@ -29,7 +31,7 @@ import numpy as np
 
 from wallbounce.contact.geometry import Environment
 from wallbounce.contact.params import ContactParams
-from wallbounce.model import layout, srb
+from wallbounce.model import layout, srb, srb_compiled
 from wallbounce.model.layout import HybridInput
 
 CONSTRAINT_ROWS = 12
@@ -141,6 +143,34 @@ def _coefficients(mu: float):
     by_position.setflags(write=False)
     by_force.setflags(write=False)
     return by_position, by_force
+
+
+def deliverable_normal_forces(model: srb.SrbParameters, params: ContactParams, environment: Environment,
+                              x: np.ndarray) -> np.ndarray:
+    """(2,) N: the normal force each arm can deliver on its nearest wall at state x (16,), at most
+    params.max_normal_force and at least params.min_normal_force. An arm holds a wall force f on its hand
+    with joint torques J(q)^T R_WB^T f (the arm controller's feed-forward, ArmController), within the
+    actuators' effort limits tau_max (model.arm_effort_limit); a normal force f_n e_n then needs
+    f_n |(J^T R_WB^T e_n)_j| <= tau_max,j at every joint j, so f_arm = min_j tau_max,j / |(J^T R_WB^T e_n)_j|,
+    at the arm angles and body orientation of x and the normal e_n at its hand. An arm held along the
+    normal (the force through its joints) carries far more than a bent one: at the nominal pose
+    (robot.NOMINAL_ARM_POSITIONS, the hand 0.34 m below the shoulder) the shoulder's 20 N m carries
+    58 N along a horizontal normal. The friction's tangential share and the arms' gravity torques are
+    not counted (the arm controller adds them). A hand with no wall gets max_normal_force."""
+    hands = srb.hand_positions(model, x[None])[0]
+    gap, e_n, _ = environment.sphere_contact(hands, model.arms.hand_radius)
+    R_T = srb_compiled.rotation_zyx_one(np.ascontiguousarray(x[layout.EULER], dtype=float)).T
+    arms, q = model.arms, np.ascontiguousarray(x[layout.ARM_POSITIONS], dtype=float)
+    limits = np.full(layout.NUM_ARMS, params.max_normal_force)
+    for arm in range(layout.NUM_ARMS):
+        if not np.isfinite(gap[arm]):
+            continue
+        joints = slice(3 * arm, 3 * arm + 3)
+        _, J = srb_compiled.arm_in_body(arms.axes[arm], arms.shoulder[arm], arms.elbow[arm], arms.wrist[arm], q[joints])
+        lever = np.abs(J.T @ (R_T @ e_n[arm]))  # N m per N of normal force, per joint
+        with np.errstate(divide="ignore"):
+            limits[arm] = min(params.max_normal_force, float(np.min(model.arm_effort_limit[joints] / lever)))
+    return np.maximum(limits, params.min_normal_force)
 
 
 def bounds(closed: bool, params: ContactParams) -> tuple[np.ndarray, np.ndarray]:

@@ -105,6 +105,7 @@ class SrbParameters:
     arms: ArmKinematics
     imbd_limit: np.ndarray  # (3,) |f_x|, |f_y| (N), |tau_z| (N m): the ball and yaw actuators' effort limits
     arm_velocity_limit: np.ndarray  # (6,) |v_j|, rad/s
+    arm_effort_limit: np.ndarray  # (6,) |tau_j|, N m: the arm actuators' effort limits, ARM_JOINTS order
     arm_position_limits: np.ndarray  # (6, 2) lower, upper q_j, rad
     body_spheres: np.ndarray
 
@@ -133,6 +134,8 @@ class SrbParameters:
                                  for n in ("ball_x", "ball_y", "yaw")]),
             arm_velocity_limit=np.array([plant.GetJointByName(n, instance).velocity_upper_limits()[0]
                                          for n in ARM_JOINTS]),
+            arm_effort_limit=np.array([plant.get_joint_actuator(i).effort_limit()
+                                       for i in plant.GetJointActuatorIndices(instance)])[indices.arm_actuators],
             arm_position_limits=np.array([[plant.GetJointByName(n, instance).position_lower_limits()[0],
                                            plant.GetJointByName(n, instance).position_upper_limits()[0]]
                                           for n in ARM_JOINTS]),

@@ -8,7 +8,9 @@ horizon slides), dt_k = t_{k+1} - t_k:
     s.t. x_0 = x(t), x_{k+1} = x_k + dt_k f(x_k, u_k)             (SRB dynamics, eq. 17)
          for each arm and knot k < N, the rows of hybrid_contact in the knot's mode:
            closed (eq. 14): hand still and on the wall, pushing, inside the friction pyramid (the
-             gap row at the touch-down stage only: held still from there, the hand stays on the wall);
+             gap row at the touch-down stage only: held still from there, the hand stays on the wall),
+             with no more normal force than the arm can deliver at its measured angles
+             (hybrid.deliverable_normal_forces: the effort limits through J(q)^T);
            open (eq. 15): no force, not inside the wall;
          open before a touch-down: the hand's normal speed bounded (hybrid.approach_speeds);
          the ball's and the column's spheres at x_{k+1} at least ContactParams.body_clearance from
@@ -89,7 +91,7 @@ class HybridProblem(TrackingProblem):
         self.input_scale = np.concatenate([INPUT_SCALE, SLACK_SCALE[:slacks]])
         super().__init__(model, environment, contact, params)
         N = self.num_intervals
-        self._input_weights[HybridInput.CONTACT_FORCE] = 1 / contact.max_normal_force
+        self._input_weights[HybridInput.CONTACT_FORCE] = 1 / contact.force_scale
         self._input_weights[HybridInput.JOINT_VELOCITY] = 1 / params.weights.joint_velocity
         # The slacks' residuals P + s / scale (hybrid_slack): weights 1 / scale, offsets P.
         self._input_weights[HybridInput.SIZE:] = 1 / SLACK_SCALE[:slacks]
@@ -102,6 +104,8 @@ class HybridProblem(TrackingProblem):
         self._mode_bounds = {closed: hybrid.bounds(closed, contact) for closed in (False, True)}
         self.modes = np.zeros((N, layout.NUM_ARMS), bool)
         self.approach_speed = np.full((N, layout.NUM_ARMS), np.inf)  # the normal-speed bound, m/s
+        # Each arm's normal-force bound (N) at the measured arm angles (`set_start`).
+        self.normal_force_limit = np.full(layout.NUM_ARMS, contact.max_normal_force)
         self._path_bounds = None  # (the modes' bytes, (lower, upper)) of the last path_bounds
         # The clearance rows' lower bounds (N, clearance.NUM_SPHERES) when the measured state has a
         # sphere nearer than its clearance (`set_start`), else None: the margins.
@@ -137,12 +141,18 @@ class HybridProblem(TrackingProblem):
     def set_start(self, x0: np.ndarray) -> None:
         """The measured state x0 (16,) the clearance rows start from, after `set_time` and
         `set_schedule` (the stages' ends at t_{k+1} - t): a sphere nearer than its clearance is asked
-        clearance.recovering_margins (see the module docstring); none nearer, the margins. The gaps
+        clearance.recovering_margins (see the module docstring); none nearer, the margins. Each arm's
+        closed stages get the normal force its measured angles can deliver
+        (hybrid.deliverable_normal_forces) as their bound. The gaps
         at x0 are the compiled rows' at a stage of no duration (the numpy model's, every tick, were a
         large share of a tick's work: scripts/bench_hybrid_instructions.py); the rates and margins,
         only with a sphere inside, clearance.start_margins's."""
         _, (rows, _, _) = hybrid_linearization.linearize(self._compiled, x0[None], self._no_input, self._no_time,
                                                          self.time)
+        # (the hands' numpy gap query only with a contact in the horizon: most ticks have none)
+        self.normal_force_limit = (
+            hybrid.deliverable_normal_forces(self.model, self.contact, self.environment, x0) if self.modes.any()
+            else np.full(layout.NUM_ARMS, self.contact.max_normal_force))
         self._recovering = None if np.all(rows[0, BODY_ROWS] >= self._margins) else clearance.start_margins(
             self.model, self.environment, self.contact, x0, self.time, np.cumsum(self._dts[:, 0]), self._dts[0, 0])
 
@@ -153,10 +163,10 @@ class HybridProblem(TrackingProblem):
                 bool(self.environment.selection(PRESENT_OBSTACLES, self.time).any()))
 
     def set_up_as(self, other: "HybridProblem") -> None:
-        """This tick's reference, time, stage durations, modes, speed bounds and clearance start from
+        """This tick's reference, time, stage durations, modes, speed and force bounds and clearance start from
         `other` (the elastic twin takes the hard problem's)."""
-        self._reference, self._dts, self.modes, self.approach_speed, self._recovering = \
-            other._reference, other._dts, other.modes, other.approach_speed, other._recovering
+        self._reference, self._dts, self.modes, self.approach_speed, self._recovering, self.normal_force_limit = \
+            other._reference, other._dts, other.modes, other.approach_speed, other._recovering, other.normal_force_limit
         self.set_time(other.time)
 
     def dynamics(self, x, u, stages=None, kinematics=None):
@@ -237,10 +247,10 @@ class HybridProblem(TrackingProblem):
         return {**self.__dict__, "_path_bounds": None}
 
     def path_bounds(self):
-        # A function of the modes, the touch-down speed bounds, which clearance rows see a shape and
+        # A function of the modes, the touch-down speed and normal-force bounds, which clearance rows see a shape and
         # the clearance rows' start (`set_start`: nothing to add while no sphere is inside its
         # clearance): kept for the last of them (read-only, so that no caller changes the kept arrays).
-        key = self.modes.tobytes() + self.approach_speed.tobytes() + bytes(self._seen)
+        key = self.modes.tobytes() + self.approach_speed.tobytes() + self.normal_force_limit.tobytes() + bytes(self._seen)
         if self._recovering is not None:
             key += self._recovering.tobytes()
         if self._path_bounds is None or self._path_bounds[0] != key:
@@ -263,6 +273,9 @@ class HybridProblem(TrackingProblem):
             held = closed & np.concatenate([[False], closed[:-1]])
             gap = arm * ROWS + hybrid.GAP
             lower[held, gap], upper[held, gap] = -np.inf, np.inf
+            # The normal force the arm can deliver at its measured angles (`set_start`).
+            normal = arm * ROWS + hybrid.NORMAL
+            upper[closed, normal] = self.normal_force_limit[arm]
             # The touch-down speed bounds (after stage 0; see below).
             normal_speed = arm * ROWS + hybrid.VELOCITY.start
             lower[:, normal_speed], upper[:, normal_speed] = hybrid.approach_bounds(
