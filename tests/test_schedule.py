@@ -181,9 +181,9 @@ def test_threshold_is_configurable():
 def test_min_duration_is_configurable():
     plan = make_plan(np.arange(5), [0, 0, 10, 0, 0])  # above threshold on (1.5, 2.5): 1.0 s
     assert extract_schedule(plan, DEFAULT).intervals == (((1.5, 2.5),), ())
-    assert extract_schedule(plan, ScheduleParams(min_duration=1.0)).intervals == (((1.5, 2.5),), ())
-    assert extract_schedule(plan, ScheduleParams(min_duration=1.5)) == ContactSchedule()
-    assert extract_schedule(plan, ScheduleParams(min_duration=0.0)).intervals == (((1.5, 2.5),), ())
+    assert extract_schedule(plan, ScheduleParams(force_threshold=5.0, min_duration=1.0)).intervals == (((1.5, 2.5),), ())
+    assert extract_schedule(plan, ScheduleParams(force_threshold=5.0, min_duration=1.5)) == ContactSchedule()
+    assert extract_schedule(plan, ScheduleParams(force_threshold=5.0, min_duration=0.0)).intervals == (((1.5, 2.5),), ())
 
 
 # ---------------------------------------------------------------- ContactSchedule
@@ -322,7 +322,7 @@ def test_extractor_fixed_input_matches_extract_schedule(params):
 
 def test_extractor_reuses_the_schedule_of_the_same_draft_and_extracts_a_new_one():
     plan = make_plan(np.arange(4), [0, 10, 10, 0])
-    system = ContactScheduleExtractor()
+    system = ContactScheduleExtractor(DEFAULT)
     context = system.CreateDefaultContext()
     system.GetInputPort("draft_plan").FixValue(context, AbstractValue.Make(plan))
     first = system.GetOutputPort("contact_schedule").Eval(context)
@@ -345,7 +345,7 @@ def test_extractor_in_simulated_diagram():
     plan = make_plan(np.arange(4), [0, 10, 10, 0])
     builder = DiagramBuilder()
     source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(plan)))
-    extractor = builder.AddSystem(ContactScheduleExtractor())
+    extractor = builder.AddSystem(ContactScheduleExtractor(DEFAULT))
     builder.Connect(source.get_output_port(0), extractor.GetInputPort("draft_plan"))
     builder.ExportOutput(extractor.GetOutputPort("contact_schedule"), "contact_schedule")
     diagram = builder.Build()
