@@ -63,9 +63,7 @@ def test_returns_towards_its_start_after_each_shove(shoved):
     times, positions = signals["time"], signals["base_position"][:, :2]
     start = np.array(run.scenario.initial.position)
     for push in PUSH_TIMES:
-        # It moved towards the wall, its hands onto it (they start 0.1 m off it; braced from the first
-        # draft that asks for it, the body stops about 0.12 m on).
-        assert positions[_window(run, push, push + SETTLE), 0].max() > 0.1
+        assert positions[_window(run, push, push + SETTLE), 0].max() > 0.15  # it moved towards the wall
         later = np.argmax(times >= push + SETTLE)
         assert np.linalg.norm(positions[later] - start) < 0.1, push  # back within 10 cm, 3 s after
 

@@ -17,8 +17,8 @@ from pydrake.systems.primitives import ConstantValueSource
 from wallbounce.mpc.plan import Plan
 from wallbounce.mpc.schedule import ContactSchedule, ContactScheduleExtractor, ScheduleParams, extract_schedule
 
-# The paper's (VI-C): 5 N, 0.5 s; the tests below are written for them.
-DEFAULT = ScheduleParams(force_threshold=5.0, min_duration=0.5)
+# The paper's (VI-C): 5 N, 0.5 s; the tests below are written for its 0.5 s.
+DEFAULT = ScheduleParams(min_duration=0.5)
 
 
 def make_plan(times, left=None, right=None, *, states=None, inputs=None, contact_forces=None,
@@ -44,23 +44,11 @@ def quarter_times(n, t0=0.0):
 # ---------------------------------------------------------------- extraction
 
 
-def test_defaults_are_a_lower_threshold_and_a_shorter_contact_than_the_papers():
-    # The paper's 0.5 s minimum dropped obstacle_avoidance.yaml's 0.15 s push (one parameter set for
-    # every shipped scenario: 0.1 s); its 5 N dropped a shove's first brace (below).
-    assert ScheduleParams().force_threshold == 2.0
+def test_defaults_are_the_papers_but_a_shorter_contact():
+    # The paper's threshold; its 0.5 s minimum dropped obstacle_avoidance.yaml's 0.15 s push (one
+    # parameter set for every shipped scenario: 0.1 s).
+    assert ScheduleParams().force_threshold == 5.0
     assert ScheduleParams().min_duration == 0.1
-
-
-def test_a_weak_first_brace_is_a_contact_by_default():
-    # A shove's first draft (push campaign trial 26) asks for a brace of about 4 N over a few tenths
-    # of a second, its hands still centimetres off the wall: a contact (the paper's 5 N dropped it).
-    times = 0.125 * np.arange(9)
-    brace = [0.0, 0.5, 1.5, 3.0, 4.0, 4.0, 3.0, 1.5, 0.5]
-    schedule = extract_schedule(make_plan(times, brace, brace), ScheduleParams())
-    assert schedule.intervals[0] == schedule.intervals[1] and len(schedule.intervals[0]) == 1
-    start, end = schedule.intervals[0][0]
-    assert start == pytest.approx(0.25 + 0.125 * 0.5 / 1.5) and end - start > 0.5
-    assert extract_schedule(make_plan(times, brace, brace), DEFAULT) == ContactSchedule()
 
 
 def test_crossings_are_linearly_interpolated():
@@ -181,9 +169,9 @@ def test_threshold_is_configurable():
 def test_min_duration_is_configurable():
     plan = make_plan(np.arange(5), [0, 0, 10, 0, 0])  # above threshold on (1.5, 2.5): 1.0 s
     assert extract_schedule(plan, DEFAULT).intervals == (((1.5, 2.5),), ())
-    assert extract_schedule(plan, ScheduleParams(force_threshold=5.0, min_duration=1.0)).intervals == (((1.5, 2.5),), ())
-    assert extract_schedule(plan, ScheduleParams(force_threshold=5.0, min_duration=1.5)) == ContactSchedule()
-    assert extract_schedule(plan, ScheduleParams(force_threshold=5.0, min_duration=0.0)).intervals == (((1.5, 2.5),), ())
+    assert extract_schedule(plan, ScheduleParams(min_duration=1.0)).intervals == (((1.5, 2.5),), ())
+    assert extract_schedule(plan, ScheduleParams(min_duration=1.5)) == ContactSchedule()
+    assert extract_schedule(plan, ScheduleParams(min_duration=0.0)).intervals == (((1.5, 2.5),), ())
 
 
 # ---------------------------------------------------------------- ContactSchedule
@@ -322,7 +310,7 @@ def test_extractor_fixed_input_matches_extract_schedule(params):
 
 def test_extractor_reuses_the_schedule_of_the_same_draft_and_extracts_a_new_one():
     plan = make_plan(np.arange(4), [0, 10, 10, 0])
-    system = ContactScheduleExtractor(DEFAULT)
+    system = ContactScheduleExtractor()
     context = system.CreateDefaultContext()
     system.GetInputPort("draft_plan").FixValue(context, AbstractValue.Make(plan))
     first = system.GetOutputPort("contact_schedule").Eval(context)
@@ -345,7 +333,7 @@ def test_extractor_in_simulated_diagram():
     plan = make_plan(np.arange(4), [0, 10, 10, 0])
     builder = DiagramBuilder()
     source = builder.AddSystem(ConstantValueSource(AbstractValue.Make(plan)))
-    extractor = builder.AddSystem(ContactScheduleExtractor(DEFAULT))
+    extractor = builder.AddSystem(ContactScheduleExtractor())
     builder.Connect(source.get_output_port(0), extractor.GetInputPort("draft_plan"))
     builder.ExportOutput(extractor.GetOutputPort("contact_schedule"), "contact_schedule")
     diagram = builder.Build()

@@ -72,10 +72,7 @@ class ScheduleParams:
     """Schedule extraction (VI-C): a contact is a normal force above `force_threshold` (N) lasting at
     least `min_duration` (s)."""
 
-    # 2 N: the soft model's force with the draft's hand about 2 cm off the wall (contact.params: 7 N at
-    # contact, 0.4 N at 5 cm). The draft of a shove's first tick asks for a brace of about 4 N at first
-    # (the speed it sees is still low); 5 N dropped it, and the contact began a draft later, 67 ms on.
-    force_threshold: float = non_negative(2.0)
+    force_threshold: float = non_negative(5.0)
     # Not the paper's 0.5 s: a swerve's push off a wall is short, obstacle_avoidance.yaml's draft asks
     # for it over about 0.15 s, which 0.5 s dropped.
     min_duration: float = non_negative(0.1)
