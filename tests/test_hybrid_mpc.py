@@ -204,9 +204,9 @@ def test_mode_switch_rewrites_bounds_only(model, solver):
     assert structure() == before  # the other arm's contact binds as many rows: the same layout
 
 
-def _closed_loop(model, params, schedule):
+def _closed_loop(model, params, schedule, contact=CONTACT):
     """(simulator, mpc, mpc context): the hybrid MPC closing the loop through the SRB model."""
-    mpc = HybridMpc(model, WALL, CONTACT, params)
+    mpc = HybridMpc(model, WALL, contact, params)
     simulator, context = model_in_the_loop(mpc, srb_model_plant(model, moving_state(model)), REFERENCE, schedule)
     return simulator, mpc, context
 
@@ -240,15 +240,16 @@ def test_the_active_set_qp_finds_tight_piqps_minimisers_on_closed_loop_qps(model
     order by the active-set solver, each warm started from the one before: its minimisers are PIQP's
     at a tolerance a thousand times tighter than the real-time one, to 5e-3 in scaled units and in
     the median to 2e-5 (nearer than PIQP at the real-time tolerance gets to the tight minimiser), and
-    it converges on nearly all of them (at most 2 fall back to PIQP at the real-time tolerance, and are
-    not compared: with the closed contact's force bounded by what the arm delivers, not 30 N, one of
-    them was 0.057 off the tight minimiser, as real-time PIQP was). (Against Clarabel at 1e-11 it agreed to 1e-9 in the median,
+    it converges on nearly all of them. (Against Clarabel at 1e-11 it agreed to 1e-9 in the median,
     tight PIQP to 1e-5.) With TrackingWeights' arm weight (0.6), not the controller's 0.3
-    (CONTROLLER_ARM_WEIGHT), on whose QPs of this run the largest difference was 1.5e-2."""
+    (CONTROLLER_ARM_WEIGHT), on whose QPs of this run the largest difference was 1.5e-2. At the
+    paper's 30 N force bound: with the bound the measured arm delivers (about 58 N), the active set did
+    not converge on 2 of the 119 QPs, one of whose PIQP fallbacks was 0.057 off the tight minimiser,
+    and the median difference was 2.1e-5."""
     import dataclasses
 
     params = dataclasses.replace(hybrid_mpc_params(), solver="piqp", weights=TrackingWeights())
-    simulator, mpc, _ = _closed_loop(model, params, FIG6_SCHEDULE)
+    simulator, mpc, _ = _closed_loop(model, params, FIG6_SCHEDULE, dataclasses.replace(CONTACT, max_normal_force=30.0))
     sqp, qps, real_time = mpc._sqp, [], []
 
     def recording(x0, x, u, rho):
@@ -265,11 +266,9 @@ def test_the_active_set_qp_finds_tight_piqps_minimisers_on_closed_loop_qps(model
     assert len(qps) > 90
     differences, real_time_differences = [], []
     for qp, (dx_piqp, du_piqp, _, _) in zip(qps, real_time):
-        dx, du, active_status, _ = active_set.solve(qp)
+        dx, du, _, _ = active_set.solve(qp)
         dx_tight, du_tight, status, _ = tight.solve(qp)
         assert status == "PIQP_SOLVED"
-        if "active set: not converged" in active_status:  # a fallback's answer is PIQP's at real-time tolerance
-            continue
         differences.append(max(np.abs(dx - dx_tight).max(), np.abs(du - du_tight).max()))
         real_time_differences.append(max(np.abs(dx_piqp - dx_tight).max(), np.abs(du_piqp - du_tight).max()))
     assert max(differences) < 5e-3 and np.median(differences) < 2e-5, (max(differences), np.median(differences))
@@ -356,20 +355,27 @@ def test_a_tick_whose_warm_start_ran_away_is_solved_from_a_cold_start(model):
 
 def test_a_closed_contact_is_bounded_by_what_the_measured_arm_delivers(model):
     # The left arm closed (Fig. 6's schedule): its normal-force row bounded on its closed stages by
-    # hybrid.deliverable_normal_forces at the measured arm angles, below the cap (about 58 N at the
-    # nominal pose against 150 N); the open arm's row free. The force weight stays 1 / force_scale.
-    problem, _, _ = fig6_problem(model)
+    # hybrid.deliverable_normal_forces at the measured arm angles (about 58 N at the nominal pose, under
+    # a cap of 150 N here); the open arm's row free. The force weight stays 1 / force_scale.
+    import dataclasses
+
+    contact = dataclasses.replace(CONTACT, max_normal_force=150.0)
+    params = hybrid_mpc_params()
+    problem = HybridProblem(model, WALL, contact, params)
+    times = params.dt * np.arange(params.num_intervals + 1)
+    problem.set_reference(reference_states(REFERENCE, times, 0.0))
+    problem.set_schedule(FIG6_SCHEDULE, times)
     x0 = moving_state(model)
     problem.set_start(x0)
-    limit = hybrid.deliverable_normal_forces(model, CONTACT, WALL, x0)
-    assert 40.0 < limit[0] < 70.0 < CONTACT.max_normal_force
+    limit = hybrid.deliverable_normal_forces(model, contact, WALL, x0)
+    assert 40.0 < limit[0] < 70.0
     _, upper = problem.path_bounds()
     normal = upper[:, hybrid.NORMAL::hybrid.CONSTRAINT_ROWS][:, :layout.NUM_ARMS]
     closed = problem.modes[:, 0]
     assert closed.any() and (~closed).any()
     np.testing.assert_allclose(normal[closed, 0], limit[0])
     assert np.all(np.isinf(normal[~closed, 0])) and np.all(np.isinf(normal[:, 1]))
-    np.testing.assert_allclose(problem._input_weights[HybridInput.CONTACT_FORCE], 1 / CONTACT.force_scale)
+    np.testing.assert_allclose(problem._input_weights[HybridInput.CONTACT_FORCE], 1 / contact.force_scale)
     # A raised arm delivers more: the bound follows the measurement at the next tick.
     raised = x0.copy()
     raised[layout.ARM_POSITIONS] = [-1.2, 0.2, -0.3, -1.2, -0.2, -0.3]
