@@ -299,7 +299,7 @@ class ArmController(LeafSystem):
         (`impedance_torques`)."""
         gap, e_n, v_n = self.hand_gaps(state)
         forces = np.array(force_W, float).reshape(2, 3) * self.force_ramp(touch_down_time, time)[:, None]
-        excess = np.maximum(-v_n - self.braking_speed(gap), 0.0)
+        excess = self.braking_excess(gap, v_n)
         forces -= (self.params.braking_damping * excess)[:, None] * e_n
         braking = (excess > 0.0) & (self.params.braking_damping > 0.0)
         return forces.ravel(), np.where(braking[:, None], e_n, 0.0).ravel()
