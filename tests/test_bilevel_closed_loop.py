@@ -159,3 +159,23 @@ def test_the_ball_drive_shoved_into_the_wall_stays_up_without_a_storm_of_relaxed
     assert hybrid["failures"] == 0 and ci["failures"] == 0, summary.mpc
     # The push itself (0.3 s: 60 ticks at 200 Hz), which no plan brakes, is all the relaxed ticks may be.
     assert hybrid["relaxed"] <= 60, summary.mpc
+
+
+def test_the_ball_drive_brakes_a_hand_the_shove_carries_into_the_wall():
+    """push_survival.yaml's trial 7 (the ball drive alone, shoved at 55 N): the shove carries both
+    hands into the wall, which the plan never asked them to touch. The arm controller brakes them as
+    it brakes a planned touch-down (the walls' braking is wired with and without arm contacts), so
+    that they meet the wall within issue 19's 0.2 m/s and 250 N a step (measured without it: 0.74
+    m/s and 960 N a step)."""
+    from wallbounce.sweep.runner import trial_tasks
+    from wallbounce.sweep.spec import load_sweep
+    from wallbounce.sweep.trial import trial_scenario
+
+    task, = trial_tasks(load_sweep(DIAGRAMS_DIR / "sweeps" / "push_survival.yaml"), [7])
+    assert task.params["arm_contacts"] is False
+    scenario = trial_scenario(task)
+    scenario.visualization.meshcat = False
+    summary = ScenarioRun(scenario).run()
+    assert not summary.fell and summary.impossible_contact is None, summary
+    assert summary.max_commanded_hand_force < 1.0  # no planned contact: the braking alone acts
+    assert 0.0 < summary.max_touch_down_speed <= 0.2 and summary.max_step_hand_force <= 250.0, summary
