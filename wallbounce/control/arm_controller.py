@@ -92,9 +92,9 @@ class ArmController(LeafSystem):
     `environment`: the walls the hands touch. Given (with walls), the soft touch-downs of `params` act:
     a hand approaching a wall faster than the braking profile is damped along the normal, and the
     planned force of a hand is fed forward only while it touches, ramped in from its touch-down
-    (`touch_down_forces`); else eq. 24 as written. The builder gives it in every configuration: with
-    the ball drive alone the planned force is zero and the braking alone acts, on a hand that a shove
-    or a swerve carries into a wall.
+    (`touch_down_forces`); else eq. 24 as written. The builder gives it under both MPC controllers, with
+    and without arm contacts: with the ball drive alone the planned force is zero and the braking alone
+    acts, on a hand that a shove or a swerve carries into a wall.
     `obstacles`: an Environment whose obstacles the hands are kept out of, each from its appear time
     (compiled_geometry.PRESENT_OBSTACLES at the context's time: the obstacles only, never its walls,
     which are what the hands push on). The builder gives it in every configuration, with arm contacts

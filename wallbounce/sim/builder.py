@@ -213,11 +213,13 @@ def build_controller(plant: MultibodyPlant, instance: ModelInstanceIndex, scenar
     builder.Connect(estimator.get_end_effector_positions_output_port(),
                     observer.get_end_effector_positions_input_port())
     builder.Connect(observer.get_com_offset_output_port(), body.get_com_offset_input_port())
-    # The walls' soft touch-downs and the obstacle keep-out in every configuration: the same arms with
-    # and without arm contacts (a fair comparison), and a hand that a shove or a swerve carries into a
-    # wall it was never planned to touch is braked as a planned touch-down is.
+    # The walls' soft touch-downs and the obstacle keep-out under both MPC controllers, with and without
+    # arm contacts: the same arms either way (a fair comparison), and a hand that a shove or a swerve
+    # carries into a wall it was never planned to touch is braked as a planned touch-down is. The
+    # balance controller (paper VII-A, no plan) keeps eq. 24 as written.
     arms = builder.AddNamedSystem("arm_controller", ArmController(
-        plant, instance, scenario.arm_controller, kinematics, scene.environment, per_command,
+        plant, instance, scenario.arm_controller, kinematics,
+        scene.environment if scenario.controller != "balance" else None, per_command,
         obstacles=scene.environment))
     sizes = [BALL_TORQUE.stop - BALL_TORQUE.start, YAW_TORQUE.stop - YAW_TORQUE.start,
              ARM_TORQUE.stop - ARM_TORQUE.start]
