@@ -145,7 +145,9 @@ def test_the_ball_drive_shoved_into_the_wall_stays_up_without_a_storm_of_relaxed
     clearance rows from the measured state (contact.clearance.recovering_margins): asked the
     clearance one stage later instead, every hybrid tick against the wall was relaxed, its plans
     lunged (at the drive's limit), and the robot fell (measured: 137 of 400 ticks relaxed by 2 s,
-    leaning 40 deg)."""
+    leaning 40 deg). The relaxed ticks are the push (0.5-0.8 s) and the column's time against the
+    wall after it: with the walls' braking on the ball drive's hands (they meet the wall braked, not
+    struck) they run to 1.15 s, 82 of 500 (measured; 60, to 0.93 s, with the hands struck)."""
     scenario = load_scenario(DIAGRAMS_DIR / "disturbance_rejection.yaml")
     scenario.controller, scenario.duration, scenario.arm_contacts = "bilevel", 2.5, False
     scenario.visualization.meshcat = False
@@ -157,8 +159,9 @@ def test_the_ball_drive_shoved_into_the_wall_stays_up_without_a_storm_of_relaxed
     assert "shmoobot::column_collision" in summary.max_contact_force_pair  # it did strike the wall
     hybrid, ci = summary.mpc["hybrid_mpc"], summary.mpc["contact_implicit_mpc"]
     assert hybrid["failures"] == 0 and ci["failures"] == 0, summary.mpc
-    # The push itself (0.3 s: 60 ticks at 200 Hz), which no plan brakes, is all the relaxed ticks may be.
-    assert hybrid["relaxed"] <= 60, summary.mpc
+    # The push (0.3 s: 60 ticks at 200 Hz), which no plan brakes, and at most 40 more (0.2 s of ticks)
+    # while the column recovers from the wall: a storm runs on while the robot tips (137 by 2 s).
+    assert hybrid["relaxed"] <= 100, summary.mpc
 
 
 def test_the_ball_drive_brakes_a_hand_the_shove_carries_into_the_wall():
