@@ -41,7 +41,8 @@ HOSTILE = {
 # Rules that link fields, or that no one field states (each checked in tests/test_scenario.py).
 CROSS_FIELD_KEYS = ("initial.position", "initial.lean_deg", "walls/obstacles", "walls[0].end", "surfaces[0].size",
                     "surfaces[0].mesh", "world_file",
-                    "contact.min_normal_force", "arm_controller.release_gap", "plant", "overrides.latency", "vary.")
+                    "contact.min_normal_force", "schedule.start_threshold", "arm_controller.release_gap", "plant",
+                    "overrides.latency", "vary.")
 # Values that load as something else, as documented: a wall or obstacle without a name is named by its index.
 LOADS_AS = {(("walls", 0, "name"), ""): "wall_0", (("obstacles", 0, "name"), ""): "obstacle_0",
             (("surfaces", 0, "name"), ""): "surface_0"}

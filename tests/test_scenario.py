@@ -181,6 +181,8 @@ FAILURES = [
      "pushes[1].duration", "positive"),
     ("negative_appear_time", "obstacles: [{center: [2, 2], appear_time: -1.0}]\n",
      "obstacles[0].appear_time", "not be negative"),
+    ("start_above_end_threshold", "schedule: {force_threshold: 5.0, start_threshold: 6.0}\n",
+     "schedule.start_threshold", "must not exceed force_threshold"),
     ("lean_20_pitch", "initial: {lean_deg: [20.0, 0.0]}\n", "initial.lean_deg", "20 degrees"),
     ("lean_25_roll", "initial: {lean_deg: [0.0, -25.0]}\n", "initial.lean_deg", "20 degrees"),
     # Each axis under 20 degrees, the body 28 degrees from the vertical.

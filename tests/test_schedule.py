@@ -17,7 +17,8 @@ from pydrake.systems.primitives import ConstantValueSource
 from wallbounce.mpc.plan import Plan
 from wallbounce.mpc.schedule import ContactSchedule, ContactScheduleExtractor, ScheduleParams, extract_schedule
 
-# The paper's (VI-C): 5 N, 0.5 s; the tests below are written for its 0.5 s.
+# The paper's (VI-C): one threshold, 5 N, and 0.5 s; the extraction tests up to the light braces' are
+# written for it.
 DEFAULT = ScheduleParams(min_duration=0.5)
 
 
@@ -49,6 +50,8 @@ def test_defaults_are_the_papers_but_a_shorter_contact():
     # parameter set for every shipped scenario: 0.1 s).
     assert ScheduleParams().force_threshold == 5.0
     assert ScheduleParams().min_duration == 0.1
+    # Light braces (the tests below) are off: they cost issue 19's heavy-body check (CHANGELOG.md).
+    assert ScheduleParams().start_threshold is None
 
 
 def test_crossings_are_linearly_interpolated():
@@ -162,16 +165,94 @@ def test_threshold_is_configurable():
     plan = make_plan(np.arange(6), [0, 10, 20, 20, 10, 0])
     assert extract_schedule(plan, DEFAULT).intervals == (((0.5, 4.5),), ())
     # 10 -> 20 crosses 15 at 1.5; 20 -> 10 crosses 15 at 3.5.
-    assert extract_schedule(plan, ScheduleParams(force_threshold=15.0)).intervals == (((1.5, 3.5),), ())
-    assert extract_schedule(plan, ScheduleParams(force_threshold=20.0)) == ContactSchedule()
+    narrow = ScheduleParams(force_threshold=15.0, start_threshold=15.0)
+    assert extract_schedule(plan, narrow).intervals == (((1.5, 3.5),), ())
+    assert extract_schedule(plan, ScheduleParams(force_threshold=20.0, start_threshold=20.0)) == ContactSchedule()
 
 
 def test_min_duration_is_configurable():
     plan = make_plan(np.arange(5), [0, 0, 10, 0, 0])  # above threshold on (1.5, 2.5): 1.0 s
     assert extract_schedule(plan, DEFAULT).intervals == (((1.5, 2.5),), ())
-    assert extract_schedule(plan, ScheduleParams(min_duration=1.0)).intervals == (((1.5, 2.5),), ())
-    assert extract_schedule(plan, ScheduleParams(min_duration=1.5)) == ContactSchedule()
-    assert extract_schedule(plan, ScheduleParams(min_duration=0.0)).intervals == (((1.5, 2.5),), ())
+    assert extract_schedule(plan, dataclasses.replace(DEFAULT, min_duration=1.0)).intervals == (((1.5, 2.5),), ())
+    assert extract_schedule(plan, dataclasses.replace(DEFAULT, min_duration=1.5)) == ContactSchedule()
+    assert extract_schedule(plan, dataclasses.replace(DEFAULT, min_duration=0.0)).intervals == (((1.5, 2.5),), ())
+
+
+# ---------------------------------------------------------------- light braces
+# With a 2 N start threshold, a draft's force rising above 2 N to a peak below 5 N is a contact from
+# the 2 N crossing to the peak.
+
+BRACES = ScheduleParams(start_threshold=2.0)
+
+
+def braces(**changes):
+    return dataclasses.replace(BRACES, **changes)
+
+
+def test_a_rising_brace_below_the_force_threshold_is_a_contact_to_its_peak():
+    # 1 -> 3 crosses 2 N at 0.375; the peak, 4 N at 0.75, ends it. The one-threshold rule has none.
+    plan = make_plan(quarter_times(9), left=[0, 1, 3, 4, 3, 1, 0, 0, 0])
+    assert extract_schedule(plan, BRACES).intervals == (((0.375, 0.75),), ())
+    assert extract_schedule(plan, ScheduleParams()) == ContactSchedule()
+    # As short as min_duration is kept, shorter is dropped.
+    assert extract_schedule(plan, braces(min_duration=0.375)).intervals == (((0.375, 0.75),), ())
+    assert extract_schedule(plan, braces(min_duration=0.5)) == ContactSchedule()
+    # Below the start threshold nothing: the same shape at half the force.
+    assert extract_schedule(make_plan(quarter_times(9), left=[0, 0.5, 1.5, 2, 1.5, 0.5, 0, 0, 0]),
+                            BRACES) == ContactSchedule()
+
+
+def test_a_brace_rising_into_the_horizons_end_is_kept_however_short():
+    # 0 -> 4 crosses 2 N at 0.625 and is still rising at the end, 1.0: its length is not known.
+    rising = make_plan(quarter_times(5), left=[0, 0, 0, 4, 4.5])
+    assert extract_schedule(rising, braces(min_duration=0.5)).intervals == (((0.625, 1.0),), ())
+    # The same 0.375 s peaking inside the horizon is dropped.
+    inside = make_plan(quarter_times(6), left=[0, 0, 0, 4, 4.5, 0])
+    assert extract_schedule(inside, braces(min_duration=0.5)) == ContactSchedule()
+
+
+def test_a_brace_that_dips_on_its_way_starts_where_its_rise_to_the_peak_began():
+    # Above 2 N from 0.0625; 3.5 -> 3 -> 4.5: the rise to the peak (1.0) began at the 3 N knot, 0.75.
+    plan = make_plan(quarter_times(7), left=[0, 8 / 3, 3.5, 3, 4.5, 1, 0])
+    assert extract_schedule(plan, BRACES).intervals == (((0.75, 1.0),), ())
+
+
+def test_a_tail_of_small_forces_does_not_keep_a_hand_on_the_wall():
+    # A draft withdrawing a hand from the wall (the soft force 7.4 N at the wall, as in the push
+    # campaign's trial 26 after its push): the contact ends below 5 N, 1 + 0.75 0.25 = 1.1875, not where
+    # the force falls below 2 N (2.2 -> 1.8 over [1.75, 2.0]: at 1.875, where a 2 N threshold ends it).
+    tail = [12, 12, 12, 12, 11, 3, 2.9, 2.2, 1.8, 1.2, 0.5, 0.2]
+    plan = make_plan(quarter_times(12), left=tail)
+    assert extract_schedule(plan, BRACES).intervals == (((0.0, 1.1875),), ())
+    assert extract_schedule(plan, braces(force_threshold=2.0)).intervals == (((0.0, 1.875),), ())
+    # The tail alone from the horizon's start: the force only falls, no contact (a 2 N threshold
+    # holds the hand at the wall until 0.5 + 0.2/0.4 0.25 = 0.625).
+    plan = make_plan(quarter_times(7), left=[3, 2.9, 2.2, 1.8, 1.2, 0.5, 0.2])
+    assert extract_schedule(plan, BRACES) == ContactSchedule()
+    assert extract_schedule(plan, braces(force_threshold=2.0)).intervals == (((0.0, 0.625),), ())
+
+
+def test_a_contact_above_the_force_threshold_starts_and_ends_where_it_did():
+    # The rise to it and a brace-like bump before it (above 2 N all along) are not added: 3 -> 11
+    # crosses 5 N at 0.75 + 0.25 0.25 = 0.8125, 11 -> 3 at 1.25 + 0.75 0.25 = 1.4375.
+    plan = make_plan(quarter_times(8), left=[0, 3, 4, 3, 11, 11, 3, 0])
+    expected = (((0.8125, 1.4375),), ())
+    assert extract_schedule(plan, BRACES).intervals == expected
+    assert extract_schedule(plan, ScheduleParams()).intervals == expected
+
+
+@pytest.mark.parametrize("bad", [math.nan, math.inf, -math.inf])
+def test_non_finite_forces_raise_with_braces(bad):
+    with pytest.raises(ValueError, match="normal forces are not finite"):
+        extract_schedule(make_plan(np.arange(4), [0, 3, 4, 0], [0, 0, bad, 0]), BRACES)
+
+
+def test_the_start_threshold_may_not_exceed_the_end_threshold():
+    assert list(ScheduleParams(start_threshold=6.0).problems()) == [
+        ("start_threshold", "must not exceed force_threshold (5.0)")]
+    assert not list(ScheduleParams().problems()) and not list(BRACES.problems())
+    assert not list(ScheduleParams(start_threshold=5.0).problems())
+    assert not list(ScheduleParams(force_threshold=2.0).problems())  # unset: follows force_threshold
 
 
 # ---------------------------------------------------------------- ContactSchedule
@@ -318,7 +399,8 @@ def test_extractor_reuses_the_schedule_of_the_same_draft_and_extracts_a_new_one(
     assert system.GetOutputPort("contact_schedule").Eval(context) is first
     later = make_plan(np.arange(4) + 1.0, [0, 10, 10, 0])
     system.GetInputPort("draft_plan").FixValue(context, AbstractValue.Make(later))
-    assert system.GetOutputPort("contact_schedule").Eval(context) == extract_schedule(later, DEFAULT) != first
+    expected = extract_schedule(later, ScheduleParams())
+    assert system.GetOutputPort("contact_schedule").Eval(context) == expected != first
 
 
 def test_extractor_nan_plan_raises_on_eval():

@@ -7,7 +7,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import InputPort, LeafSystem, OutputPort
 
 from wallbounce.model import layout
-from wallbounce.model.bounds import non_negative
+from wallbounce.model.bounds import bounded, non_negative
 from wallbounce.mpc.plan import Plan
 
 Interval = tuple[float, float]
@@ -69,22 +69,57 @@ class ContactSchedule:
 
 @dataclasses.dataclass
 class ScheduleParams:
-    """Schedule extraction (VI-C): a contact is a normal force above `force_threshold` (N) lasting at
-    least `min_duration` (s)."""
+    """Schedule extraction (VI-C, see extract_schedule): a contact is a normal force above
+    `force_threshold` (N) lasting at least `min_duration` (s); with `start_threshold` (N) set, also a
+    draft's light brace: a force rising above `start_threshold` to a peak below `force_threshold`,
+    from its crossing of `start_threshold` to its peak.
+
+    The draft's force is its soft contact model's (eq. 11) of the hand's distance to the wall: with
+    the default f_max 50 N, alpha 30 /m, beta 3 cm, 5 N is the hand 6.6 mm off the wall, 2 N 2.3 cm
+    off it, 7.4 N at it.
+    """
 
     force_threshold: float = non_negative(5.0)
+    # null: force_threshold, no braces (the paper's rule). Why braces: a shove's first draft with a
+    # force asks for one rising to 2.4-4.8 N (the hands 1-2 cm off the wall), the next, 67 ms later,
+    # for 6-15 N; 2 N closed it, cut the lean of the push campaign's 74-78 N shoves from 10 to 4
+    # degrees and saved a 93 N one. Why off: with it the 10 % heavier body with its CoM 2 cm forward
+    # held the wall until 2.9 s (2.0 s without), 5.5 cm from its start 3 s after the shove against
+    # issue 19's 3 cm (0.9 cm without). CHANGELOG.md.
+    start_threshold: float | None = bounded(None, low=0.0, note="N; null: force_threshold (no braces)")
     # Not the paper's 0.5 s: a swerve's push off a wall is short, obstacle_avoidance.yaml's draft asks
     # for it over about 0.15 s, which 0.5 s dropped.
     min_duration: float = non_negative(0.1)
 
+    def problems(self):
+        if self.start_threshold is not None and self.start_threshold > self.force_threshold:
+            yield "start_threshold", f"must not exceed force_threshold ({self.force_threshold})"
+
 
 def extract_schedule(plan: Plan, params: ScheduleParams) -> ContactSchedule:
-    """Thresholds each arm's planned normal force into closed intervals.
+    """Each arm's planned normal force as closed intervals (absolute time).
 
-    Crossings are located by linear interpolation between knots. Contacts shorter than `min_duration`
-    are dropped, except those running into either end of the horizon: their true length is not known
-    (an ongoing contact, or one that continues past the horizon), so they are kept. A force that
-    only touches the threshold at a knot does not split a contact in two. NaN forces raise.
+    The rule, per arm, on the knots' forces (crossings located by linear interpolation between
+    knots; "above" is strictly above):
+      * A contact is a run of knots above `force_threshold`, from where the force crosses it upwards
+        to where it falls back below it. A force that only touches the threshold at a knot does not
+        split a contact in two.
+      * With `start_threshold` set (None: equal to `force_threshold`, no braces), a run above
+        `start_threshold` that never passes `force_threshold` is a light brace: a contact from where
+        the force crossed `start_threshold` (or from the knot where its rise to the peak began, if it
+        dipped on the way, or the horizon's start) to its peak, if the force rises to
+        that peak (the peak is not the horizon's first knot). Past the peak the draft lets the hand
+        go, and a force falling from the horizon's start is a withdrawal: neither is a contact, so a
+        tail of small forces never keeps a hand on the wall. Why: a draft asks for a first light
+        brace before it knows how hard the shove is (4 N in the push campaign's trial 26, 15 N in
+        the draft 67 ms later); the next draft's schedule replaces it.
+      * Contacts shorter than `min_duration` are dropped, except those whose length is not known: a
+        contact above `force_threshold` at either end of the horizon (an ongoing contact, or one that
+        continues past the horizon), or a brace still rising at the horizon's end.
+    The extractor keeps no state: a contact closed at the horizon's start stays closed only where the
+    draft's first knot is above `force_threshold`. With `start_threshold` None (the default) or equal
+    to `force_threshold` this is the paper's one-threshold rule. An empty plan gives an empty
+    schedule; NaN or infinite forces raise ValueError.
     """
     if plan.num_knots == 0:
         return ContactSchedule()
@@ -92,33 +127,48 @@ def extract_schedule(plan: Plan, params: ScheduleParams) -> ContactSchedule:
     if not np.all(np.isfinite(forces)):
         raise ValueError("extract_schedule: the plan's normal forces are not finite")
     times = np.asarray(plan.times, float)
-    threshold = params.force_threshold
-    arms = []
-    for arm in range(layout.NUM_ARMS):
-        f = forces[:, arm]
-        above = f > threshold
-        runs = []  # [start, end, at_horizon_edge]
-        k = 0
-        while k < len(f):
-            if not above[k]:
-                k += 1
-                continue
-            first = k
-            while k + 1 < len(f) and above[k + 1]:
-                k += 1
-            last = k
-            start = times[0] if first == 0 else _crossing(times, f, first - 1, threshold)
-            end = times[-1] if last == len(f) - 1 else _crossing(times, f, last, threshold)
-            at_horizon_edge = first == 0 or last == len(f) - 1
+    return ContactSchedule(tuple(_arm_contacts(times, forces[:, arm], params) for arm in range(layout.NUM_ARMS)))
+
+
+def _arm_contacts(times, f, params: ScheduleParams) -> tuple[Interval, ...]:
+    """One arm's contacts by extract_schedule's rule: `times` (K,) s, `f` (K,) N."""
+    high, last_knot = params.force_threshold, len(f) - 1
+    low = high if params.start_threshold is None else params.start_threshold
+    runs = []  # [start, end, length unknown]
+    for first, last in _runs(f > low):
+        cores = [(a + first, b + first) for a, b in _runs(f[first:last + 1] > high)]
+        if not cores:
+            peak = first + int(np.argmax(f[first:last + 1]))
+            if peak > 0:
+                runs.append([_rise_start(times, f, first, peak, low), times[peak], peak == last_knot])
+        for core_first, core_last in cores:
+            start = times[0] if core_first == 0 else _crossing(times, f, core_first - 1, high)
+            end = times[-1] if core_last == last_knot else _crossing(times, f, core_last, high)
+            unknown = core_first == 0 or core_last == last_knot
             if runs and start <= runs[-1][1]:
                 # The force only touched the threshold at one knot: one contact, not two touching ones.
-                runs[-1][1:] = [end, runs[-1][2] or at_horizon_edge]
+                runs[-1][1:] = [end, runs[-1][2] or unknown]
             else:
-                runs.append([start, end, at_horizon_edge])
-            k += 1
-        arms.append(tuple((float(start), float(end)) for start, end, at_horizon_edge in runs
-                          if end - start >= params.min_duration or at_horizon_edge))
-    return ContactSchedule(tuple(arms))
+                runs.append([start, end, unknown])
+    return tuple((float(start), float(end)) for start, end, unknown in runs
+                 if end - start >= params.min_duration or unknown)
+
+
+def _runs(mask) -> list[tuple[int, int]]:
+    """(first, last) knot of each maximal run of True in `mask`."""
+    edges = np.diff(np.concatenate([[0], np.asarray(mask, np.int8), [0]]))
+    return list(zip(np.flatnonzero(edges == 1).tolist(), (np.flatnonzero(edges == -1) - 1).tolist()))
+
+
+def _rise_start(times, f, first, k, low):
+    """Where the rise to knot k began: back from k, within the run above `low` that starts at knot
+    `first`, over the knots where the force kept rising; at the `low` crossing before `first` (the
+    horizon's start when `first` is 0), else at the knot where the rise began."""
+    while k > first and f[k - 1] < f[k]:
+        k -= 1
+    if k > first:
+        return times[k]
+    return times[0] if first == 0 else _crossing(times, f, first - 1, low)
 
 
 def _crossing(times, f, k, threshold):
@@ -132,7 +182,10 @@ class ContactScheduleExtractor(LeafSystem):
     Input port:
       draft_plan (abstract Plan): the contact-implicit MPC's plan. Unconnected: an empty schedule.
     Output port:
-      contact_schedule (abstract ContactSchedule): closed intervals per arm, absolute time.
+      contact_schedule (abstract ContactSchedule): closed intervals per arm, absolute time, by
+      extract_schedule's rule (forces above `force_threshold`, and with `start_threshold` set light
+      braces rising above it). A function of the current draft alone: an ongoing contact stays closed
+      from the horizon's start only where the draft's first knot is above `force_threshold`.
     A plan with non-finite normal forces raises (no schedule is made of it).
     """
 
