@@ -248,6 +248,63 @@ def test_analytic_hand_jacobians_match_the_complex_step(model):
     assert np.abs(J[:, :, :, layout.EULER]).max() > 0.1 and np.abs(J[:, :, :, layout.ARM_POSITIONS]).max() > 0.1
 
 
+def test_arm_joint_torques_are_the_plants_j_transpose_f_and_gravity_forces(model, shmoobot):
+    # tau = J^T f + tau_g: the plant's hand Jacobian (world, at the end effector's origin, the hand
+    # centre) against the arm's velocities, and its generalized gravity forces at the arm joints.
+    plant, instance, idx = shmoobot
+    context = plant.CreateDefaultContext()
+    rng = np.random.default_rng(31)
+    hands = [plant.GetBodyByName(n, instance).body_frame() for n in END_EFFECTOR_BODIES]
+    world = plant.world_frame()
+    for _ in range(20):
+        q_b, _ = _random_base(rng)
+        q_j, forces = NOMINAL_ARM_POSITIONS + rng.uniform(-1.5, 1.5, 6), rng.uniform(-80, 80, 6)
+        q = np.zeros(idx.nq)
+        q[idx.base_q], q[idx.arm_q] = q_b, q_j
+        plant.SetPositions(context, q)
+        expected = plant.CalcGravityGeneralizedForces(context)[idx.arm_v]
+        for frame, force in zip(hands, forces.reshape(2, 3)):
+            J = plant.CalcJacobianTranslationalVelocity(context, JacobianWrtVariable.kV, frame, np.zeros(3), world,
+                                                        world)
+            expected = expected + J[:, idx.arm_v].T @ force
+        tau = srb.arm_joint_torques(model, _srb_state(q_b, np.zeros(5), q_j)[None], forces[None])[0][0]
+        np.testing.assert_allclose(tau.ravel(), expected, rtol=0, atol=1e-10)
+        assert np.abs(plant.CalcGravityGeneralizedForces(context)[idx.arm_v]).max() > 0.1  # the weight counts
+
+
+def test_arm_joint_torques_hand_solved_hanging_and_held_forward(model):
+    # Upright, arms hanging straight (q = 0): no gravity torque; a force along x needs 0.56 f at the
+    # shoulder's pitch (the hand 0.56 m below it), none at its roll (axis x), 0.28 f at the elbow.
+    f = np.array([[-50.0, 0.0, 0.0, -50.0, 0.0, 0.0]])
+    tau = srb.arm_joint_torques(model, _srb_state(np.zeros(5), np.zeros(5), np.zeros(6))[None], f)[0][0]
+    np.testing.assert_allclose(np.abs(tau), [[28.0, 0.0, 14.0]] * 2, atol=1e-12)
+    # Held straight forward (shoulder pitch -90 deg): the same force runs through the joints; what is
+    # left is the arm's weight, 9.81 (0.55 0.14 + 0.45 0.42 + 0.1 0.56) N m at the shoulder's pitch
+    # and 9.81 (0.45 0.14 + 0.1 0.28) N m at the elbow.
+    forward = _srb_state(np.zeros(5), np.zeros(5), np.array([-np.pi / 2, 0.0, 0.0] * 2))
+    tau = srb.arm_joint_torques(model, forward[None], f)[0][0]
+    np.testing.assert_allclose(np.abs(tau), [[9.81 * 0.322, 0.0, 9.81 * 0.091]] * 2, atol=1e-9)
+
+
+def test_arm_joint_torque_jacobians_match_the_complex_step(model):
+    rng = np.random.default_rng(32)
+    x, forces = random_states(rng, 20), rng.uniform(-60, 60, (20, 6))
+    tau, T_q, T_e, T_f = srb.arm_joint_torques(model, x, forces)
+    expected, (by_x, by_f) = complex_step_jacobian(
+        lambda xx, ff: srb.arm_joint_torques(model, xx, ff)[0].reshape(len(xx), -1), x, forces)
+    np.testing.assert_allclose(tau.reshape(20, -1), expected, rtol=0, atol=1e-12)
+    by_x, by_f = by_x.reshape(20, 2, 3, -1), by_f.reshape(20, 2, 3, 2, 3)
+    for arm in range(2):
+        joints = slice(layout.ARM_POSITIONS.start + 3 * arm, layout.ARM_POSITIONS.start + 3 * arm + 3)
+        np.testing.assert_allclose(T_q[:, arm], by_x[:, arm][..., joints], rtol=0, atol=1e-11)
+        np.testing.assert_allclose(T_e[:, arm], by_x[:, arm][..., layout.EULER], rtol=0, atol=1e-11)
+        np.testing.assert_allclose(T_f[:, arm], by_f[:, arm, :, arm], rtol=0, atol=1e-12)
+        others = np.ones(layout.STATE_SIZE, bool)
+        others[joints] = others[layout.EULER] = False
+        assert np.abs(by_x[:, arm][..., others]).max() == 0.0 and np.abs(by_f[:, arm, :, 1 - arm]).max() == 0.0
+    assert min(np.abs(T_q).max(), np.abs(T_e).max()) > 1.0  # posture and lean both move the torques
+
+
 def test_analytic_hand_velocity_jacobians_match_the_complex_step(model):
     rng = np.random.default_rng(19)
     x, v_j = random_states(rng, 20), rng.uniform(-2, 2, (20, 6))

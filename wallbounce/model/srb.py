@@ -43,6 +43,10 @@ class ArmKinematics:
 
     Arm i: hand centre a_i = shoulder_i + R(axis_0, q0) R(axis_1, q1) (elbow_i + R(axis_2, q2) wrist_i),
     each R a rotation about a unit axis in the rotated frame. Arrays are indexed [arm, ...].
+    mass_moments (2, 2, 3): the arm's links' first mass moment sum_l m_l c_l (kg m) as the same chain,
+    [arm, 0] in place of the elbow (the upper arm's m c plus the elbow carrying the forearm and the
+    hand), [arm, 1] in place of the wrist (the forearm's and the hand's m c in the forearm frame): the
+    arm's gravity torques are those of a "hand" at that chain pushed by g (`arm_joint_torques`).
     """
 
     shoulder: np.ndarray  # (2, 3) shoulder joint position
@@ -50,11 +54,13 @@ class ArmKinematics:
     elbow: np.ndarray  # (2, 3) elbow position in the upper-arm frame
     wrist: np.ndarray  # (2, 3) hand centre in the forearm frame
     hand_radius: float  # radius of the hand sphere
+    mass_moments: np.ndarray  # (2, 2, 3), kg m: see above
 
     @staticmethod
     def from_plant(plant: MultibodyPlant, instance: ModelInstanceIndex) -> "ArmKinematics":
-        """Both arms' joints and hand centre, read from the plant's joint frames."""
-        shoulder, axes, elbow, wrist = [], [], [], []
+        """Both arms' joints and hand centre, read from the plant's joint frames, and the links' mass
+        moments from their default masses and centres of mass."""
+        shoulder, axes, elbow, wrist, moments = [], [], [], [], []
         for arm in ARMS:
             joints = [plant.GetJointByName(n, instance) for n in ARM_JOINTS if n.startswith(arm)]
             offsets = []
@@ -70,8 +76,14 @@ class ArmKinematics:
             elbow.append(offsets[2])
             wrist.append(offsets[3])
             axes.append([j.revolute_axis() for j in joints])
+            links = [j.child_body() for j in joints] + [plant.GetBodyByName(f"{arm}_end_effector", instance)]
+            (_, c_s), (m_u, c_u), (m_f, c_f), (m_h, c_h) = ((b.default_mass(), b.default_com()) for b in links)
+            if np.linalg.norm(c_s) > 0:
+                raise ValueError(f"{arm}: the shoulder link's centre of mass must lie on its joints' origin")
+            moments.append([m_u * c_u + (m_f + m_h) * offsets[2], m_f * c_f + m_h * (offsets[3] + c_h)])
         radius = collision_sphere_radius("left_end_effector")
-        return ArmKinematics(np.array(shoulder), np.array(axes), np.array(elbow), np.array(wrist), radius)
+        return ArmKinematics(np.array(shoulder), np.array(axes), np.array(elbow), np.array(wrist), radius,
+                             np.array(moments))
 
     @functools.cached_property
     def skews(self) -> np.ndarray:
@@ -499,6 +511,66 @@ def hand_jacobians(params: SrbParameters, x: np.ndarray, kinematics: Kinematics 
     Rdot = [omega]x R with omega = W edot), so the Euler columns are W_j x (R a_i)."""
     k = kinematics or Kinematics(params, x)
     return k.ball_centre[:, None, :] + k.hand_offsets(), k.hand_jacobian
+
+
+def _chain_derivatives(k: ArmKinematics, R_joints, elbow, wrist):
+    """The chain a(q) = R0 R1 (elbow + R2 wrist) of both arms (without the shoulder, which does not move)
+    differentiated once and twice by the joint angles, in body axes: (J (n, 2, 3 joints, 3) with
+    J[..., j, :] = da/dq_j, H (n, 2, 3, 3, 3) with H[..., i, j, :] = d^2 a / dq_i dq_j), for the joint
+    rotations R_joints (n, 2, 3, 3, 3) and elbow, wrist (2, 3). dR_j/dq_j = R_j [k_j]x (k_j the joint's
+    axis in its rotated frame), so J_0 = R0 (k0 x y1), J_1 = R0 R1 (k1 x y2), J_2 = R0 R1 R2 (k2 x w)
+    with y2 = e + R2 w, y1 = R1 y2, and each second derivative puts one more [k_i]x in."""
+    def turn(R, v):
+        return (R @ v[..., None])[..., 0]
+
+    R0, R1, R2 = R_joints[:, :, 0], R_joints[:, :, 1], R_joints[:, :, 2]
+    k0, k1, k2 = k.axes[:, 0], k.axes[:, 1], k.axes[:, 2]
+    y2 = elbow + turn(R2, wrist)
+    y1 = turn(R1, y2)
+    u1, w2 = cross(k1, y2), turn(R2, cross(k2, wrist))  # k1 x y2, R2 (k2 x w)
+    R01 = R0 @ R1
+    J = np.stack([turn(R0, cross(k0, y1)), turn(R01, u1), turn(R01, w2)], -2)
+    H = np.empty((*J.shape[:-2], 3, 3, 3), dtype=J.dtype)
+    H[..., 0, 0, :] = turn(R0, cross(k0, cross(k0, y1)))
+    H[..., 0, 1, :] = H[..., 1, 0, :] = turn(R0, cross(k0, turn(R1, u1)))
+    H[..., 0, 2, :] = H[..., 2, 0, :] = turn(R0, cross(k0, turn(R1, w2)))
+    H[..., 1, 1, :] = turn(R01, cross(k1, u1))
+    H[..., 1, 2, :] = H[..., 2, 1, :] = turn(R01, cross(k1, w2))
+    H[..., 2, 2, :] = turn(R01, turn(R2, cross(k2, cross(k2, wrist))))
+    return J, H
+
+
+def arm_joint_torques(params: SrbParameters, x: np.ndarray, forces: np.ndarray, kinematics: Kinematics | None = None):
+    """The torques (N m) each arm's joints hold against the wall's force on its hand and the arm's own
+    weight: tau = J(q)^T R_WB^T f + tau_g(q, R_WB), (n, 2, 3) for states x (n, 16) and the walls' forces
+    on the hands f (n, 6; world, N), with their Jacobians by the arm's own joint angles, the Euler
+    angles and the arm's own force: (tau, T_q, T_e, T_f), each Jacobian (n, 2, 3, 3) [.., joint, by].
+    The arm controller commands -tau (its feed-forward -J^T R_WB^T f and its gravity compensation,
+    control.arm_controller), so |tau_j| within the effort limit is what the arm can hold.
+    tau_g = J_m^T R_WB^T g (g = (0, 0, gravity)) is the plant's generalized gravity force at the arm's
+    joints, J_m the Jacobian of the arm's mass moment (ArmKinematics.mass_moments: the same chain).
+    Euler columns: dR/de_l = [W_l]x R, so d(R^T f)/de_l = R^T (f x W_l). Complex-step safe."""
+    k = kinematics or Kinematics(params, x)
+    arms = params.arms
+    n = x.shape[0]
+    R_joints = k._joint_rotations
+    f_W = forces.reshape(n, layout.NUM_ARMS, 3)
+    g_W = np.broadcast_to(np.array([0.0, 0.0, params.gravity]), f_W.shape)
+    tau = np.zeros(f_W.shape, dtype=np.result_type(x, forces))
+    T_q, T_e = np.zeros((*tau.shape, 3), tau.dtype), np.zeros((*tau.shape, 3), tau.dtype)
+    R_T = np.swapaxes(k.R, -1, -2)[:, None]  # (n, 1, 3, 3)
+    W = np.swapaxes(k.W, -1, -2)[:, None]  # rows W_l, (n, 1, 3, 3)
+    for (elbow, wrist), push in (((arms.elbow, arms.wrist), f_W),
+                                 ((arms.mass_moments[:, 0], arms.mass_moments[:, 1]), g_W)):
+        J, H = _chain_derivatives(arms, R_joints, elbow, wrist)
+        body = (R_T @ push[..., None])[..., 0]  # R^T f (n, 2, 3)
+        tau = tau + np.einsum("najx,nax->naj", J, body)
+        T_q = T_q + np.einsum("naijx,nax->naji", H, body)
+        turned = (R_T[:, :, None] @ cross(push[:, :, None], W)[..., None])[..., 0]  # R^T (f x W_l), (n, 2, 3 l, 3)
+        T_e = T_e + np.einsum("najx,nalx->najl", J, turned)
+        if push is f_W:
+            T_f = (k.R[:, None] @ np.swapaxes(J, -1, -2)).swapaxes(-1, -2)  # rows R J_j
+    return tau, T_q, T_e, T_f
 
 
 def hand_velocity_jacobians(params: SrbParameters, x: np.ndarray, v_j: np.ndarray,
