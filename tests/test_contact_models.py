@@ -183,7 +183,7 @@ def _input(left_force=(0, 0, 0), v_j=np.zeros(6)):
 
 def _violation(model, environment, x, u, closed):
     values = hybrid.constraint_values(model, PARAMS, environment, x[None], u[None], DT)[0, 0]
-    return hybrid.violation(values, *hybrid.bounds(closed, PARAMS))
+    return hybrid.violation(values, *hybrid.bounds(closed, PARAMS, model.arm_effort_limit[:3]))
 
 
 def test_hybrid_closed_contact_hand_solved(model):
@@ -221,11 +221,16 @@ def test_hybrid_open_contact_hand_solved(model):
     assert _violation(model, environment, x_away, _input(), closed=True)[hybrid.GAP] == pytest.approx(0.1)
 
 
-def test_hybrid_rows_are_the_same_in_both_modes():
+def test_hybrid_rows_are_the_same_in_both_modes(model):
+    limit = model.arm_effort_limit[:3]
     for closed in (True, False):
-        lower, upper = hybrid.bounds(closed, PARAMS)
+        lower, upper = hybrid.bounds(closed, PARAMS, limit)
         assert lower.shape == upper.shape == (hybrid.CONSTRAINT_ROWS,)
         assert np.all(lower <= upper)
+    # The joint torques within the effort limits when closed, free when open (no force then).
+    np.testing.assert_array_equal(hybrid.bounds(True, PARAMS, limit)[1][hybrid.TORQUE], limit)
+    np.testing.assert_array_equal(hybrid.bounds(True, PARAMS, limit)[0][hybrid.TORQUE], -limit)
+    assert np.all(np.isinf(hybrid.bounds(False, PARAMS, limit)[1][hybrid.TORQUE]))
 
 
 def test_hybrid_input_bounds_come_from_the_plant(model):
@@ -275,7 +280,7 @@ def test_hybrid_row_jacobians_match_the_complex_step_beside_faces_edges_and_far_
         expected, (E_p, E_next, E_f) = complex_step_jacobian(rows, hands.reshape(-1, 6), hands_next.reshape(-1, 6), forces)
         np.testing.assert_allclose(values.reshape(len(hands), -1), expected, rtol=0, atol=1e-12)
         for analytic, reference in ((R_p, E_p), (R_next, E_next), (R_f, E_f)):
-            blocks = reference.reshape(len(hands), 2, hybrid.CONSTRAINT_ROWS, 2, 3)
+            blocks = reference.reshape(len(hands), 2, hybrid.HAND_ROWS, 2, 3)
             np.testing.assert_allclose(analytic, blocks[:, [0, 1], :, [0, 1]].transpose(1, 0, 2, 3), rtol=0, atol=1e-9)
             assert np.abs(blocks[:, 0, :, 1]).max() == np.abs(blocks[:, 1, :, 0]).max() == 0.0  # arms apart
     assert np.abs(R_p[..., hybrid.NORMAL, :]).max() == 0.0  # no walls: no frame
@@ -311,23 +316,16 @@ def test_hybrid_rows_chained_through_the_dynamics_match_the_direct_jacobian(mode
     np.testing.assert_allclose(Gx_stage[0], Gx[3], rtol=0, atol=1e-12)
 
 
-def test_the_normal_force_an_arm_can_deliver_is_its_effort_limits_through_j_transpose(model):
-    wall = _wall_at(0.7)  # normal -x
-    # Arms hanging straight (q = 0): the hand 0.56 m below the shoulder (two 0.28 m links). A force
-    # along x needs 0.56 f at the shoulder's pitch (20 N m) and 0.28 f at the elbow (12 N m), none
-    # at the shoulder's roll (axis x): 20 / 0.56 N.
-    params = ContactParams(max_normal_force=150.0, min_normal_force=0.0)
-    hanging = _upright(np.zeros(6))
-    np.testing.assert_allclose(hybrid.deliverable_normal_forces(model, params, wall, hanging), 20.0 / 0.56)
-    # The body turned 90 deg (yaw): the force along the body's -y, carried by the shoulder's roll alone.
-    turned = hanging.copy()
-    turned[layout.YAW] = np.pi / 2
-    np.testing.assert_allclose(hybrid.deliverable_normal_forces(model, params, wall, turned), 20.0 / 0.56)
-    # Arms held straight forward (shoulder pitch -90 deg): the force runs through every joint, so only
-    # the cap bounds it; with no wall at all, the cap too.
-    forward = _upright(np.array([-np.pi / 2, 0.0, 0.0] * 2))
-    np.testing.assert_allclose(hybrid.deliverable_normal_forces(model, params, wall, forward), 150.0)
-    np.testing.assert_allclose(hybrid.deliverable_normal_forces(model, params, Environment([]), hanging), 150.0)
-    # Never below the closed contact's least force.
-    floor = ContactParams(max_normal_force=150.0, min_normal_force=40.0)
-    np.testing.assert_allclose(hybrid.deliverable_normal_forces(model, floor, wall, hanging), 40.0)
+def test_a_closed_contact_holds_the_force_a_straight_arm_carries_and_a_hanging_one_does_not(model):
+    # The same 50 N push on a wall ahead (the wall's force on the hand along -x). Arms hanging straight
+    # (q = 0): it needs 0.56 * 50 = 28 N m at the shoulder's pitch, 8 N m over its 20 N m, and 14 N m
+    # at the elbow, 2 N m over its 12 N m; every other row holds. Arms held straight forward (shoulder
+    # pitch -90 deg), the hand on the same wall: the force runs through the joints and the rows hold.
+    push = _input(left_force=(-50.0, 0.0, 0.0))
+    for arms, excess in ((np.zeros(6), [8.0, 0.0, 2.0]), (np.array([-np.pi / 2, 0.0, 0.0] * 2), [0.0, 0.0, 0.0])):
+        x = _upright(arms)
+        hand = srb.hand_positions(model, x[None])[0, 0]
+        x[layout.POSITION] -= hand[:2] - [0.7 - model.arms.hand_radius, 0.0]  # touching the face x = 0.7
+        violation = _violation(model, _wall_at(0.7), x, push, closed=True)
+        np.testing.assert_allclose(violation[hybrid.TORQUE], excess, atol=1e-9)
+        assert violation[:hybrid.HAND_ROWS].max() < 1e-9

@@ -154,7 +154,8 @@ def test_a_touch_down_the_hand_cannot_reach_is_solved_elastically(model):
     # steps leave the iterate short of convergence.
     reached = WALL.sphere_contact(plan.hand_positions[2, 0], model.arms.hand_radius)[0]
     assert relaxation[1] == pytest.approx(-reached, abs=1e-2) and reached > 0.05
-    assert np.abs(np.delete(plan.relaxation, (1 * 8 + hybrid_slack.RELAXED_ROWS.index(hybrid.GAP)))).max() < 1e-4
+    stage_1_gap = 1 * 2 * hybrid_slack.NUM_RELAXED + hybrid_slack.RELAXED_ROWS.index(hybrid.GAP)
+    assert np.abs(np.delete(plan.relaxation, stage_1_gap)).max() < 1e-4
 
 
 def test_a_tick_whose_hard_qp_has_no_solution_is_solved_and_reports_its_slack(model):
@@ -202,3 +203,29 @@ def test_a_contact_the_hand_cannot_reach_in_time_is_postponed_until_it_can_keepi
     assert reachable_schedule(ContactSchedule((((0.5, 0.9),), ())), 1.0, gaps, params).intervals[0] == ((0.5, 0.9),)
     # A hand on the wall (within ARRIVED_GAP), or no wall at all (inf), keeps its schedule as it is.
     assert reachable_schedule(schedule, 1.0, np.array([0.004, np.inf]), params) is schedule
+
+
+def test_a_force_the_measured_arm_cannot_hold_is_solved_by_relaxing_its_joint_torques(model):
+    # A hanging arm (q = 0) touching the wall, closed from now on, asked for at least 40 N: at the
+    # measured posture that needs 0.56 * 40 = 22.4 N m at the shoulder's pitch, over its 20 N m
+    # whatever the friction (a force along the arm has no lever), and stage 0's posture is the
+    # measurement's. The hard QP has no solution; the elastic twin's relaxes the shoulder's torque row
+    # of stage 0 by the 2.4 N m and keeps the hand's rows.
+    contact = ContactParams(min_normal_force=40.0, touch_down_speed=None)
+    mpc = HybridMpc(model, WALL, contact)
+    x0 = srb.upright_states(model, [0.0, 0.0], [0.0, 0.0], arm_positions=np.zeros(6))[0]
+    x0[layout.POSITION.start] += 0.7 - model.arms.hand_radius - srb.hand_positions(model, x0[None])[0, 0, 0]
+    times = mpc.problem.params.dt * np.arange(mpc.problem.num_intervals + 1)
+    mpc.problem.set_reference(reference_states(hold_position(x0[layout.POSITION]), times, 0.0))
+    mpc.problem.set_schedule(ContactSchedule((((0.0, 2.0),), ())), times)
+    mpc.problem.set_start(x0)
+    guess = warm_start(None, times, x0, mpc.problem.num_inputs, mpc.problem)
+    assert not RealTimeSqp(mpc.problem, mpc.params.sqp, mpc.params.solver).step(x0, *guess)[2].success
+    x, u, info = mpc.elastic_solve(x0, *guess, converge=True)
+    assert info.success
+    relaxation = mpc.make_plan(times, x, u).relaxation[:, 0]
+    pitch = hybrid_slack.RELAXED_ROWS.index(hybrid.TORQUE.start)
+    assert abs(relaxation[0, pitch]) == pytest.approx(0.56 * 40.0 - 20.0, abs=0.05)
+    hand = [hybrid_slack.RELAXED_ROWS.index(row) for row in (*range(hybrid.VELOCITY.start, hybrid.VELOCITY.stop),
+                                                             hybrid.GAP)]
+    assert np.abs(relaxation[:, hand]).max() < 1e-3

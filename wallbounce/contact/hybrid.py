@@ -1,7 +1,7 @@
 """The hybrid MPC's contact model (paper V-C): hard constraints gated by each arm's contact mode.
 
 Every knot and arm carries the same CONSTRAINT_ROWS rows; the mode only changes their bounds
-(`bounds(closed)`), so a program built once switches an arm between open and closed by updating
+(`bounds`), so a program built once switches an arm between open and closed by updating
 bounds, never by adding or removing constraints (OCS2 gates its mode constraints the same way).
 
 Rows, for hand i with contact frame (e_n, e_t, e_b) at its centre (geometry.frame_from_gradient: the
@@ -11,12 +11,23 @@ f = f_c,i:
                                                                       before a touch-down
                                                                       (`approach_bounds`)
   3    gap_i at the next knot (m)  closed: = 0 (eq. 14)            open: >= 0 (eq. 15)
-  4    f . e_n (N)                 closed: [min_normal, f_arm]      open: free (f = 0 below)
+  4    f . e_n (N)                 closed: [min_normal, max_normal] open: free (f = 0 below)
   5-6  +-f . e_t - mu f . e_n      closed: <= 0 (friction pyramid)  open: free
   7-8  +-f . e_b - mu f . e_n      closed: <= 0                     open: free
   9-11 f (N, world)                closed: free                     open: = 0 (eq. 15)
-f_arm is the least of max_normal_force and what the arm can deliver along the wall's normal at the
-tick's measured arm angles (`deliverable_normal_forces`).
+  12-14 tau_j (N m), the arm's     closed: |tau_j| <= tau_max,j     open: free
+        joints' torque for f
+Rows 0-11 are the hand's (`rows_from_hands`); rows 12-14 are the torques the arm's joints hold at the
+stage's start x_k, tau = J(q_k)^T R_WB(x_k)^T f + tau_g(x_k) (srb.arm_joint_torques: the arm
+controller's feed-forward and its gravity compensation), within the actuators' effort limits
+(model.arm_effort_limit): a plan can only ask for a force the arm can hold, and it can raise that
+force by moving the arm into a posture that carries it (held along the normal, the force runs
+through the joints, or with friction, by tilting the force along the arm). The bound follows the
+planned posture, not the measured one, and counts the whole force, its friction share included.
+With no force (which meets rows 4-8 for a min_normal_force of 0) the arm holds only its own weight,
+3.2 N m at most at the shoulder, so the rows themselves do not conflict with the others unless
+min_normal_force asks for more than a posture holds; their linearisation can (hybrid_slack, which
+relaxes them).
 Both velocity and gap are taken where the transcription moves the hand, p+ = FK(x_k + dt f(x_k, u_k)):
 v_i = (p+ - FK(x_k)) / dt, and the gap of p+. Rows of one stage then depend on that stage alone, so
 "still" and "on the wall" are linearised at one point; with the instantaneous pdot and the gap at the
@@ -31,12 +42,13 @@ import numpy as np
 
 from wallbounce.contact.geometry import Environment
 from wallbounce.contact.params import ContactParams
-from wallbounce.model import layout, srb, srb_compiled
+from wallbounce.model import layout, srb
 from wallbounce.model.layout import HybridInput
 
-CONSTRAINT_ROWS = 12
-VELOCITY, GAP, NORMAL, TANGENT_PYRAMID, VERTICAL_PYRAMID, FORCE = (
-    slice(0, 3), 3, 4, slice(5, 7), slice(7, 9), slice(9, 12))
+HAND_ROWS = 12  # rows 0-11, the hand's (`rows_from_hands`)
+CONSTRAINT_ROWS = HAND_ROWS + 3
+VELOCITY, GAP, NORMAL, TANGENT_PYRAMID, VERTICAL_PYRAMID, FORCE, TORQUE = (
+    slice(0, 3), 3, 4, slice(5, 7), slice(7, 9), slice(9, 12), slice(12, 15))
 
 
 def constraint_values(model: srb.SrbParameters, params: ContactParams, environment: Environment,
@@ -45,21 +57,17 @@ def constraint_values(model: srb.SrbParameters, params: ContactParams, environme
     and the transcription's interval dt (s; a number, or (n, 1) per stage)."""
     kinematics = srb.Kinematics(model, x)
     x_next = x + dt * srb.dynamics(model, x, u, kinematics)
-    return rows_between(model, params, environment, x, x_next, u, dt, kinematics)
-
-
-def rows_between(model: srb.SrbParameters, params: ContactParams, environment: Environment,
-                 x: np.ndarray, x_next: np.ndarray, u: np.ndarray, dt, kinematics=None) -> np.ndarray:
-    """`constraint_values` with the stage's end state x_next (n, 16) given."""
-    return rows_from_hands(model, params, environment, srb.hand_positions(model, x, kinematics),
-                           srb.hand_positions(model, x_next), u[:, HybridInput.CONTACT_FORCE], dt)
+    forces = u[:, HybridInput.CONTACT_FORCE]
+    hand = rows_from_hands(model, params, environment, srb.hand_positions(model, x, kinematics),
+                           srb.hand_positions(model, x_next), forces, dt)
+    return np.concatenate([hand, srb.arm_joint_torques(model, x, forces, kinematics)[0]], axis=-1)
 
 
 def rows_from_hands(model: srb.SrbParameters, params: ContactParams, environment: Environment,
                     hands: np.ndarray, hands_next: np.ndarray, forces: np.ndarray, dt) -> np.ndarray:
-    """The rows from the hand centres at both ends of the stage (n, 2, 3; world, m) and the contact
-    forces (n, 6; world, N): all that they depend on, so that a caller can chain their Jacobians
-    through the forward kinematics' and the dynamics'."""
+    """The hand's rows 0-11 (n, 2, HAND_ROWS) from the hand centres at both ends of the stage (n, 2, 3;
+    world, m) and the contact forces (n, 6; world, N): all that they depend on, so that a caller can
+    chain their Jacobians through the forward kinematics' and the dynamics'."""
     _, e_n, e_t, e_b = environment.sphere_frames(hands, model.arms.hand_radius)
     gap = environment.sphere_frames(hands_next, model.arms.hand_radius)[0]
     return _rows(params, e_n, e_t, e_b, gap, (hands_next - hands) * _per_stage(1.0 / np.asarray(dt), 3),
@@ -72,7 +80,7 @@ def _per_stage(a, ndim):
 
 
 def _rows(params: ContactParams, e_n, e_t, e_b, gap, velocity, force):
-    """The CONSTRAINT_ROWS rows (n, 2, 12) from the contact frame (n, 2, 3 each) at the hands, the gap at
+    """The hand's HAND_ROWS rows (n, 2, 12) from the contact frame (n, 2, 3 each) at the hands, the gap at
     the next knot (n, 2), the hands' velocity over the stage and their forces (n, 2, 3)."""
     velocity_frame = np.stack([np.sum(velocity * e_n, -1), np.sum(velocity * e_t, -1),
                                np.sum(velocity * e_b, -1)], -1)
@@ -94,7 +102,7 @@ def _rows(params: ContactParams, e_n, e_t, e_b, gap, velocity, force):
 
 def rows_and_jacobians(model: srb.SrbParameters, params: ContactParams, environment: Environment,
                        hands: np.ndarray, hands_next: np.ndarray, forces: np.ndarray, dt):
-    """`rows_from_hands` (n, 2, 12) and its Jacobians, each (n, 2, 12, 3): with respect to the arm's own
+    """`rows_from_hands` (n, 2, HAND_ROWS) and its Jacobians, each (n, 2, HAND_ROWS, 3): with respect to the arm's own
     hand centre, its hand centre at the next knot and its force (an arm's rows depend on nothing of
     the other arm's). The rows are bilinear in the contact frame and the velocity or force; the
     frame's own derivative (nonzero where the surface curves: edges, cylinders, spheres) and the gap's
@@ -126,17 +134,17 @@ def rows_and_jacobians(model: srb.SrbParameters, params: ContactParams, environm
 
 @functools.lru_cache(maxsize=8)
 def _coefficients(mu: float):
-    """(read-only; made once per friction coefficient) The rows' Jacobians as combinations: with respect
+    """(read-only; made once per friction coefficient) The hand rows' Jacobians as combinations: with respect
     to the hand centre (12, 9) of [-e_n / dt, -e_t / dt, -e_b / dt, v de_n, f de_n, v de_t, f de_t,
     v de_b, f de_b], and with respect to the force (12, 3) of [e_n, e_t, e_b] (the identity part added
     apart)."""
-    by_position = np.zeros((CONSTRAINT_ROWS, 9))
+    by_position = np.zeros((HAND_ROWS, 9))
     by_position[VELOCITY, 0:3] = np.eye(3)
     by_position[0, 3] = by_position[1, 5] = by_position[2, 7] = 1.0  # v . e_n, v . e_t, v . e_b turn
     by_position[NORMAL, 4] = 1.0
     by_position[5, 4:7:2], by_position[6, 4:7:2] = (-mu, 1.0), (-mu, -1.0)
     by_position[7, 4:9:4], by_position[8, 4:9:4] = (-mu, 1.0), (-mu, -1.0)
-    by_force = np.zeros((CONSTRAINT_ROWS, 3))
+    by_force = np.zeros((HAND_ROWS, 3))
     by_force[NORMAL] = (1.0, 0.0, 0.0)
     by_force[5], by_force[6] = (-mu, 1.0, 0.0), (-mu, -1.0, 0.0)
     by_force[7], by_force[8] = (-mu, 0.0, 1.0), (-mu, 0.0, -1.0)
@@ -145,36 +153,9 @@ def _coefficients(mu: float):
     return by_position, by_force
 
 
-def deliverable_normal_forces(model: srb.SrbParameters, params: ContactParams, environment: Environment,
-                              x: np.ndarray) -> np.ndarray:
-    """(2,) N: the normal force each arm can deliver on its nearest wall at state x (16,), at most
-    params.max_normal_force and at least params.min_normal_force. An arm holds a wall force f on its hand
-    with joint torques J(q)^T R_WB^T f (the arm controller's feed-forward, ArmController), within the
-    actuators' effort limits tau_max (model.arm_effort_limit); a normal force f_n e_n then needs
-    f_n |(J^T R_WB^T e_n)_j| <= tau_max,j at every joint j, so f_arm = min_j tau_max,j / |(J^T R_WB^T e_n)_j|,
-    at the arm angles and body orientation of x and the normal e_n at its hand. An arm held along the
-    normal (the force through its joints) carries far more than a bent one: at the nominal pose
-    (robot.NOMINAL_ARM_POSITIONS, the hand 0.34 m below the shoulder) the shoulder's 20 N m carries
-    58 N along a horizontal normal. The friction's tangential share and the arms' gravity torques are
-    not counted (the arm controller adds them). A hand with no wall gets max_normal_force."""
-    hands = srb.hand_positions(model, x[None])[0]
-    gap, e_n, _ = environment.sphere_contact(hands, model.arms.hand_radius)
-    R_T = srb_compiled.rotation_zyx_one(np.ascontiguousarray(x[layout.EULER], dtype=float)).T
-    arms, q = model.arms, np.ascontiguousarray(x[layout.ARM_POSITIONS], dtype=float)
-    limits = np.full(layout.NUM_ARMS, params.max_normal_force)
-    for arm in range(layout.NUM_ARMS):
-        if not np.isfinite(gap[arm]):
-            continue
-        joints = slice(3 * arm, 3 * arm + 3)
-        _, J = srb_compiled.arm_in_body(arms.axes[arm], arms.shoulder[arm], arms.elbow[arm], arms.wrist[arm], q[joints])
-        lever = np.abs(J.T @ (R_T @ e_n[arm]))  # N m per N of normal force, per joint
-        with np.errstate(divide="ignore"):
-            limits[arm] = min(params.max_normal_force, float(np.min(model.arm_effort_limit[joints] / lever)))
-    return np.maximum(limits, params.min_normal_force)
-
-
-def bounds(closed: bool, params: ContactParams) -> tuple[np.ndarray, np.ndarray]:
-    """(lower, upper) of the CONSTRAINT_ROWS rows for one arm in the given mode."""
+def bounds(closed: bool, params: ContactParams, effort_limit: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(lower, upper) of the CONSTRAINT_ROWS rows for one arm in the given mode, its joints' effort
+    limits effort_limit (3,) N m bounding a closed stage's torque rows."""
     lower = np.full(CONSTRAINT_ROWS, -np.inf)
     upper = np.full(CONSTRAINT_ROWS, np.inf)
     if closed:
@@ -182,6 +163,7 @@ def bounds(closed: bool, params: ContactParams) -> tuple[np.ndarray, np.ndarray]
         lower[GAP] = upper[GAP] = 0.0
         lower[NORMAL], upper[NORMAL] = params.min_normal_force, params.max_normal_force
         upper[TANGENT_PYRAMID] = upper[VERTICAL_PYRAMID] = 0.0
+        lower[TORQUE], upper[TORQUE] = -np.asarray(effort_limit, float), effort_limit
     else:
         lower[GAP] = 0.0
         lower[FORCE] = upper[FORCE] = 0.0

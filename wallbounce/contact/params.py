@@ -24,10 +24,10 @@ class ContactParams:
     friction_weight: float = non_negative(30.0)  # cost 0.5 w (|alpha| - mu)^2 beyond the pyramid
     min_normal_force: float = non_negative(0.0)  # eq. 14's "> 0", as a closed bound
     # Per hand, N: the hybrid MPC's cap on a closed contact's normal force, under which the force is
-    # held to what the arm can deliver at its measured angles (contact.hybrid.deliverable_normal_forces:
-    # 58 N at the nominal pose). The paper's 30 N (it saw about 20 N) left a shove's brace short of what
-    # the arms give (issue 19); a cap of 100 N or more slowed the return of a robot shoved against its
-    # wall (CHANGELOG.md).
+    # held to what the arm's joints can hold at its planned angles (contact.hybrid's torque rows:
+    # 58 N along a horizontal normal at the nominal pose). The paper's 30 N (it saw about 20 N) left a
+    # shove's brace short of what the arms give (issue 19); a cap of 100 N or more slowed the return of
+    # a robot shoved against its wall (CHANGELOG.md).
     max_normal_force: float = positive(60.0)
     # N: the hybrid MPC's contact-force weight is 1 / force_scale per component, the typical force it
     # plans with (the paper's bound), apart from the bound so that raising the bound does not cheapen

@@ -26,7 +26,7 @@ import numpy as np
 from wallbounce.contact import clearance, compiled_geometry
 from wallbounce.contact.compiled_geometry import PRESENT, PRESENT_OBSTACLES, SURFACES
 from wallbounce.contact.geometry import Environment
-from wallbounce.contact.hybrid import CONSTRAINT_ROWS
+from wallbounce.contact.hybrid import CONSTRAINT_ROWS, HAND_ROWS
 from wallbounce.contact.params import ContactParams
 from wallbounce.model import layout, srb, srb_compiled
 from wallbounce.model.layout import HybridInput
@@ -75,6 +75,7 @@ class CompiledModel:
     shape_table, planes: `Environment.shape_table` and `Environment.planes` (compiled_geometry's view
     of the shapes, for the primitives' distance and every shape's gradient turn).
     body_spheres (NUM_BODY_SPHERES, 4): srb.SrbParameters.body_spheres.
+    moments (2, 2, 3): srb.ArmKinematics.mass_moments.
     """
 
     constants: np.ndarray
@@ -88,6 +89,7 @@ class CompiledModel:
     shape_table: np.ndarray
     planes: np.ndarray
     body_spheres: np.ndarray
+    moments: np.ndarray
 
     @staticmethod
     def build(model: srb.SrbParameters, environment: Environment, contact: ContactParams) -> "CompiledModel":
@@ -98,7 +100,7 @@ class CompiledModel:
             com_B=_floats(model.com_B), inertia_B=_floats(model.inertia_B), shoulder=_floats(arms.shoulder),
             axes=_floats(arms.axes), elbow=_floats(arms.elbow), wrist=_floats(arms.wrist),
             environment=environment, shape_table=_floats(environment.shape_table), planes=_floats(environment.planes),
-            body_spheres=_floats(model.body_spheres))
+            body_spheres=_floats(model.body_spheres), moments=_floats(arms.mass_moments))
         # Compiled (or loaded from numba's cache) here, where the MPC is built, not at its first tick.
         linearize(compiled, np.zeros((1, NX)), np.zeros((1, NU)), np.ones(1))
         return compiled
@@ -107,7 +109,8 @@ class CompiledModel:
 def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndarray, time: float = 0.0):
     """((F, dF/dx, dF/du), (g, dg/dx, dg/du)) of the stages from states x (n, 16), inputs u (n, 15)
     and durations dt (n,) s: F = x + dt f(x, u) (n, 16) with its Jacobians (n, 16, 16), (n, 16, 15),
-    and the path rows g (n, PATH_ROWS), both arms' contact rows, then the clearance rows at F (the
+    and the path rows g (n, PATH_ROWS), both arms' contact rows (the hand's, then the joint torques
+    at x_k: srb.arm_joint_torques), then the clearance rows at F (the
     body spheres' gaps to the shapes present at `time` (s), the hands' to the obstacles present),
     with theirs (n, PATH_ROWS, 16), (n, PATH_ROWS, 15): what `HybridProblem.dynamics` and
     `HybridProblem._chained_rows` give.
@@ -131,6 +134,7 @@ def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndar
         _linearize_primitive(x, u, dt, time, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow,
                              c.wrist, c.shape_table, c.planes, c.body_spheres, *dynamics, hands, P_x, centres, C_x,
                              *rows)
+        _torque_rows(x, u, c.constants[3], c.axes, c.elbow, c.wrist, c.moments, *rows)
         return dynamics, rows
     _stages(x, u, dt, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow, c.wrist, *dynamics, hands, P_x)
     _body_centres(dynamics[0], c.constants[2], c.body_spheres, centres, C_x)
@@ -143,6 +147,7 @@ def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndar
     _clearance_rows(c.body_spheres, c.constants[4], distance.reshape(n, BODY), gradient.reshape(n, BODY, 3), C_x,
                     hand_distance.reshape(n, 2), hand_gradient.reshape(n, 2, 3), P_x[1], dynamics[1], dynamics[2],
                     *rows)
+    _torque_rows(x, u, c.constants[3], c.axes, c.elbow, c.wrist, c.moments, *rows)
     return dynamics, rows
 
 
@@ -413,6 +418,104 @@ def _arm_rows_work():
     return RowsWork(v(3), v(3), v(3), v(3), v(3), v((3, 3)), v((3, 3)), v((3, 3)), v((3, 3)))
 
 
+# --- joint torque rows (srb.arm_joint_torques) ----------------------------------------------------
+
+@_jit
+def _triple(b, k, v):
+    """b . (k x v) of 3-vectors."""
+    return b[0] * (k[1] * v[2] - k[2] * v[1]) + b[1] * (k[2] * v[0] - k[0] * v[2]) + b[2] * (k[0] * v[1] - k[1] * v[0])
+
+
+@_jit
+def _lever(A, k, e, w, b, tau, H, J, work):
+    """One arm's chain a = R0 R1 (e + R2 w) (srb._chain_derivatives) pushed by b (3,, body axes), into
+    the arrays given: its Jacobian's columns J[j] = da/dq_j (3, 3; body axes), tau_j = b . J[j] (3,)
+    and H[j, i] = b . d^2a / dq_i dq_j (3, 3). With b_0 = R0^T b, b_1 = R1^T b_0, b_2 = R2^T b_1 every
+    second derivative is b_i . (k_i x v) for a vector v of the chain. A (3, 3, 3): the joint
+    rotations; k (3, 3): the axes. `work`: (9, 3) scratch."""
+    b0, b1, b2, y1, y2, u1, w2, t, v = work[0], work[1], work[2], work[3], work[4], work[5], work[6], work[7], work[8]
+    for i in range(3):  # R^T b
+        b0[i] = A[0, 0, i] * b[0] + A[0, 1, i] * b[1] + A[0, 2, i] * b[2]
+    for i in range(3):
+        b1[i] = A[1, 0, i] * b0[0] + A[1, 1, i] * b0[1] + A[1, 2, i] * b0[2]
+    for i in range(3):
+        b2[i] = A[2, 0, i] * b1[0] + A[2, 1, i] * b1[1] + A[2, 2, i] * b1[2]
+    compiled_algebra.matrix_vector_into(A[2], w, y2)
+    for i in range(3):
+        y2[i] += e[i]
+    compiled_algebra.matrix_vector_into(A[1], y2, y1)
+    compiled_algebra.cross_into(k[0], y1, t)
+    compiled_algebra.matrix_vector_into(A[0], t, J[0])  # R0 (k0 x y1)
+    H[0, 0] = _triple(b0, k[0], t)
+    compiled_algebra.cross_into(k[1], y2, t)
+    compiled_algebra.matrix_vector_into(A[1], t, u1)  # R1 (k1 x y2)
+    compiled_algebra.matrix_vector_into(A[0], u1, J[1])
+    H[0, 1] = H[1, 0] = _triple(b0, k[0], u1)
+    H[1, 1] = _triple(b1, k[1], t)
+    compiled_algebra.cross_into(k[2], w, t)
+    H[2, 2] = _triple(b2, k[2], t)
+    compiled_algebra.matrix_vector_into(A[2], t, w2)  # R2 (k2 x w)
+    H[1, 2] = H[2, 1] = _triple(b1, k[1], w2)
+    compiled_algebra.matrix_vector_into(A[1], w2, v)  # R1 R2 (k2 x w)
+    compiled_algebra.matrix_vector_into(A[0], v, J[2])
+    H[0, 2] = H[2, 0] = _triple(b0, k[0], v)
+    for j in range(3):
+        tau[j] = compiled_algebra.dot3(b, J[j])
+
+
+@_jit
+def _torque_rows(x, u, gravity, axes, elbow, wrist, moments, g, G_x, G_u):
+    """Each arm's joint torques tau = J^T R^T f + tau_g at the stages' starts x (n, 16) for the forces of
+    u (n, 15) (srb.arm_joint_torques), into its rows HAND_ROWS to ROWS of g, G_x (their arm-angle and
+    Euler columns) and G_u (their force columns), whose other entries `_all_rows` left zero. The
+    Euler columns d tau_j / d e_c = J_j . R^T (push x W_c) and the force columns R J_j."""
+    R, W_T, A = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3, 3))
+    push, b, tau, H, J, T = np.empty(3), np.empty(3), np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
+    work = np.empty((9, 3))
+    g_W = np.zeros(3)
+    g_W[2] = gravity
+    for k in range(x.shape[0]):
+        xk = x[k]
+        _rotation(xk[_EULER], xk[_EULER + 1], xk[_EULER + 2], R, W_T)
+        for arm in range(2):
+            for j in range(3):
+                srb_compiled.joint_rotation(axes[arm, j], xk[_ARM_Q + 3 * arm + j], A[j])
+            first = arm * ROWS + HAND_ROWS
+            q_column, force_column = _ARM_Q + 3 * arm, _FORCE + 3 * arm
+            for source in range(2):  # the wall's force through the hand; the arm's weight through its moments
+                if source == 0:
+                    for i in range(3):
+                        push[i] = u[k, force_column + i]
+                    _lever_from(A, axes[arm], elbow[arm], wrist[arm], push, R, b, tau, H, J, work)
+                else:
+                    _lever_from(A, axes[arm], moments[arm, 0], moments[arm, 1], g_W, R, b, tau, H, J, work)
+                    push[:] = g_W
+                for j in range(3):
+                    row = first + j
+                    g[k, row] = tau[j] if source == 0 else g[k, row] + tau[j]
+                    for i in range(3):
+                        G_x[k, row, q_column + i] += H[j, i]
+                for c in range(3):  # the Euler columns
+                    compiled_algebra.cross_into(push, W_T[c], T)
+                    for i in range(3):
+                        b[i] = R[0, i] * T[0] + R[1, i] * T[1] + R[2, i] * T[2]
+                    for j in range(3):
+                        G_x[k, first + j, _EULER + c] += compiled_algebra.dot3(b, J[j])
+                if source == 0:  # the force columns: R J_j
+                    for j in range(3):
+                        for i in range(3):
+                            G_u[k, first + j, force_column + i] = R[i, 0] * J[j, 0] + R[i, 1] * J[j, 1] + \
+                                R[i, 2] * J[j, 2]
+
+
+@_jit
+def _lever_from(A, k, e, w, push, R, b, tau, H, J, work):
+    """`_lever` for a world-axes push (3,): b = R^T push, into b and the rest."""
+    for i in range(3):
+        b[i] = R[0, i] * push[0] + R[1, i] * push[1] + R[2, i] * push[2]
+    _lever(A, k, e, w, b, tau, H, J, work)
+
+
 # --- the stages ------------------------------------------------------------------------------------------
 
 @_jit
@@ -450,7 +553,8 @@ def _all_rows(u, dt, constants, table, planes, hands, P_x, distance, gradient, i
     (2, n, 2), gradient (2, n, 2, 3), index (2, n, 2)), chained through FK's and the step's Jacobians
     (HybridProblem._chained_rows), into g, G_x, G_u."""
     hand_radius, mu = constants[4], constants[5]
-    rows, R_p, R_next, R_f = np.empty(ROWS), np.zeros((ROWS, 3)), np.zeros((ROWS, 3)), np.zeros((ROWS, 3))
+    # Rows HAND_ROWS on (the torques) stay zero here, with zero Jacobians: `_torque_rows` writes them.
+    rows, R_p, R_next, R_f = np.zeros(ROWS), np.zeros((ROWS, 3)), np.zeros((ROWS, 3)), np.zeros((ROWS, 3))
     for i in range(3):
         R_f[9 + i, i] = 1.0
     through_next = np.empty((ROWS, NX))

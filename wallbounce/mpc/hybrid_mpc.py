@@ -9,8 +9,11 @@ horizon slides), dt_k = t_{k+1} - t_k:
          for each arm and knot k < N, the rows of hybrid_contact in the knot's mode:
            closed (eq. 14): hand still and on the wall, pushing, inside the friction pyramid (the
              gap row at the touch-down stage only: held still from there, the hand stays on the wall),
-             with no more normal force than the arm can deliver at its measured angles
-             (hybrid.deliverable_normal_forces: the effort limits through J(q)^T);
+             with no more normal force than ContactParams.max_normal_force, and the arm's joint
+             torques for the force and the arm's weight, J(q_k)^T R_WB(x_k)^T f_k + tau_g(x_k),
+             within their effort limits (srb.arm_joint_torques), linearised in q_k and the
+             orientation like the other rows: the plan can carry more force by bracing (a posture
+             whose joints hold it, or the force tilted along the arm inside the friction pyramid);
            open (eq. 15): no force, not inside the wall;
          open before a touch-down: the hand's normal speed bounded (hybrid.approach_speeds);
          the ball's and the column's spheres at x_{k+1} at least ContactParams.body_clearance from
@@ -62,8 +65,9 @@ _log = logging.getLogger("wallbounce.mpc")
 
 STATE_SCALE = np.array([10, 10, 3, 3, 3, 0.5, 0.5, 0.5, 0.1, 0.1, *[0.5] * 6], float)
 ROWS = hybrid.CONSTRAINT_ROWS
-# Typical magnitudes of the contact rows: hand velocity (m/s), gap (m), force combinations (N).
-ROW_SCALE = np.array([0.1, 0.1, 0.1, 0.01, 20, 20, 20, 20, 20, 20, 20, 20], float)
+# Typical magnitudes of the contact rows: hand velocity (m/s), gap (m), force combinations (N), joint
+# torques (N m).
+ROW_SCALE = np.array([0.1, 0.1, 0.1, 0.01, 20, 20, 20, 20, 20, 20, 20, 20, 10, 10, 10], float)
 CLEARANCE_SCALE = 0.01  # of a clearance sphere's gap row (m)
 INPUT_SCALE = np.array([50, 50, 3, *[20.0] * 6, *[2.0] * 6], float)
 SLACK_SCALE = hybrid_slack.slack_scale(ROW_SCALE, CLEARANCE_SCALE)
@@ -101,11 +105,10 @@ class HybridProblem(TrackingProblem):
         lower_u, upper_u = hybrid.input_bounds(model)
         self._input_bounds = (np.concatenate([lower_u, np.zeros(slacks)]),
                               np.concatenate([upper_u, np.full(slacks, np.inf)]))
-        self._mode_bounds = {closed: hybrid.bounds(closed, contact) for closed in (False, True)}
+        self._mode_bounds = {(arm, closed): hybrid.bounds(closed, contact, model.arm_effort_limit[3 * arm:3 * arm + 3])
+                             for arm in range(layout.NUM_ARMS) for closed in (False, True)}
         self.modes = np.zeros((N, layout.NUM_ARMS), bool)
         self.approach_speed = np.full((N, layout.NUM_ARMS), np.inf)  # the normal-speed bound, m/s
-        # Each arm's normal-force bound (N) at the measured arm angles (`set_start`).
-        self.normal_force_limit = np.full(layout.NUM_ARMS, contact.max_normal_force)
         self._path_bounds = None  # (the modes' bytes, (lower, upper)) of the last path_bounds
         # The clearance rows' lower bounds (N, clearance.NUM_SPHERES) when the measured state has a
         # sphere nearer than its clearance (`set_start`), else None: the margins.
@@ -141,18 +144,12 @@ class HybridProblem(TrackingProblem):
     def set_start(self, x0: np.ndarray) -> None:
         """The measured state x0 (16,) the clearance rows start from, after `set_time` and
         `set_schedule` (the stages' ends at t_{k+1} - t): a sphere nearer than its clearance is asked
-        clearance.recovering_margins (see the module docstring); none nearer, the margins. Each arm's
-        closed stages get the normal force its measured angles can deliver
-        (hybrid.deliverable_normal_forces) as their bound. The gaps
+        clearance.recovering_margins (see the module docstring); none nearer, the margins. The gaps
         at x0 are the compiled rows' at a stage of no duration (the numpy model's, every tick, were a
         large share of a tick's work: scripts/bench_hybrid_instructions.py); the rates and margins,
         only with a sphere inside, clearance.start_margins's."""
         _, (rows, _, _) = hybrid_linearization.linearize(self._compiled, x0[None], self._no_input, self._no_time,
                                                          self.time)
-        # (the hands' numpy gap query only with a contact in the horizon: most ticks have none)
-        self.normal_force_limit = (
-            hybrid.deliverable_normal_forces(self.model, self.contact, self.environment, x0) if self.modes.any()
-            else np.full(layout.NUM_ARMS, self.contact.max_normal_force))
         self._recovering = None if np.all(rows[0, BODY_ROWS] >= self._margins) else clearance.start_margins(
             self.model, self.environment, self.contact, x0, self.time, np.cumsum(self._dts[:, 0]), self._dts[0, 0])
 
@@ -163,10 +160,10 @@ class HybridProblem(TrackingProblem):
                 bool(self.environment.selection(PRESENT_OBSTACLES, self.time).any()))
 
     def set_up_as(self, other: "HybridProblem") -> None:
-        """This tick's reference, time, stage durations, modes, speed and force bounds and clearance start from
+        """This tick's reference, time, stage durations, modes, speed bounds and clearance start from
         `other` (the elastic twin takes the hard problem's)."""
-        self._reference, self._dts, self.modes, self.approach_speed, self._recovering, self.normal_force_limit = \
-            other._reference, other._dts, other.modes, other.approach_speed, other._recovering, other.normal_force_limit
+        self._reference, self._dts, self.modes, self.approach_speed, self._recovering = \
+            other._reference, other._dts, other.modes, other.approach_speed, other._recovering
         self.set_time(other.time)
 
     def dynamics(self, x, u, stages=None, kinematics=None):
@@ -221,36 +218,49 @@ class HybridProblem(TrackingProblem):
         return dynamics, self.stage_residuals(x, u), rows
 
     def _chained_rows(self, x, u, dynamics, stages, kinematics):
-        """The contact rows g(FK(x), FK(F(x, u)), f_c), then the body's clearance rows g(F(x, u)), and
-        their Jacobians by the chain rule through the forward kinematics' and the dynamics' (F, dF/dx,
-        dF/du), all analytic (srb.hand_jacobians, hybrid.rows_and_jacobians,
-        clearance.gaps_and_jacobians): the dynamics are not evaluated again."""
+        """The contact rows: the hand's g(FK(x), FK(F(x, u)), f_c) and the joint torques tau(x, f_c);
+        then the body's clearance rows g(F(x, u)), and their Jacobians by the chain rule through the
+        forward kinematics' and the dynamics' (F, dF/dx, dF/du), all analytic (srb.hand_jacobians,
+        hybrid.rows_and_jacobians, srb.arm_joint_torques, clearance.gaps_and_jacobians): the dynamics
+        are not evaluated again."""
         F, A, B = dynamics
         n = x.shape[0]
         dt = self._dts[self.stage_rows(stages, n)]
+        forces = u[:, HybridInput.CONTACT_FORCE]
         P, P_x = srb.hand_jacobians(self.model, x, kinematics)
         P_next, P_next_x = srb.hand_jacobians(self.model, F)
-        g, R_p, R_next, R_f = hybrid.rows_and_jacobians(
-            self.model, self.contact, self.environment, P, P_next, u[:, HybridInput.CONTACT_FORCE], dt)
-        rows = layout.NUM_ARMS * ROWS
-        through_next = (R_next @ P_next_x).reshape(n, rows, -1)  # d rows / d x_{k+1}
-        G_u = through_next @ B
+        g_hand, R_p, R_next, R_f = hybrid.rows_and_jacobians(self.model, self.contact, self.environment, P, P_next,
+                                                             forces, dt)
+        tau, T_q, T_e, T_f = srb.arm_joint_torques(self.model, x, forces, kinematics)
+        hand, torque = slice(0, hybrid.HAND_ROWS), hybrid.TORQUE
+        g = np.concatenate([g_hand, tau], axis=-1)
+        through_next = R_next @ P_next_x  # d hand rows / d x_{k+1}, (n, 2, HAND_ROWS, 16)
+        G_x = np.zeros((n, layout.NUM_ARMS, ROWS, self.num_states))
+        G_u = np.zeros((n, layout.NUM_ARMS, ROWS, B.shape[-1]))
+        G_x[:, :, hand] = R_p @ P_x + through_next @ A[:, None]
+        G_u[:, :, hand] = through_next @ B[:, None]
         for arm in range(layout.NUM_ARMS):
-            G_u[:, arm * ROWS:(arm + 1) * ROWS, HybridInput.contact_force(arm)] += R_f[:, arm]
+            force = HybridInput.contact_force(arm)
+            G_u[:, arm, hand, force] += R_f[:, arm]
+            G_u[:, arm, torque, force] = T_f[:, arm]
+            G_x[:, arm, torque, layout.ARM_POSITIONS.start + 3 * arm:layout.ARM_POSITIONS.start + 3 * arm + 3] = \
+                T_q[:, arm]
+            G_x[:, arm, torque, layout.EULER] = T_e[:, arm]
+        rows = layout.NUM_ARMS * ROWS
         body, body_next = clearance.gaps_and_jacobians(self.model, self.environment, F, self.time)
         return (np.concatenate([g.reshape(n, rows), body], axis=1),
-                np.concatenate([(R_p @ P_x).reshape(n, rows, -1) + through_next @ A, body_next @ A], axis=1),
-                np.concatenate([G_u, body_next @ B], axis=1))
+                np.concatenate([G_x.reshape(n, rows, -1), body_next @ A], axis=1),
+                np.concatenate([G_u.reshape(n, rows, -1), body_next @ B], axis=1))
 
     def __getstate__(self):
         # Copies (a tick's deferred cost, which goes to and from a worker) go without the kept path bounds.
         return {**self.__dict__, "_path_bounds": None}
 
     def path_bounds(self):
-        # A function of the modes, the touch-down speed and normal-force bounds, which clearance rows see a shape and
+        # A function of the modes, the touch-down speed bounds, which clearance rows see a shape and
         # the clearance rows' start (`set_start`: nothing to add while no sphere is inside its
         # clearance): kept for the last of them (read-only, so that no caller changes the kept arrays).
-        key = self.modes.tobytes() + self.approach_speed.tobytes() + self.normal_force_limit.tobytes() + bytes(self._seen)
+        key = self.modes.tobytes() + self.approach_speed.tobytes() + bytes(self._seen)
         if self._recovering is not None:
             key += self._recovering.tobytes()
         if self._path_bounds is None or self._path_bounds[0] != key:
@@ -264,7 +274,7 @@ class HybridProblem(TrackingProblem):
             columns = slice(arm * ROWS, (arm + 1) * ROWS)
             for closed in (False, True):
                 knots = self.modes[:, arm] == closed
-                lower[knots, columns], upper[knots, columns] = self._mode_bounds[closed]
+                lower[knots, columns], upper[knots, columns] = self._mode_bounds[arm, closed]
         for arm in range(layout.NUM_ARMS):
             # Held still (velocity rows) from touch-down on, the hand stays where it touched: the gap
             # row is needed at the touch-down stage only, and repeating it would make the equality
@@ -273,9 +283,6 @@ class HybridProblem(TrackingProblem):
             held = closed & np.concatenate([[False], closed[:-1]])
             gap = arm * ROWS + hybrid.GAP
             lower[held, gap], upper[held, gap] = -np.inf, np.inf
-            # The normal force the arm can deliver at its measured angles (`set_start`).
-            normal = arm * ROWS + hybrid.NORMAL
-            upper[closed, normal] = self.normal_force_limit[arm]
             # The touch-down speed bounds (after stage 0; see below).
             normal_speed = arm * ROWS + hybrid.VELOCITY.start
             lower[:, normal_speed], upper[:, normal_speed] = hybrid.approach_bounds(

@@ -5,8 +5,13 @@ speed limit before one) and the gap row (3: on the wall at touch-down, outside i
 the hand to be somewhere by some time, which the joint-rate and joint-position limits, or the
 measured state at knot 0, can make impossible (a touch-down one stage ahead of a hand 5 cm off the
 wall; a hand the measurement finds inside the wall). The force rows (4-11) can always be met by the
-force, which is free. Each relaxed row j of arm i has two non-negative slacks, appended to the
-stage's inputs after the hybrid input u (15):
+force, which is free. The joint-torque rows (12-14) can too with ContactParams.min_normal_force 0
+(no force leaves the arm its own weight, within its effort limits), but not always as the QP's
+linearisation: their curvature in the arm angles, the planned force times d^2 FK / dq^2, moves
+them with a step in q that the hand's rows ask for (a posture the hand must take to stay on the
+wall), and no step of the force undoes that part; and a least normal force can need more torque
+than stage 0's measured posture has. They are relaxed too. Each relaxed row j of arm i has two non-negative slacks,
+appended to the stage's inputs after the hybrid input u (15):
     g_j(x_k, u_k) + s+_j - s-_j  within the row's bounds,   s+, s- >= 0,
 and the cost gains P (s+_j + s-_j) / scale_j: P (ContactParams.slack_penalty) per typical magnitude
 of the row (hybrid_mpc.ROW_SCALE). With P above the rows' multipliers the penalty is exact: the
@@ -29,7 +34,8 @@ from wallbounce.contact import clearance, hybrid
 from wallbounce.model import layout
 from wallbounce.model.layout import HybridInput
 
-RELAXED_ROWS = (hybrid.VELOCITY.start, hybrid.VELOCITY.start + 1, hybrid.VELOCITY.start + 2, hybrid.GAP)
+RELAXED_ROWS = (hybrid.VELOCITY.start, hybrid.VELOCITY.start + 1, hybrid.VELOCITY.start + 2, hybrid.GAP,
+                *range(hybrid.TORQUE.start, hybrid.TORQUE.stop))
 NUM_RELAXED = len(RELAXED_ROWS)
 NUM_ARM_SLACKS = 2 * layout.NUM_ARMS * NUM_RELAXED  # per arm, row: s+ then s-
 NUM_BODY_SLACKS = clearance.NUM_SPHERES  # one per clearance row (the body's spheres, the hands)
@@ -60,7 +66,7 @@ def slack_scale(row_scale: np.ndarray, clearance_scale: float) -> np.ndarray:
 
 def net_relaxation(slacks: np.ndarray) -> np.ndarray:
     """How far each relaxed arm row was moved, s+ - s-: (n, NUM_ARMS, NUM_RELAXED) from slacks (n,
-    NUM_SLACKS) (m/s for the velocity rows, m for the gap row)."""
+    NUM_SLACKS) (m/s for the velocity rows, m for the gap row, N m for the torque rows)."""
     pairs = np.asarray(slacks)[:, :NUM_ARM_SLACKS].reshape(-1, layout.NUM_ARMS, NUM_RELAXED, 2)
     return pairs[..., 0] - pairs[..., 1]
 

@@ -71,7 +71,8 @@ class Plan:
     `pending` and `start_time` only.
 
     `relaxation` (K - 1, 2, n) or None: a hybrid plan's per-stage relaxation of its contact rows that
-    can conflict (wallbounce.mpc.hybrid_slack: hand velocity m/s, gap m), zero where the hard rows held;
+    can conflict (wallbounce.mpc.hybrid_slack: hand velocity m/s, gap m, joint torques N m), zero where
+    the hard rows held;
     `clearance_relaxation` (K - 1, clearance.NUM_SPHERES) or None: how far (m) it let each clearance
     sphere (the body's, then the hands) nearer a shape than the clearance (wallbounce.contact.clearance),
     zero where the clearance held.
