@@ -21,8 +21,7 @@ from wallbounce.mpc.system import STAT_REJECTED, STAT_STATUS, STATUS_REJECTED, S
 from wallbounce.mpc.tracking import MpcParams, TrackingWeights, hybrid_mpc_params, reference_states, warm_start
 from wallbounce.optim.active_set_qp import ActiveSetQp
 from wallbounce.optim.exact import solve_exact
-from wallbounce.optim.multistage_qp import MultistageQp
-from wallbounce.optim.options import SqpOptions
+from wallbounce.optim.program_qp import ProgramQp
 from wallbounce.optim.sqp import RealTimeSqp
 from wallbounce.sim.model_plant import model_in_the_loop, srb_model_plant
 
@@ -235,21 +234,24 @@ def test_one_step_per_tick_keeps_contact_constraints_in_closed_loop(model):
     assert 1 <= len(double_steps) <= 3 and all(0.25 <= t <= 0.36 for t in double_steps), double_steps
 
 
-def test_the_active_set_qp_finds_tight_piqps_minimisers_on_closed_loop_qps(model):
+def test_the_active_set_qp_finds_tight_minimisers_on_closed_loop_qps(model):
     """The QPs of a closed-loop run through the touch-down (PIQP closing the loop), solved in their
-    order by the active-set solver, each warm started from the one before: its minimisers are PIQP's
-    at a tolerance a thousand times tighter than the real-time one, to 5e-3 in scaled units and in
-    the median to 2e-5 (nearer than PIQP at the real-time tolerance gets to the tight minimiser), and
-    it converges on nearly all of them. (Against Clarabel at 1e-11 it agreed to 1e-9 in the median,
-    tight PIQP to 1e-5.) With TrackingWeights' arm weight (0.6), not the controller's 0.3
-    (CONTROLLER_ARM_WEIGHT), on whose QPs of this run the largest difference was 1.5e-2. At the
-    paper's 30 N force bound: with the bound the measured arm delivers (about 58 N), the active set did
-    not converge on 2 of the 119 QPs, one of whose PIQP fallbacks was 0.057 off the tight minimiser,
-    and the median difference was 2.1e-5."""
+    order by the active-set solver, each warm started from the one before: its minimisers are
+    Clarabel's at 1e-11 to 5e-3 in scaled units and in the median to 2e-5 (nearer than PIQP at the
+    real-time tolerance gets), and it converges on all of them (no PIQP fallback). With
+    TrackingWeights' arm weight (0.6), not the controller's 0.3 (CONTROLLER_ARM_WEIGHT), and the
+    shipped force bound (what the measured arm delivers, about 58 N). After the touch-down the last
+    open stage's gap row binds with the first closed stage's velocity and gap rows, which it nearly
+    repeats (multipliers of 1e4): measured, the largest difference 1.2e-3 and the median 5e-9 (to
+    PIQP at a tolerance a thousand times tighter than the real-time one, the reference before: 2.9e-2,
+    PIQP's own minimiser off Clarabel's there, and 2.1e-5). The plain multiplier updates alone did
+    not converge on 3 of the 119 QPs (PIQP fallbacks, one 0.057 off the minimiser)."""
     import dataclasses
 
+    from pydrake.solvers import ClarabelSolver
+
     params = dataclasses.replace(hybrid_mpc_params(), solver="piqp", weights=TrackingWeights())
-    simulator, mpc, _ = _closed_loop(model, params, FIG6_SCHEDULE, dataclasses.replace(CONTACT, max_normal_force=30.0))
+    simulator, mpc, _ = _closed_loop(model, params, FIG6_SCHEDULE)
     sqp, qps, real_time = mpc._sqp, [], []
 
     def recording(x0, x, u, rho):
@@ -262,18 +264,20 @@ def test_the_active_set_qp_finds_tight_piqps_minimisers_on_closed_loop_qps(model
     simulator.AdvanceTo(0.45)  # the contact closes at 0.35 s
     sizes = (params.num_intervals, sqp.problem.num_states, sqp.problem.num_inputs, sqp.problem.num_path_constraints)
     active_set = ActiveSetQp(*sizes, params.sqp)
-    tight = MultistageQp(*sizes, SqpOptions(piqp_eps_abs=3e-8, piqp_eps_rel=3e-9))
+    tight = ProgramQp(*sizes, "clarabel", params.sqp)
+    for name in ("tol_gap_abs", "tol_gap_rel", "tol_feas", "tol_ktratio"):
+        tight._solver_options.SetOption(ClarabelSolver.id(), name, 1e-11)
     assert len(qps) > 90
     differences, real_time_differences = [], []
     for qp, (dx_piqp, du_piqp, _, _) in zip(qps, real_time):
         dx, du, _, _ = active_set.solve(qp)
         dx_tight, du_tight, status, _ = tight.solve(qp)
-        assert status == "PIQP_SOLVED"
+        assert status == "kSolutionFound"
         differences.append(max(np.abs(dx - dx_tight).max(), np.abs(du - du_tight).max()))
         real_time_differences.append(max(np.abs(dx_piqp - dx_tight).max(), np.abs(du_piqp - du_tight).max()))
     assert max(differences) < 5e-3 and np.median(differences) < 2e-5, (max(differences), np.median(differences))
     assert np.median(differences) < np.median(real_time_differences)
-    assert active_set.fallbacks <= 2
+    assert active_set.fallbacks == 0
 
 
 def test_leaf_system_ports_and_draft_warm_start(model):

@@ -202,6 +202,28 @@ def test_the_active_set_solver_on_hand_solved_qps(u_upper, equality, expected):
     np.testing.assert_allclose(dx, [[0.0], [expected]], atol=1e-9)
 
 
+@pytest.mark.parametrize("epsilon", [1e-4, 1e-5])
+def test_the_active_set_solver_on_a_hand_solved_qp_with_nearly_dependent_rows(epsilon):
+    """min 0.5 |u|^2 (x_0 = x_1 = 0) with the rows u_1 = 0 and u_1 + epsilon u_2 >= epsilon: the second,
+    nearly the first, binds (u = (0, 1)) with the multipliers (1, -1) / epsilon. Its multipliers' system
+    has the eigenvalue epsilon^2 / 2, which the plain updates lambda += r / delta (delta = 1e-6) contract
+    by 1 / (1 + epsilon^2 / 2 delta) a step: by 0.995 and 0.99995 at these epsilon, so that they did not
+    converge and PIQP took over (as at a touch-down, where the last open stage's gap row is nearly the
+    first closed stage's velocity and gap rows)."""
+    path = np.array([[[0.0, 1.0, 0.0], [0.0, 1.0, epsilon]]])
+    qp = QpData(H=np.eye(3)[None], g=np.zeros((1, 3)), H_N=np.eye(1), g_N=np.zeros(1), initial=np.zeros(1),
+                dynamics=np.array([[[1.0, 0.0, 0.0]]]), dynamics_rhs=np.zeros((1, 1)), path=path,
+                path_lower=np.array([[0.0, epsilon]]), path_upper=np.array([[0.0, np.inf]]),
+                u_lower=np.full((1, 2), -np.inf), u_upper=np.full((1, 2), np.inf),
+                x_lower=np.full((1, 1), -np.inf), x_upper=np.full((1, 1), np.inf))
+    backend = ActiveSetQp(1, 1, 2, 2, OPTIONS)
+    dx, du, status, _ = backend.solve(qp)
+    assert status == "SOLVED" and backend.fallbacks == 0, status
+    np.testing.assert_allclose(du, [[0.0, 1.0]], atol=1e-9)
+    np.testing.assert_allclose(dx, [[0.0], [0.0]], atol=1e-12)
+    np.testing.assert_allclose(backend._multiplier["path"], [[1.0 / epsilon, -1.0 / epsilon]], rtol=1e-6)
+
+
 def test_the_active_set_solver_hands_an_infeasible_qp_to_piqp_which_reports_it():
     qp = _random_qp(5)
     qp.u_lower[:] = 1.0  # above the upper bound 0.5

@@ -4,7 +4,8 @@ active set of the QP before it.
 Each iteration solves the QP with its active set held as equalities: the active rows and bounds enter
 the stage costs as a penalty 1/delta with multipliers (the method of multipliers; the penalised problem
 is then an unconstrained LQ problem, factored once by a Riccati recursion and solved again for each
-multiplier update, which converge at a rate of about delta). The dynamics and the initial state are
+multiplier update, which converge at a rate of about delta, and by conjugate gradients where the
+active rows are nearly dependent: `_multiplier_steps`). The dynamics and the initial state are
 kept exactly by the recursion. The active set is then updated by the primal-dual active-set rule
 (Hintermueller, Ito and Kunisch 2002): a bound becomes active where its multiplier plus its violation
 points outwards. A point whose active rows hold, whose other rows are inside their bounds and whose
@@ -27,6 +28,9 @@ OUTCOMES = ("solved", "not converged", "not positive definite")
 # The weight c of a row's violation against its multiplier in the active-set rule. On the hybrid MPC's
 # closed-loop QPs 10 took a quarter fewer factorisations than 1 and converged on all but one.
 RULE_WEIGHT = 10.0
+# An eigenvalue of the multipliers' system below this times delta is taken for dependent active rows
+# (`_multiplier_steps`): the nearly dependent rows at a touch-down had about 4e-4.
+DEPENDENT = 1e-8
 
 
 # Reassociation and contraction let LLVM vectorise the small dense loops; no flag assumes finite values.
@@ -230,24 +234,41 @@ def _path_values(C, x, u):
 
 
 @numba.njit(cache=True)
-def _update_multipliers(values, status, lower, upper, multiplier, inv_delta):
-    """lambda += (row - bound) / delta on the active entries. Returns the largest |row - bound| there,
-    and the worst violation of a bound (inactive entries) or of a multiplier's sign (active ones)."""
-    residual_error = kkt_error = 0.0
+def _active_residuals(values, status, lower, upper, out):
+    """out = values - bound on the active entries, 0 elsewhere; returns the sum of the squares of out."""
+    total = 0.0
+    for k in range(values.shape[0]):
+        for r in range(values.shape[1]):
+            s = status[k, r]
+            v = 0.0
+            if s != INACTIVE:
+                v = values[k, r] - _bound(s, lower[k, r], upper[k, r])
+            out[k, r] = v
+            total += v * v
+    return total
+
+
+@numba.njit(cache=True)
+def _kkt_errors(values, status, lower, upper, multiplier, residual, inv_delta):
+    """The largest |row - bound| on the active entries, the worst violation of a bound (inactive
+    entries) or of the sign of a stationary multiplier, multiplier + residual / delta (active ones;
+    `residual` the active rows' row - bound), and the largest |stationary multiplier * residual| (what
+    the residual is worth in the objective)."""
+    residual_error = kkt_error = gap = 0.0
     for k in range(values.shape[0]):
         for r in range(values.shape[1]):
             s = status[k, r]
             if s == INACTIVE:
                 kkt_error = max(kkt_error, values[k, r] - upper[k, r], lower[k, r] - values[k, r])
                 continue
-            residual = values[k, r] - _bound(s, lower[k, r], upper[k, r])
-            multiplier[k, r] += residual * inv_delta
-            residual_error = max(residual_error, abs(residual))
+            residual_error = max(residual_error, abs(residual[k, r]))
+            stationary = multiplier[k, r] + residual[k, r] * inv_delta
+            gap = max(gap, abs(stationary * residual[k, r]))
             if s == UPPER:
-                kkt_error = max(kkt_error, -multiplier[k, r])
+                kkt_error = max(kkt_error, -stationary)
             elif s == LOWER:
-                kkt_error = max(kkt_error, multiplier[k, r])
-    return residual_error, kkt_error
+                kkt_error = max(kkt_error, stationary)
+    return residual_error, kkt_error, gap
 
 
 @numba.njit(cache=True)
@@ -294,6 +315,95 @@ def prepare_status(status, multiplier, lower, upper, equality_rows):
 
 
 @numba.njit(cache=True)
+def _multiplier_steps(H, g, H_N, g_N, initial, D, rhs, C, path_lower, path_upper, u_lower, u_upper, x_lower,
+                      x_upper, path_status, path_multiplier, u_status, u_multiplier, x_status, x_multiplier,
+                      inv_delta, eps, max_solves, conjugate, P, L, K, Qxu, x, u, counts):
+    """The multipliers of the active set held (factored in P, L, K, Qxu), in at most `max_solves` LQ
+    solves; x, u the penalised minimiser at them. Returns the largest residual of an active row, the
+    worst KKT error otherwise (`_kkt_errors`) and the path rows' values (N, ng).
+
+    The active rows' residual r(lambda) = A z(lambda) - b of the penalised minimiser z(lambda) is
+    affine in the multipliers, with Jacobian -M, M = A H_delta^-1 A' symmetric positive semidefinite
+    (H_delta the Hessian with the penalty, the dynamics eliminated by the recursion): the multipliers
+    solve M dlambda = r. An eigenvalue of M is delta s / (delta + s) for an eigenvalue s of A H^-1 A',
+    so the plain update lambda += r / delta contracts each direction by delta / (delta + s): fast where
+    the rows are well apart, by as little as 1 - 4e-4 a step along rows that are nearly dependent, as
+    the last open stage's gap row is on the first closed stage's velocity and gap rows at a
+    touch-down (the same hand position through the dynamics, linearised at two knots). Conjugate
+    gradients take each such direction in a step or two; they run where the set is the active-set
+    rule's fixed point already (`conjugate`) or once the plain updates have met the tolerance. Not
+    from the start of a new set: the rule's intermediate sets are often inconsistent (more rows than
+    freedom), and on their residual, which no multiplier meets, the conjugate steps were unbounded
+    (multipliers of 1e10 and more), where the plain updates grow them by r / delta a step. A step's M p is the penalised problem's response to the linear term A'p
+    (zero initial state and dynamics offsets), one LQ solve with the same factorisation, as a plain
+    update is. The minimiser is stationary with the multipliers lambda + r / delta, which are the ones
+    checked and returned."""
+    N, ns = H.shape[0], H.shape[1]
+    nx = H_N.shape[0]
+    nu = ns - nx
+    ng = C.shape[1]
+    r_path, r_u, r_x = np.empty((N, ng)), np.empty((N, nu)), np.empty((N, nx))
+    x_h, u_h = np.empty((N + 1, nx)), np.empty((N, nu))
+    no_g, no_g_N, no_rhs, no_initial = np.zeros((N, ns)), np.zeros(nx), np.zeros((N, nx)), np.zeros(nx)
+    counts[0] += 1
+    gt, gt_N = _penalised_gradient(g, g_N, C, path_status, path_lower, path_upper, path_multiplier, u_status,
+                                   u_lower, u_upper, u_multiplier, x_status, x_lower, x_upper, x_multiplier,
+                                   inv_delta)
+    _solve_lq(D, rhs, initial, gt, gt_N, P, L, K, Qxu, x, u)
+    values = _path_values(C, x, u)
+    rr = (_active_residuals(values, path_status, path_lower, path_upper, r_path)
+          + _active_residuals(u, u_status, u_lower, u_upper, r_u)
+          + _active_residuals(x[1:], x_status, x_lower, x_upper, r_x))
+    p_path, p_u, p_x = r_path.copy(), r_u.copy(), r_x.copy()
+    for solves in range(1, max_solves + 1):
+        worst = error = gap = 0.0
+        for entries in ((values, path_status, path_lower, path_upper, path_multiplier, r_path),
+                        (u, u_status, u_lower, u_upper, u_multiplier, r_u),
+                        (x[1:], x_status, x_lower, x_upper, x_multiplier, r_x)):
+            residual_error, kkt_error, entries_gap = _kkt_errors(*entries, inv_delta)
+            worst, error, gap = max(worst, residual_error), max(error, kkt_error), max(gap, entries_gap)
+        if not np.isfinite(rr):
+            worst = np.inf  # not a solution (max() above passes NaN over)
+        # A KKT point to eps stops the steps only where its residuals are worth at most eps in the
+        # objective too (else on to a residual of eps / 100): along nearly dependent rows a
+        # multiplier far off moves the rows by little, and a residual within eps with multipliers
+        # of 1e4 left the minimiser 1e-2 off Clarabel's on the hybrid MPC's QPs after a touch-down.
+        if worst <= 0.01 * eps or (worst <= eps and error <= eps and gap <= eps) or solves == max_solves:
+            break
+        counts[0] += 1
+        gp, gp_N = _penalised_gradient(no_g, no_g_N, C, path_status, path_lower, path_upper, p_path, u_status,
+                                       u_lower, u_upper, p_u, x_status, x_lower, x_upper, p_x, 0.0)
+        _solve_lq(D, no_rhs, no_initial, gp, gp_N, P, L, K, Qxu, x_h, u_h)
+        values_h = _path_values(C, x_h, u_h)
+        curvature = -(np.sum(values_h * p_path) + np.sum(u_h * p_u) + np.sum(x_h[1:] * p_x))  # p' M p
+        length = np.sum(p_path * p_path) + np.sum(p_u * p_u) + np.sum(p_x * p_x)
+        if not curvature > DEPENDENT * length / inv_delta:
+            # Along dependent active rows (an eigenvalue below DEPENDENT delta): the residual there
+            # is where they are inconsistent, which no multiplier meets.
+            break
+        conjugate = conjugate or (worst <= eps and error <= eps)
+        alpha = rr / curvature if conjugate else inv_delta
+        path_multiplier += alpha * p_path
+        u_multiplier += alpha * p_u
+        x_multiplier += alpha * p_x
+        x += alpha * x_h
+        u += alpha * u_h
+        values += alpha * values_h
+        rr_next = (_active_residuals(values, path_status, path_lower, path_upper, r_path)
+                   + _active_residuals(u, u_status, u_lower, u_upper, r_u)
+                   + _active_residuals(x[1:], x_status, x_lower, x_upper, r_x))
+        beta = rr_next / rr if conjugate else 0.0
+        rr = rr_next
+        p_path[:] = r_path + beta * p_path
+        p_u[:] = r_u + beta * p_u
+        p_x[:] = r_x + beta * p_x
+    path_multiplier += inv_delta * r_path
+    u_multiplier += inv_delta * r_u
+    x_multiplier += inv_delta * r_x
+    return worst, error, values
+
+
+@numba.njit(cache=True)
 def solve(H, g, H_N, g_N, initial, D, rhs, C, path_lower, path_upper, u_lower, u_upper, x_lower, x_upper,
           path_status, path_multiplier, u_status, u_multiplier, x_status, x_multiplier,
           delta, eps, c, max_iterations, max_multiplier_updates, x, u, counts):
@@ -312,7 +422,8 @@ def solve(H, g, H_N, g_N, initial, D, rhs, C, path_lower, path_upper, u_lower, u
     unchanged = 0  # iterations in a row that left the active set as it was
     top = N  # the last stage whose factorisation the set's change touched (N: P[N] too)
     for iteration in range(1, max_iterations + 1):
-        # An unchanged set has the factorisation it had: its iteration only goes on with the updates.
+        # An unchanged set has the factorisation it had: its iteration only goes on with the
+        # multipliers, by conjugate gradients.
         # A changed one is factored again from the last stage it touched down (the recursion runs
         # backwards, so the stages after it keep theirs).
         if unchanged == 0:
@@ -320,23 +431,10 @@ def solve(H, g, H_N, g_N, initial, D, rhs, C, path_lower, path_upper, u_lower, u
             counts[2] += min(top, N - 1) + 1
             if not _factor(H, H_N, D, C, path_status, u_status, x_status, inv_delta, P, L, K, Qxu, top):
                 return NOT_POSITIVE, iteration
-        for _ in range(max_multiplier_updates):
-            counts[0] += 1
-            gt, gt_N = _penalised_gradient(g, g_N, C, path_status, path_lower, path_upper, path_multiplier,
-                                           u_status, u_lower, u_upper, u_multiplier, x_status, x_lower, x_upper,
-                                           x_multiplier, inv_delta)
-            _solve_lq(D, rhs, initial, gt, gt_N, P, L, K, Qxu, x, u)
-            values = _path_values(C, x, u)
-            worst = error = 0.0
-            for entries in ((values, path_status, path_lower, path_upper, path_multiplier),
-                            (u, u_status, u_lower, u_upper, u_multiplier),
-                            (x[1:], x_status, x_lower, x_upper, x_multiplier)):
-                residual_error, kkt_error = _update_multipliers(*entries, inv_delta)
-                worst, error = max(worst, residual_error), max(error, kkt_error)
-            # Past a KKT point (stationary with the updated multipliers, as every update is) more
-            # updates refine it below the tolerance only.
-            if worst <= 0.01 * eps or (worst <= eps and error <= eps):
-                break
+        worst, error, values = _multiplier_steps(
+            H, g, H_N, g_N, initial, D, rhs, C, path_lower, path_upper, u_lower, u_upper, x_lower, x_upper,
+            path_status, path_multiplier, u_status, u_multiplier, x_status, x_multiplier, inv_delta, eps,
+            max_multiplier_updates, unchanged > 0, P, L, K, Qxu, x, u, counts)
         if worst <= eps and error <= eps:
             return SOLVED, iteration
         path_changed, path_last = _next_active_set(values, path_status, path_lower, path_upper, path_multiplier, c)
@@ -347,7 +445,7 @@ def solve(H, g, H_N, g_N, initial, D, rhs, C, path_lower, path_upper, u_lower, u
         top = max(path_last, u_last, x_last + 1 if x_changed else -1)
         unchanged = unchanged + 1 if not changed else 0
         if unchanged == 2:
-            # The set is the rule's fixed point but its rows are not met: they are inconsistent as
-            # equalities (or so nearly dependent that the multiplier updates barely converge).
+            # The set is the rule's fixed point but its rows are not met, even by conjugate
+            # gradients: they are inconsistent as equalities.
             return NOT_CONVERGED, iteration
     return NOT_CONVERGED, max_iterations
