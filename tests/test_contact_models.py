@@ -299,6 +299,7 @@ def test_hybrid_rows_chained_through_the_dynamics_match_the_direct_jacobian(mode
     x, environment = _states_near_a_wall(model, rng, 20)
     u = rng.uniform(-20, 20, (20, HybridInput.SIZE))
     problem = HybridProblem(model, environment, PARAMS, MpcParams(rate=200.0))
+    problem.modes[:] = True  # both arms closed on every stage: their torque rows computed everywhere
     _, _, (g, Gx, Gu) = problem.linearize(x, u)
     dt = problem.dt
     g_direct, (Gx_direct, Gu_direct) = complex_step_jacobian(

@@ -93,7 +93,11 @@ def test_relaxed_rows_and_their_jacobians_match_the_complex_step(model):
 
     def relaxed(xx, uu):
         u_hybrid = uu[:, :HybridInput.SIZE]
-        rows = hybrid.constraint_values(model, CONTACT, WALL, xx, u_hybrid, elastic.dt).reshape(len(xx), -1)
+        rows = hybrid.constraint_values(model, CONTACT, WALL, xx, u_hybrid, elastic.dt)
+        # An open stage's torque rows are free: left zero (the batch holds each knot's rows in a block).
+        closed = np.repeat(elastic.modes, len(xx) // n, axis=0)[:, :, None]
+        rows = rows * (closed | (np.arange(hybrid.CONSTRAINT_ROWS) < hybrid.TORQUE.start))
+        rows = rows.reshape(len(xx), -1)
         body = clearance.stage_gaps(model, WALL, xx, u_hybrid, elastic.dt, 0.0)
         return np.concatenate([rows, body], axis=1) + uu[:, hybrid_slack.SLACKS] @ S.T
 

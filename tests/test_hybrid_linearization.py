@@ -6,7 +6,7 @@ import pytest
 from derivative_checks import random_states
 from pydrake.math import RigidTransform, RollPitchYaw
 
-from wallbounce.contact import compiled_geometry
+from wallbounce.contact import compiled_geometry, hybrid
 from wallbounce.contact.geometry import BoxFootprint, ContactShape, Environment
 from wallbounce.contact.params import ContactParams
 from wallbounce.model import layout, srb
@@ -70,6 +70,9 @@ def _problem(model, environment, contact=None, dts=None):
     problem = HybridProblem(model, environment, contact or ContactParams(), MpcParams(rate=200.0), elastic=True)
     if dts is not None:
         problem.set_schedule(ContactSchedule(), np.concatenate([[0.0], np.cumsum(dts)]))
+    # Either arm closed on some stages, open on others (as a schedule would set them), so that the
+    # torque rows are compared where they are computed and where they are left zero.
+    problem.modes = np.random.default_rng(3).random(problem.modes.shape) < 0.5
     return problem
 
 
@@ -223,3 +226,33 @@ def test_the_one_call_primitive_pass_equals_the_scene_graph_pass(model):
     for name, a, b in zip(NAMES, (*one_call[0], *one_call[1]), (*queried[0], *queried[1])):
         np.testing.assert_allclose(a, b, rtol=0, atol=1e-11 * max(1.0, np.abs(b).max()), err_msg=name)
     assert np.mean(one_call[1][0][:, 3] < 0.1) > 0.2  # many hands near a surface
+
+
+def test_an_open_arms_torque_rows_are_left_zero_and_a_closed_ones_are_computed(model):
+    """With the stages' modes given, the rows of an open arm's joint torques (free: no bound holds
+    them) are zero with their Jacobians, and every other row is the one computed with all arms
+    closed; the rows are the torques srb.arm_joint_torques gives."""
+    rng = np.random.default_rng(11)
+    environment = Environment([ContactShape.at("box", (0.1, 2.0, 1.6), RigidTransform([0.65, 0.0, 0.8]))])
+    compiled = hybrid_linearization.CompiledModel.build(model, environment, ContactParams())
+    n = 12
+    x = _hands_at(model, rng, n, [(0.6, 0.0)])
+    u, dt = _inputs(rng, n)[:, :HybridInput.SIZE], np.full(n, 0.01)
+    closed = rng.random((n, layout.NUM_ARMS)) < 0.5
+    closed[0] = (True, False)
+    closed[1] = (False, True)
+    every = hybrid_linearization.linearize(compiled, x, u, dt)[1]
+    some = hybrid_linearization.linearize(compiled, x, u, dt, 0.0, closed)[1]
+    rows = hybrid_linearization.ROWS
+    tau = srb.arm_joint_torques(model, x, u[:, HybridInput.CONTACT_FORCE])[0]
+    for arm in range(layout.NUM_ARMS):
+        torque = slice(arm * rows + hybrid.TORQUE.start, arm * rows + hybrid.TORQUE.stop)
+        for a, b in zip(every, some):
+            np.testing.assert_array_equal(b[~closed[:, arm], torque], 0.0)
+            np.testing.assert_array_equal(b[closed[:, arm], torque], a[closed[:, arm], torque])
+        np.testing.assert_allclose(every[0][:, torque], tau[:, arm], rtol=0, atol=1e-10)
+    others = np.ones(every[0].shape[1], bool)
+    for arm in range(layout.NUM_ARMS):
+        others[arm * rows + hybrid.TORQUE.start:arm * rows + hybrid.TORQUE.stop] = False
+    for a, b in zip(every, some):
+        np.testing.assert_array_equal(a[:, others], b[:, others])

@@ -106,14 +106,17 @@ class CompiledModel:
         return compiled
 
 
-def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndarray, time: float = 0.0):
+def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndarray, time: float = 0.0,
+              closed: np.ndarray | None = None):
     """((F, dF/dx, dF/du), (g, dg/dx, dg/du)) of the stages from states x (n, 16), inputs u (n, 15)
     and durations dt (n,) s: F = x + dt f(x, u) (n, 16) with its Jacobians (n, 16, 16), (n, 16, 15),
     and the path rows g (n, PATH_ROWS), both arms' contact rows (the hand's, then the joint torques
     at x_k: srb.arm_joint_torques), then the clearance rows at F (the
     body spheres' gaps to the shapes present at `time` (s), the hands' to the obstacles present),
     with theirs (n, PATH_ROWS, 16), (n, PATH_ROWS, 15): what `HybridProblem.dynamics` and
-    `HybridProblem._chained_rows` give.
+    `HybridProblem._chained_rows` give. `closed` (n, 2) bool, each stage's arm modes (None: all
+    closed): an open arm's torque rows, which no bound holds, are left zero with their Jacobians
+    (the chains' second derivatives were a tenth of a tick's instructions).
 
     The compiled stages (dynamics, and the hands at x_k and at F with FK's Jacobians, the body's
     spheres at F with theirs), the environment's field at those 4 n hand centres (the contact
@@ -130,11 +133,12 @@ def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndar
     centres, C_x = np.empty((n, BODY, 3)), np.zeros((n, BODY, 3, NX))  # the body's spheres at F(x_k, u_k)
     c = compiled
     x, u, dt, time = _floats(x), _floats(u), _floats(dt).reshape(-1), float(time)
+    closed = np.ones((n, 2), np.bool_) if closed is None else np.ascontiguousarray(closed, dtype=np.bool_)
     if c.environment.primitive:
         _linearize_primitive(x, u, dt, time, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow,
                              c.wrist, c.shape_table, c.planes, c.body_spheres, *dynamics, hands, P_x, centres, C_x,
                              *rows)
-        _torque_rows(x, u, c.constants[3], c.axes, c.elbow, c.wrist, c.moments, *rows)
+        _torque_rows(x, u, closed, c.constants[3], c.axes, c.elbow, c.wrist, c.moments, *rows)
         return dynamics, rows
     _stages(x, u, dt, c.constants, c.com_B, c.inertia_B, c.shoulder, c.axes, c.elbow, c.wrist, *dynamics, hands, P_x)
     _body_centres(dynamics[0], c.constants[2], c.body_spheres, centres, C_x)
@@ -147,7 +151,7 @@ def linearize(compiled: CompiledModel, x: np.ndarray, u: np.ndarray, dt: np.ndar
     _clearance_rows(c.body_spheres, c.constants[4], distance.reshape(n, BODY), gradient.reshape(n, BODY, 3), C_x,
                     hand_distance.reshape(n, 2), hand_gradient.reshape(n, 2, 3), P_x[1], dynamics[1], dynamics[2],
                     *rows)
-    _torque_rows(x, u, c.constants[3], c.axes, c.elbow, c.wrist, c.moments, *rows)
+    _torque_rows(x, u, closed, c.constants[3], c.axes, c.elbow, c.wrist, c.moments, *rows)
     return dynamics, rows
 
 
@@ -464,9 +468,9 @@ def _lever(A, k, e, w, b, tau, H, J, work):
 
 
 @_jit
-def _torque_rows(x, u, gravity, axes, elbow, wrist, moments, g, G_x, G_u):
-    """Each arm's joint torques tau = J^T R^T f + tau_g at the stages' starts x (n, 16) for the forces of
-    u (n, 15) (srb.arm_joint_torques), into its rows HAND_ROWS to ROWS of g, G_x (their arm-angle and
+def _torque_rows(x, u, closed, gravity, axes, elbow, wrist, moments, g, G_x, G_u):
+    """Each closed arm's (closed (n, 2) bool) joint torques tau = J^T R^T f + tau_g at the stages' starts x
+    (n, 16) for the forces of u (n, 15) (srb.arm_joint_torques), into its rows HAND_ROWS to ROWS of g, G_x (their arm-angle and
     Euler columns) and G_u (their force columns), whose other entries `_all_rows` left zero. The
     Euler columns d tau_j / d e_c = J_j . R^T (push x W_c) and the force columns R J_j."""
     R, W_T, A = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3, 3))
@@ -478,6 +482,8 @@ def _torque_rows(x, u, gravity, axes, elbow, wrist, moments, g, G_x, G_u):
         xk = x[k]
         _rotation(xk[_EULER], xk[_EULER + 1], xk[_EULER + 2], R, W_T)
         for arm in range(2):
+            if not closed[k, arm]:
+                continue
             for j in range(3):
                 srb_compiled.joint_rotation(axes[arm, j], xk[_ARM_Q + 3 * arm + j], A[j])
             first = arm * ROWS + HAND_ROWS

@@ -115,6 +115,7 @@ class HybridProblem(TrackingProblem):
         self._recovering = None
         self._margins = clearance.margins(contact)
         self._no_input, self._no_time = np.zeros((1, HybridInput.SIZE)), np.zeros(1)  # set_start's stage
+        self._no_contact = np.zeros((1, layout.NUM_ARMS), bool)  # (no torque rows: set_start reads gaps)
         self._seen = self._rows_seen()  # whether the body's and the hands' clearance rows see a shape
         self._dts = np.full((N, 1), self.dt)
         self.geometry = HybridPlanGeometry(model, environment)
@@ -149,7 +150,7 @@ class HybridProblem(TrackingProblem):
         large share of a tick's work: scripts/bench_hybrid_instructions.py); the rates and margins,
         only with a sphere inside, clearance.start_margins's."""
         _, (rows, _, _) = hybrid_linearization.linearize(self._compiled, x0[None], self._no_input, self._no_time,
-                                                         self.time)
+                                                         self.time, self._no_contact)
         self._recovering = None if np.all(rows[0, BODY_ROWS] >= self._margins) else clearance.start_margins(
             self.model, self.environment, self.contact, x0, self.time, np.cumsum(self._dts[:, 0]), self._dts[0, 0])
 
@@ -212,7 +213,7 @@ class HybridProblem(TrackingProblem):
         """Dynamics, tracking residuals and relaxed contact rows; the first and the last by the compiled
         hybrid_linearization (equal to `dynamics` and `path_constraints` to rounding)."""
         dynamics, rows = hybrid_linearization.linearize(self._compiled, x, u[:, :HybridInput.SIZE],
-                                                        self._dts[:, 0], self.time)
+                                                        self._dts[:, 0], self.time, self.modes[:x.shape[0]])
         if self.elastic:
             dynamics, rows = hybrid_slack.with_slacks(dynamics, rows, u[:, hybrid_slack.SLACKS], self._slack_matrix)
         return dynamics, self.stage_residuals(x, u), rows
@@ -232,6 +233,10 @@ class HybridProblem(TrackingProblem):
         g_hand, R_p, R_next, R_f = hybrid.rows_and_jacobians(self.model, self.contact, self.environment, P, P_next,
                                                              forces, dt)
         tau, T_q, T_e, T_f = srb.arm_joint_torques(self.model, x, forces, kinematics)
+        # An open stage's torque rows are free: zero, as the compiled linearisation leaves them.
+        open_stages = ~self.modes[self.stage_rows(stages, n)]
+        for a in (tau, T_q, T_e, T_f):
+            a[open_stages] = 0.0
         hand, torque = slice(0, hybrid.HAND_ROWS), hybrid.TORQUE
         g = np.concatenate([g_hand, tau], axis=-1)
         through_next = R_next @ P_next_x  # d hand rows / d x_{k+1}, (n, 2, HAND_ROWS, 16)
