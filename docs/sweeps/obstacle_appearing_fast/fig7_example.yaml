@@ -1,6 +1,6 @@
-# Written by scripts/fig7_success_region.py from obstacle_appearing_fast's pair 19; arm_contacts: false for the ball drive alone.
+# Written by scripts/fig7_success_region.py from obstacle_appearing_fast's pair 12; arm_contacts: false for the ball drive alone.
 name: fig7_example
-description: 'Pair 19 of obstacle_appearing_fast: only the arm contacts avoided the
+description: 'Pair 12 of obstacle_appearing_fast: only the arm contacts avoided the
   box.'
 duration: 12.0
 plant:
@@ -23,10 +23,10 @@ surfaces: []
 world_file: ''
 obstacles:
 - name: box
-  center: [1.523481542997886, -0.13071585985226392]
-  size: [0.39221600077701474, 0.5151217974935115, 0.8]
+  center: [1.6783511707798482, -0.10622369312539653]
+  size: [0.3369035489333577, 0.56148624861605, 0.8]
   yaw_deg: 0.0
-  appear_time: 1.824801026420433
+  appear_time: 1.9890391353524923
 initial:
   position: [0.0, 0.0]
   yaw_deg: 0.0
@@ -80,7 +80,8 @@ contact:
   slip_weight: 3.0
   friction_weight: 30.0
   min_normal_force: 0.0
-  max_normal_force: 30.0
+  max_normal_force: 60.0
+  force_scale: 30.0
   touch_down_speed: 0.1
   touch_down_deceleration: 20.0
   slack_penalty: 1000.0
@@ -94,7 +95,7 @@ schedule:
 controller: bilevel
 arm_contacts: true
 planner:
-  speed: 0.8127890582961573
+  speed: 0.8592691329385163
   acceleration: 0.5
   clearance: 0.45
   wall_clearance: 0.2
