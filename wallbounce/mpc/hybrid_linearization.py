@@ -438,12 +438,9 @@ def _lever(A, k, e, w, b, tau, H, J, work):
     second derivative is b_i . (k_i x v) for a vector v of the chain. A (3, 3, 3): the joint
     rotations; k (3, 3): the axes. `work`: (9, 3) scratch."""
     b0, b1, b2, y1, y2, u1, w2, t, v = work[0], work[1], work[2], work[3], work[4], work[5], work[6], work[7], work[8]
-    for i in range(3):  # R^T b
-        b0[i] = A[0, 0, i] * b[0] + A[0, 1, i] * b[1] + A[0, 2, i] * b[2]
-    for i in range(3):
-        b1[i] = A[1, 0, i] * b0[0] + A[1, 1, i] * b0[1] + A[1, 2, i] * b0[2]
-    for i in range(3):
-        b2[i] = A[2, 0, i] * b1[0] + A[2, 1, i] * b1[1] + A[2, 2, i] * b1[2]
+    compiled_algebra.transposed_matrix_vector_into(A[0], b, b0)
+    compiled_algebra.transposed_matrix_vector_into(A[1], b0, b1)
+    compiled_algebra.transposed_matrix_vector_into(A[2], b1, b2)
     compiled_algebra.matrix_vector_into(A[2], w, y2)
     for i in range(3):
         y2[i] += e[i]
@@ -503,8 +500,7 @@ def _torque_rows(x, u, closed, gravity, axes, elbow, wrist, moments, g, G_x, G_u
                         G_x[k, row, q_column + i] += H[j, i]
                 for c in range(3):  # the Euler columns
                     compiled_algebra.cross_into(push, W_T[c], T)
-                    for i in range(3):
-                        b[i] = R[0, i] * T[0] + R[1, i] * T[1] + R[2, i] * T[2]
+                    compiled_algebra.transposed_matrix_vector_into(R, T, b)
                     for j in range(3):
                         G_x[k, first + j, _EULER + c] += compiled_algebra.dot3(b, J[j])
                 if source == 0:  # the force columns: R J_j
@@ -517,8 +513,7 @@ def _torque_rows(x, u, closed, gravity, axes, elbow, wrist, moments, g, G_x, G_u
 @_jit
 def _lever_from(A, k, e, w, push, R, b, tau, H, J, work):
     """`_lever` for a world-axes push (3,): b = R^T push, into b and the rest."""
-    for i in range(3):
-        b[i] = R[0, i] * push[0] + R[1, i] * push[1] + R[2, i] * push[2]
+    compiled_algebra.transposed_matrix_vector_into(R, push, b)
     _lever(A, k, e, w, b, tau, H, J, work)
 
 

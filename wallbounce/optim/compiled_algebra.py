@@ -31,6 +31,16 @@ def matrix_vector_into(A, x, out) -> None:
 
 
 @_jit
+def transposed_matrix_vector_into(A, x, out) -> None:
+    """out = A^T x."""
+    for i in range(A.shape[1]):
+        total = 0.0
+        for j in range(A.shape[0]):
+            total += A[j, i] * x[j]
+        out[i] = total
+
+
+@_jit
 def cross3(a, b) -> np.ndarray:
     """a x b for two 3-vectors, new."""
     out = np.empty(3)

@@ -249,6 +249,16 @@ def _active_residuals(values, status, lower, upper, out):
 
 
 @numba.njit(cache=True)
+def _all_active_residuals(values, u, x, path_status, path_lower, path_upper, u_status, u_lower, u_upper,
+                          x_status, x_lower, x_upper, r_path, r_u, r_x):
+    """`_active_residuals` of the path rows' values (N, ng), the inputs u (N, nu) and the states x[1:]
+    into r_path, r_u, r_x; returns the sum of all their squares."""
+    return (_active_residuals(values, path_status, path_lower, path_upper, r_path)
+            + _active_residuals(u, u_status, u_lower, u_upper, r_u)
+            + _active_residuals(x[1:], x_status, x_lower, x_upper, r_x))
+
+
+@numba.njit(cache=True)
 def _kkt_errors(values, status, lower, upper, multiplier, residual, inv_delta):
     """The largest |row - bound| on the active entries, the worst violation of a bound (inactive
     entries) or of the sign of a stationary multiplier, multiplier + residual / delta (active ones;
@@ -351,9 +361,8 @@ def _multiplier_steps(H, g, H_N, g_N, initial, D, rhs, C, path_lower, path_upper
                                    inv_delta)
     _solve_lq(D, rhs, initial, gt, gt_N, P, L, K, Qxu, x, u)
     values = _path_values(C, x, u)
-    rr = (_active_residuals(values, path_status, path_lower, path_upper, r_path)
-          + _active_residuals(u, u_status, u_lower, u_upper, r_u)
-          + _active_residuals(x[1:], x_status, x_lower, x_upper, r_x))
+    rr = _all_active_residuals(values, u, x, path_status, path_lower, path_upper, u_status, u_lower, u_upper,
+                               x_status, x_lower, x_upper, r_path, r_u, r_x)
     p_path, p_u, p_x = r_path.copy(), r_u.copy(), r_x.copy()
     for solves in range(1, max_solves + 1):
         worst = error = gap = 0.0
@@ -389,9 +398,8 @@ def _multiplier_steps(H, g, H_N, g_N, initial, D, rhs, C, path_lower, path_upper
         x += alpha * x_h
         u += alpha * u_h
         values += alpha * values_h
-        rr_next = (_active_residuals(values, path_status, path_lower, path_upper, r_path)
-                   + _active_residuals(u, u_status, u_lower, u_upper, r_u)
-                   + _active_residuals(x[1:], x_status, x_lower, x_upper, r_x))
+        rr_next = _all_active_residuals(values, u, x, path_status, path_lower, path_upper, u_status, u_lower,
+                                        u_upper, x_status, x_lower, x_upper, r_path, r_u, r_x)
         beta = rr_next / rr if conjugate else 0.0
         rr = rr_next
         p_path[:] = r_path + beta * p_path
