@@ -2,6 +2,7 @@
 
 import dataclasses
 
+import numba
 import numpy as np
 
 
@@ -47,3 +48,22 @@ def _read_only_hessians(qp: QpData) -> tuple | None:
 def _same_hessians(seen: tuple | None, qp: QpData) -> bool:
     """Whether the QP's Hessians are the very read-only arrays `seen` (from `_read_only_hessians`)."""
     return seen is not None and seen[0] is qp.H and seen[1] is qp.H_N
+
+
+@numba.njit(cache=True)
+def scaled_columns(by_state: np.ndarray, by_input: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """[by_state, by_input] * scale, new (n, m, nx + nu): a stage's Jacobian by state (n, m, nx) and by
+    input (n, m, nu) joined along the columns, each entry times scale's (m, nx + nu), as the QP takes
+    its dynamics and path rows (`QpData`). The same products as numpy's concatenate-then-multiply,
+    to the bit, in one compiled pass: numpy joins the halves with a copy call per row and half, which
+    at the hybrid MPC's sizes costs more than the products (CHANGELOG)."""
+    n, m, nx = by_state.shape
+    nu = by_input.shape[2]
+    out = np.empty((n, m, nx + nu))
+    for k in range(n):
+        for i in range(m):
+            for j in range(nx):
+                out[k, i, j] = by_state[k, i, j] * scale[i, j]
+            for j in range(nu):
+                out[k, i, nx + j] = by_input[k, i, j] * scale[i, nx + j]
+    return out

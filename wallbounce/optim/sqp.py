@@ -15,7 +15,7 @@ from wallbounce.optim.multistage_qp import MultistageQp
 from wallbounce.optim.options import SqpOptions
 from wallbounce.optim.problem import StepInfo, TrajectoryProblem
 from wallbounce.optim.program_qp import ProgramQp
-from wallbounce.optim.qp_data import QpData
+from wallbounce.optim.qp_data import QpData, scaled_columns
 
 
 def _kept(value):
@@ -190,14 +190,14 @@ class RealTimeSqp:
             G, Gx, Gu = path_rows
             lower, upper = p.path_bounds()
             w = self._path_weights
-            path = np.concatenate([Gx, Gu], axis=2) * self._path_scale
+            path = scaled_columns(Gx, Gu, self._path_scale)
             path_lower, path_upper = (lower - G) * w, (upper - G) * w
         u_lower, u_upper = p.input_bounds()
         x_lower, x_upper = p.state_bounds()
         return QpData(
             H=H, g=(r[:, None, :] @ J)[:, 0], H_N=H_N, g_N=J_terminal.T @ r_terminal,
             initial=(x0 - x[0]) / sx,
-            dynamics=np.concatenate([A, B], axis=2) * self._dynamics_scale, dynamics_rhs=(x[1:] - F) / sx,
+            dynamics=scaled_columns(A, B, self._dynamics_scale), dynamics_rhs=(x[1:] - F) / sx,
             path=path, path_lower=path_lower, path_upper=path_upper,
             u_lower=(u_lower - u) / su, u_upper=(u_upper - u) / su,
             x_lower=(x_lower - x[1:]) / sx, x_upper=(x_upper - x[1:]) / sx)
