@@ -1,6 +1,6 @@
-# Written by scripts/fig7_success_region.py from obstacle_appearing_fast's pair 12; arm_contacts: false for the ball drive alone.
+# Written by scripts/fig7_success_region.py from obstacle_appearing_fast's pair 24; arm_contacts: false for the ball drive alone.
 name: fig7_example
-description: 'Pair 12 of obstacle_appearing_fast: only the arm contacts avoided the
+description: 'Pair 24 of obstacle_appearing_fast: only the arm contacts avoided the
   box.'
 duration: 12.0
 plant:
@@ -23,10 +23,10 @@ surfaces: []
 world_file: ''
 obstacles:
 - name: box
-  center: [1.6783511707798482, -0.10622369312539653]
-  size: [0.3369035489333577, 0.56148624861605, 0.8]
+  center: [1.4988436221401857, -0.12640618875612994]
+  size: [0.3360680150526207, 0.5994521043979183, 0.8]
   yaw_deg: 0.0
-  appear_time: 1.9890391353524923
+  appear_time: 1.8490324157236337
 initial:
   position: [0.0, 0.0]
   yaw_deg: 0.0
@@ -95,7 +95,7 @@ schedule:
 controller: bilevel
 arm_contacts: true
 planner:
-  speed: 0.8592691329385163
+  speed: 0.8004230587702053
   acceleration: 0.5
   clearance: 0.45
   wall_clearance: 0.2
