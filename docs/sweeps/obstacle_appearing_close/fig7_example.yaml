@@ -1,6 +1,6 @@
-# Written by scripts/fig7_success_region.py from obstacle_appearing_close's pair 12; arm_contacts: false for the ball drive alone.
+# Written by scripts/fig7_success_region.py from obstacle_appearing_close's pair 11; arm_contacts: false for the ball drive alone.
 name: fig7_example
-description: 'Pair 12 of obstacle_appearing_close: only the arm contacts avoided the
+description: 'Pair 11 of obstacle_appearing_close: only the arm contacts avoided the
   box.'
 duration: 12.0
 plant:
@@ -20,12 +20,13 @@ walls:
   thickness: 0.1
   height: 2.0
 surfaces: []
+world_file: ''
 obstacles:
 - name: box
-  center: [1.0207093877825855, -0.08624938229836611]
-  size: [0.3155280076780398, 0.5166359498477248, 0.8]
+  center: [0.9000108504896016, -0.09885199569007769]
+  size: [0.3297450604217399, 0.5066475231978318, 0.8]
   yaw_deg: 0.0
-  appear_time: 1.246887143377687
+  appear_time: 1.0633481126001778
 initial:
   position: [0.0, 0.0]
   yaw_deg: 0.0
@@ -50,10 +51,26 @@ body_controller:
   max_yaw_torque: 6.0
   max_integral: 0.5
   update_period: 0.001
+observer:
+  bandwidth: 10.0
+  gate: 0.4
+  contact_margin: 0.03
+  max_speed: 0.3
+  hold_time: 0.4
+  max_offset: 0.05
+  update_period: 0.005
 arm_controller:
   stiffness: [400.0, 400.0, 400.0]
   damping: [25.0, 25.0, 25.0]
   compensate_gravity: true
+  braking_speed: 0.02
+  braking_deceleration: 20.0
+  braking_damping: 1200.0
+  force_ramp_time: 0.03
+  touch_gap: 0.003
+  release_gap: 0.01
+  obstacle_margin: 0.01
+  update_period: 0.001
 contact:
   mu: 0.6
   f_max: 50.0
@@ -63,23 +80,29 @@ contact:
   slip_weight: 3.0
   friction_weight: 30.0
   min_normal_force: 0.0
-  max_normal_force: 30.0
-  touch_down_deceleration: 4.0
+  max_normal_force: 60.0
+  force_scale: 30.0
+  touch_down_speed: 0.1
+  touch_down_deceleration: 20.0
   slack_penalty: 1000.0
   body_clearance: 0.03
   clearance_weight: 30000.0
+  clearance_deceleration: 0.5
+  hand_clearance: 0.01
 schedule:
   force_threshold: 5.0
   min_duration: 0.1
 controller: bilevel
 arm_contacts: true
 planner:
-  speed: 0.5964422604139656
+  speed: 0.5958849761494693
   acceleration: 0.5
   clearance: 0.45
   wall_clearance: 0.2
   sample_period: 0.05
   rate: 15.0
+  replan_distance: 0.1
+  replan_interval: 1.0
 contact_implicit_mpc:
   horizon: 1.0
   num_intervals: 20
