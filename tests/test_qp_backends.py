@@ -280,13 +280,12 @@ def test_the_stages_under_a_slid_or_warped_grid_are_those_its_midpoints_lie_in()
     np.testing.assert_array_equal(stages_under(previous, np.array([-1.0, 0.5, 1.5, 2.5, 3.5])), [0, 1, 2, 3])
 
 
-
 def test_scaled_columns_are_numpys_joined_and_scaled_columns_to_the_bit():
     rng = np.random.default_rng(3)
     by_state, by_input, scale = rng.normal(size=(5, 4, 6)), rng.normal(size=(5, 4, 3)), rng.normal(size=(4, 9))
     expected = np.concatenate([by_state, by_input], axis=2) * scale
     np.testing.assert_array_equal(scaled_columns(by_state, by_input, scale), expected)
-    # Views (the elastic twin's inputs without their slacks) as well as arrays of their own.
+    # A strided view as well as arrays of their own (numba compiles each layout).
     wide = rng.normal(size=(5, 4, 8))
     np.testing.assert_array_equal(scaled_columns(by_state, wide[..., :3], scale),
                                   np.concatenate([by_state, wide[..., :3]], axis=2) * scale)

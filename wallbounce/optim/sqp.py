@@ -52,6 +52,8 @@ class RealTimeSqp:
         backends = {"piqp": MultistageQp, "active_set": ActiveSetQp}
         self.qp = backends[solver](N, nx, nu, ng, o) if solver in backends else ProgramQp(N, nx, nu, ng, solver, o)
         self._gauss_newton_cache = {}  # name: (the arrays it was computed from, (J, H))
+        # Compiled (or loaded from numba's cache) here, where the solver is built, not at its first step.
+        scaled_columns(np.zeros((1, 1, 1)), np.zeros((1, 1, 1)), np.zeros((1, 2)))
         self._grid = None  # the knot times of the last set_grid
         # x_{k+1} + S dx_{k+1} = F + A S dx_k + B S du_k, each row divided by its state's scale so that
         # every constraint row is of order one (the QP solvers converge in far fewer iterations); each
