@@ -467,9 +467,10 @@ def _lever(A, k, e, w, b, tau, H, J, work):
 @_jit
 def _torque_rows(x, u, closed, gravity, axes, elbow, wrist, moments, g, G_x, G_u):
     """Each closed arm's (closed (n, 2) bool) joint torques tau = J^T R^T f + tau_g at the stages' starts x
-    (n, 16) for the forces of u (n, 15) (srb.arm_joint_torques), into its rows HAND_ROWS to ROWS of g, G_x (their arm-angle and
-    Euler columns) and G_u (their force columns), whose other entries `_all_rows` left zero. The
-    Euler columns d tau_j / d e_c = J_j . R^T (push x W_c) and the force columns R J_j."""
+    (n, 16) for the forces of u (n, 15) (srb.arm_joint_torques), added into its rows HAND_ROWS to ROWS
+    of g, G_x (their arm-angle and Euler columns) and G_u (their force columns), which `_all_rows` left
+    zero: the wall's force through the hand, then the arm's weight through its mass moments. The force
+    columns are R J_j."""
     R, W_T, A = np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3, 3))
     push, b, tau, H, J, T = np.empty(3), np.empty(3), np.empty(3), np.empty((3, 3)), np.empty((3, 3)), np.empty(3)
     work = np.empty((9, 3))
@@ -485,29 +486,31 @@ def _torque_rows(x, u, closed, gravity, axes, elbow, wrist, moments, g, G_x, G_u
                 srb_compiled.joint_rotation(axes[arm, j], xk[_ARM_Q + 3 * arm + j], A[j])
             first = arm * ROWS + HAND_ROWS
             q_column, force_column = _ARM_Q + 3 * arm, _FORCE + 3 * arm
-            for source in range(2):  # the wall's force through the hand; the arm's weight through its moments
-                if source == 0:
-                    for i in range(3):
-                        push[i] = u[k, force_column + i]
-                    _lever_from(A, axes[arm], elbow[arm], wrist[arm], push, R, b, tau, H, J, work)
-                else:
-                    _lever_from(A, axes[arm], moments[arm, 0], moments[arm, 1], g_W, R, b, tau, H, J, work)
-                    push[:] = g_W
-                for j in range(3):
-                    row = first + j
-                    g[k, row] = tau[j] if source == 0 else g[k, row] + tau[j]
-                    for i in range(3):
-                        G_x[k, row, q_column + i] += H[j, i]
-                for c in range(3):  # the Euler columns
-                    compiled_algebra.cross_into(push, W_T[c], T)
-                    compiled_algebra.transposed_matrix_vector_into(R, T, b)
-                    for j in range(3):
-                        G_x[k, first + j, _EULER + c] += compiled_algebra.dot3(b, J[j])
-                if source == 0:  # the force columns: R J_j
-                    for j in range(3):
-                        for i in range(3):
-                            G_u[k, first + j, force_column + i] = R[i, 0] * J[j, 0] + R[i, 1] * J[j, 1] + \
-                                R[i, 2] * J[j, 2]
+            for i in range(3):
+                push[i] = u[k, force_column + i]
+            _lever_from(A, axes[arm], elbow[arm], wrist[arm], push, R, b, tau, H, J, work)
+            _add_lever_rows(g[k], G_x[k], first, q_column, push, R, W_T, tau, H, J, b, T)
+            for j in range(3):
+                for i in range(3):
+                    G_u[k, first + j, force_column + i] = R[i, 0] * J[j, 0] + R[i, 1] * J[j, 1] + R[i, 2] * J[j, 2]
+            _lever_from(A, axes[arm], moments[arm, 0], moments[arm, 1], g_W, R, b, tau, H, J, work)
+            _add_lever_rows(g[k], G_x[k], first, q_column, g_W, R, W_T, tau, H, J, b, T)
+
+
+@_jit
+def _add_lever_rows(g, G_x, first, q_column, push, R, W_T, tau, H, J, b, T):
+    """Adds one push's (3,, world) torques tau (3,) and their derivatives (`_lever`: H by the arm
+    angles, J for the Euler columns d tau_j / d e_c = J_j . R^T (push x W_c)) into one stage's rows
+    first to first + 3 of g and G_x (its arm angles from q_column). b, T: (3,) scratch."""
+    for j in range(3):
+        g[first + j] += tau[j]
+        for i in range(3):
+            G_x[first + j, q_column + i] += H[j, i]
+    for c in range(3):
+        compiled_algebra.cross_into(push, W_T[c], T)
+        compiled_algebra.transposed_matrix_vector_into(R, T, b)
+        for j in range(3):
+            G_x[first + j, _EULER + c] += compiled_algebra.dot3(b, J[j])
 
 
 @_jit
